@@ -1,0 +1,157 @@
+"""Environment throughput, measured in one process and one run.
+
+Prints, at the same resolution (default 64x64 depth):
+
+* PointNavEnv steps/s with random actions on a ``val`` house, per preset;
+* bare pybullet ``getCameraImage`` frames/s on the same scene, resolution and poses;
+* MiniWorld steps/s where the ``miniworld`` package is installed (headless pyglet);
+* reset time, and RSS growth over repeated scene switches.
+
+and the ratios the targets are stated in: env step time / bare render time (target <= 1.25),
+noisy presets' step time / noiseless step time (target <= 1.10), PointNavEnv / MiniWorld steps/s.
+
+Usage: ``python benchmarks/env_throughput.py [--steps 3000] [--size 64] [--switches 200]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import time
+
+import numpy as np
+
+
+def _rss_mb() -> float:
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except OSError:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _run_env(env, steps: int, seed: int) -> tuple[float, list]:
+    rng = np.random.default_rng(seed)
+    env.reset(options={"episode_index": 0})
+    poses = []
+    t = time.perf_counter()
+    for _ in range(steps):
+        a = int(rng.choice([1, 1, 1, 2, 3]))  # no STOP: one long walk with turns
+        _, _, term, trunc, info = env.step(a)
+        poses.append(tuple(info["pose"]))
+        if term or trunc:
+            env.reset(options={"episode_index": 0})
+    return (time.perf_counter() - t) / steps, poses
+
+
+def _bare_render(world, poses) -> float:
+    cam = world.camera
+    p = world._p
+    cl = world.client
+    proj = world._proj
+    mats = [world.view_matrix(*pose) for pose in poses]
+    t = time.perf_counter()
+    for vm in mats:
+        cl.getCameraImage(cam.width, cam.height, vm, proj, renderer=p.ER_TINY_RENDERER,
+                          flags=p.ER_NO_SEGMENTATION_MASK)
+    return (time.perf_counter() - t) / len(mats)
+
+
+def _miniworld(size: int, steps: int) -> float | None:
+    try:
+        import pyglet
+
+        pyglet.options["headless"] = True
+        import gymnasium as gym
+        import miniworld  # noqa: F401
+    except Exception:
+        return None
+    env = gym.make("MiniWorld-Hallway-v0", obs_width=size, obs_height=size)
+    env.reset(seed=0)
+    t = time.perf_counter()
+    for _ in range(steps):
+        _, _, term, trunc, _ = env.step(env.action_space.sample())
+        if term or trunc:
+            env.reset()
+    dt = (time.perf_counter() - t) / steps
+    env.close()
+    return dt
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--size", type=int, default=64)
+    ap.add_argument("--switches", type=int, default=200)
+    args = ap.parse_args()
+
+    import sb3_egonav
+
+    size = args.size
+    env = sb3_egonav.make_env("habitat2019", "val", seed=0, width=size, height=size)
+    base = env.unwrapped
+    t = time.perf_counter()
+    env.reset(options={"episode_index": 0})
+    first_reset = time.perf_counter() - t
+    t = time.perf_counter()
+    n_resets = 20
+    for i in range(n_resets):
+        env.reset(options={"episode_index": i % 3})  # same scene, new goal field each time
+    reset_same_scene = (time.perf_counter() - t) / n_resets
+    _run_env(env, 200, 1)  # warm-up
+    step_t, poses = _run_env(env, args.steps, 0)
+    render_t = _bare_render(base.world, poses)
+    print(f"scene {base.scene.scene_id}: {len(base.scene.boxes)} boxes, {base.world.num_bodies} bodies")
+    print(f"first reset (builds the scene and navigation grid): {first_reset * 1e3:.1f} ms")
+    print(f"reset in the same scene (new geodesic field): {reset_same_scene * 1e3:.1f} ms")
+    print(f"PointNavEnv habitat2019 {size}x{size}: {1 / step_t:8.0f} steps/s ({step_t * 1e3:.3f} ms)")
+    print(f"bare getCameraImage      {size}x{size}: {1 / render_t:8.0f} frames/s ({render_t * 1e3:.3f} ms)")
+    print(f"ratio env step / bare render: {step_t / render_t:.3f}  (target <= 1.25)")
+
+    for preset in ("noisy", "challenge2020"):
+        overrides = dict(width=size, height=size)
+        env_n = sb3_egonav.make_env(preset, "val", seed=0, **overrides)
+        # the same preset without its noise, as the reference for the noise overhead
+        env_q = sb3_egonav.make_env(preset, "val", seed=0, actuation_noise="none", depth_noise=0.0,
+                                    rgb_noise=0.0, **overrides)
+        _run_env(env_n, 200, 1)
+        _run_env(env_q, 200, 1)
+        tn, _ = _run_env(env_n, args.steps, 0)
+        tq, _ = _run_env(env_q, args.steps, 0)
+        tn2, _ = _run_env(env_n, args.steps, 2)
+        tq2, _ = _run_env(env_q, args.steps, 2)
+        tn, tq = min(tn, tn2), min(tq, tq2)
+        print(f"{preset:14s}: {1 / tn:8.0f} steps/s with noise, {1 / tq:8.0f} without; "
+              f"noise overhead ratio {tn / tq:.3f} (target <= 1.10)")
+        env_n.close()
+        env_q.close()
+
+    mw = _miniworld(size, args.steps)
+    if mw is None:
+        print("MiniWorld: not installed (pip install miniworld) - comparison skipped")
+    else:
+        print(f"MiniWorld Hallway {size}x{size}: {1 / mw:8.0f} steps/s; "
+              f"PointNavEnv / MiniWorld = {mw / step_t:.2f} (target >= 1)")
+
+    # memory over scene switches
+    from sb3_egonav.scenes import split_scenes
+
+    scenes = split_scenes("val")
+    world = base.world
+    for s in scenes[:3]:
+        world.load_scene(s)
+    rss0 = _rss_mb()
+    t = time.perf_counter()
+    for i in range(args.switches):
+        world.load_scene(scenes[i % len(scenes)])
+        world.render(0.0, 0.0, 0.0)
+    sw = (time.perf_counter() - t) / args.switches
+    rss1 = _rss_mb()
+    print(f"scene switch (pybullet rebuild): {sw * 1e3:.1f} ms; RSS growth over {args.switches} "
+          f"switches: {rss1 - rss0:+.1f} MB (target < 50 MB)")
+    env.close()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,17 @@
+"""Non-learned agents: the shortest-path expert, a random agent, the classic mapping planner."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sb3_egonav.agents.expert import RandomAgent, ShortestPathExpert
+
+__all__ = ["ShortestPathExpert", "RandomAgent", "ClassicAgent"]
+
+
+def __getattr__(name: str) -> Any:
+    if name == "ClassicAgent":
+        from sb3_egonav.agents.classic import ClassicAgent
+
+        return ClassicAgent
+    raise AttributeError(f"module 'sb3_egonav.agents' has no attribute {name!r}")

@@ -1,0 +1,104 @@
+"""Non-learned reference agents: the shortest-path follower expert and a random agent."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_egonav.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
+from sb3_egonav.geometry import wrap_angle
+
+__all__ = ["ShortestPathExpert", "RandomAgent"]
+
+
+class ShortestPathExpert:
+    """Follows the geodesic shortest path to the goal (like Habitat's ``ShortestPathFollower``).
+
+    It reads the simulator's privileged state (true pose and the geodesic field), aims at the
+    point ``lookahead`` metres ahead on the shortest path, turns when that point is more than
+    half a turn step off its heading, otherwise moves forward, and calls STOP once the
+    geodesic distance is below the success distance.
+
+    Args:
+        env: a PointNav env (any wrapper stack around a ``PointNavEnv``).
+        exploration: probability of a uniformly random non-STOP action instead (to diversify
+            data, e.g. egomotion datasets).
+        lookahead: distance (m) of the aim point along the path.
+        stop_margin: STOP when the distance is below ``success_distance - stop_margin``.
+        seed: seed of the exploration random generator.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        exploration: float = 0.0,
+        lookahead: float = 0.5,
+        stop_margin: float = 0.02,
+        seed: int | None = None,
+    ) -> None:
+        if not 0.0 <= exploration <= 1.0:
+            raise ValueError(f"exploration is a probability in [0, 1], got {exploration}")
+        if lookahead <= 0:
+            raise ValueError(f"lookahead must be > 0, got {lookahead}")
+        self.env = env
+        self.base = env.unwrapped
+        if not hasattr(self.base, "field") or not hasattr(self.base, "navgrid"):
+            raise TypeError("ShortestPathExpert needs an sb3_egonav PointNavEnv (or a wrapper of one)")
+        self.exploration = float(exploration)
+        self.lookahead = float(lookahead)
+        self.stop_margin = float(stop_margin)
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, observation: Any = None) -> int:
+        """The expert action in the env's current state (the observation is not needed)."""
+        base = self.base
+        cfg = base.config
+        if base.distance_to_goal < cfg.success_distance - self.stop_margin:
+            return STOP
+        if self.exploration > 0.0 and self.rng.random() < self.exploration:
+            return int(self.rng.integers(1, 4))
+        x, y, yaw = base.pose
+        wx, wy = base.field.lookahead(x, y, self.lookahead)
+        err = wrap_angle(math.atan2(wy - y, wx - x) - yaw)
+        half = 0.5 * math.radians(cfg.turn_angle) + 1e-6
+        if abs(err) <= half:
+            return MOVE_FORWARD
+        return TURN_LEFT if err > 0 else TURN_RIGHT
+
+    def predict(self, observation: Any = None, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        """SB3-style ``predict`` for one (non-vectorized) env."""
+        return np.array(self.act()), state
+
+
+class RandomAgent:
+    """Uniformly random actions; by default STOP is excluded until the step limit.
+
+    Args:
+        action_space: the env's action space (or ``None`` for ``Discrete(4)``).
+        allow_stop: whether STOP may be drawn.
+        seed: random seed.
+    """
+
+    def __init__(self, action_space: gym.Space | None = None, allow_stop: bool = False,
+                 seed: int | None = None) -> None:
+        self.allow_stop = allow_stop
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, observation: Any = None) -> int:
+        """A random action."""
+        return int(self.rng.integers(0 if self.allow_stop else 1, 4))
+
+    def predict(self, observation: Any = None, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        """SB3-style ``predict``; batched observations get one action per env."""
+        n = None
+        if isinstance(observation, dict) and "pointgoal" in observation:
+            pg = np.asarray(observation["pointgoal"])
+            n = pg.shape[0] if pg.ndim == 2 else None
+        if n is None:
+            return np.array(self.act()), state
+        return np.array([self.act() for _ in range(n)]), state

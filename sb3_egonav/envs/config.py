@@ -1,0 +1,162 @@
+"""Environment configuration and the named presets (pure data, cheap to import).
+
+A preset is a plain dict of constructor keywords; every keyword can be overridden.
+
+=================  ====  =======  =====  ======================  ============  =======  ===========  ==========================
+preset             turn  forward  slide  actuation noise         sensor noise  success  agent r/h    camera
+=================  ====  =======  =====  ======================  ============  =======  ===========  ==========================
+``habitat2019``    10°   0.25 m   yes    none                    none          0.2 m    0.1/1.5 m    90° hfov at 1.25 m
+``noisy``          10°   0.25 m   yes    LoCoBot ILQR x1.0       none          0.2 m    0.1/1.5 m    90° hfov at 1.25 m
+``challenge2020``  30°   0.25 m   no     LoCoBot Prop. x0.5      depth + RGB   0.36 m   0.18/0.88 m  70° hfov at 0.88 m, 16:9
+``challenge2021``  30°   0.25 m   no     LoCoBot Prop. x0.5      depth + RGB   0.36 m   0.18/0.88 m  as 2020, tilted down 20°
+=================  ====  =======  =====  ======================  ============  =======  ===========  ==========================
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any
+
+__all__ = ["EnvConfig", "PRESETS", "PRESET_DESCRIPTIONS", "resolve_config", "CONTROLLER_CHOICES"]
+
+CONTROLLER_CHOICES = ("none", "ilqr", "proportional", "movebase")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Every knob of a PointNav environment. Angles in degrees, lengths in metres."""
+
+    preset: str = "habitat2019"
+    # camera
+    width: int = 64
+    height: int = 64
+    hfov: float = 90.0
+    camera_height: float = 1.25
+    camera_tilt: float = 0.0
+    rgb: bool = False
+    min_depth: float = 0.0
+    max_depth: float = 10.0
+    renderer: str = "tiny"
+    # actuation
+    turn_angle: float = 10.0
+    forward_step: float = 0.25
+    sliding: bool = True
+    actuation_noise: str = "none"
+    noise_multiplier: float = 1.0
+    # sensor noise
+    depth_noise: float = 0.0
+    rgb_noise: float = 0.0
+    # agent and task
+    agent_radius: float = 0.1
+    agent_height: float = 1.5
+    success_distance: float = 0.2
+    max_episode_steps: int = 500
+    success_reward: float = 1.0
+    slack_reward: float = -0.01
+    nav_resolution: float = 0.05
+
+    def __post_init__(self) -> None:
+        def need(cond: bool, msg: str) -> None:
+            if not cond:
+                raise ValueError(f"invalid env configuration: {msg}")
+
+        for name in (
+            "hfov", "camera_height", "camera_tilt", "min_depth", "max_depth", "turn_angle",
+            "forward_step", "noise_multiplier", "depth_noise", "rgb_noise", "agent_radius",
+            "agent_height", "success_distance", "success_reward", "slack_reward", "nav_resolution",
+        ):
+            v = getattr(self, name)
+            need(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v),
+                 f"{name} must be a finite number, got {v!r}")
+        for name in ("width", "height", "max_episode_steps"):
+            v = getattr(self, name)
+            need(isinstance(v, int) and not isinstance(v, bool), f"{name} must be an int, got {v!r}")
+        need(8 <= self.width <= 2048 and 8 <= self.height <= 2048,
+             f"resolution {self.width}x{self.height}: each side must be in [8, 2048]")
+        need(0 < self.hfov < 180, f"hfov must be in (0, 180) degrees, got {self.hfov}")
+        need(-90 < self.camera_tilt < 90, f"camera_tilt must be in (-90, 90) degrees, got {self.camera_tilt}")
+        need(self.camera_height > 0, f"camera_height must be > 0, got {self.camera_height}")
+        need(0 <= self.min_depth < self.max_depth,
+             f"need 0 <= min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
+        need(0 < self.turn_angle <= 180, f"turn_angle must be in (0, 180] degrees, got {self.turn_angle}")
+        need(0 < self.forward_step <= 2.0, f"forward_step must be in (0, 2] m, got {self.forward_step}")
+        need(self.actuation_noise in CONTROLLER_CHOICES,
+             f"unknown actuation_noise {self.actuation_noise!r}; choose one of {CONTROLLER_CHOICES}")
+        need(self.noise_multiplier >= 0, f"noise_multiplier must be >= 0, got {self.noise_multiplier}")
+        need(self.depth_noise >= 0, f"depth_noise (a multiplier) must be >= 0, got {self.depth_noise}")
+        need(self.rgb_noise >= 0, f"rgb_noise (an intensity) must be >= 0, got {self.rgb_noise}")
+        need(0 < self.agent_radius <= 1.0, f"agent_radius must be in (0, 1] m, got {self.agent_radius}")
+        need(0 < self.agent_height <= 3.0, f"agent_height must be in (0, 3] m, got {self.agent_height}")
+        need(self.success_distance > 0, f"success_distance must be > 0, got {self.success_distance}")
+        need(self.max_episode_steps >= 1, f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
+        need(0 < self.nav_resolution <= 0.1, f"nav_resolution must be in (0, 0.1] m, got {self.nav_resolution}")
+        need(self.renderer in ("tiny", "egl"), f"unknown renderer {self.renderer!r}; choose 'tiny' or 'egl'")
+        need(isinstance(self.rgb, bool) and isinstance(self.sliding, bool), "rgb and sliding must be bools")
+
+    def replace(self, **changes: Any) -> EnvConfig:
+        """A copy with some fields changed (validated)."""
+        return dataclasses.replace(self, **changes)
+
+
+_HABITAT2019: dict[str, Any] = {}
+_CHALLENGE2020: dict[str, Any] = dict(
+    turn_angle=30.0,
+    sliding=False,
+    actuation_noise="proportional",
+    noise_multiplier=0.5,
+    depth_noise=1.0,
+    rgb_noise=0.1,
+    success_distance=0.36,
+    agent_radius=0.18,
+    agent_height=0.88,
+    hfov=70.0,
+    camera_height=0.88,
+    width=64,
+    height=36,
+    min_depth=0.1,
+    max_depth=10.0,
+)
+
+#: Preset name -> constructor keywords.
+PRESETS: MappingProxyType = MappingProxyType(
+    {
+        "habitat2019": MappingProxyType(_HABITAT2019),
+        "noisy": MappingProxyType(dict(actuation_noise="ilqr", noise_multiplier=1.0)),
+        "challenge2020": MappingProxyType(_CHALLENGE2020),
+        "challenge2021": MappingProxyType(dict(_CHALLENGE2020, camera_tilt=-20.0)),
+    }
+)
+
+#: Preset name -> one-line description.
+PRESET_DESCRIPTIONS: MappingProxyType = MappingProxyType(
+    {
+        "habitat2019": "the paper's noiseless setting (Habitat 2019): 10° turns, 0.25 m steps, sliding, "
+        "0.2 m success, 90° camera at 1.25 m",
+        "noisy": "the paper's noisy setting: habitat2019 with LoCoBot ILQR actuation noise x1.0",
+        "challenge2020": "Habitat challenge 2020: 30° turns, no sliding, LoCoBot Proportional x0.5, depth "
+        "and RGB noise, 0.36 m success, 0.18/0.88 m agent, 70° 16:9 camera at 0.88 m",
+        "challenge2021": "Habitat challenge 2021: challenge2020 with the camera tilted down 20°",
+    }
+)
+
+
+def resolve_config(preset: str = "habitat2019", **overrides: Any) -> EnvConfig:
+    """The configuration of a preset with keyword overrides applied.
+
+    Raises:
+        ValueError: unknown preset, unknown keyword, or a nonsensical value.
+    """
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
+    fields = {f.name for f in dataclasses.fields(EnvConfig)} - {"preset"}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(
+            f"unknown env keyword(s) {unknown}; valid keywords: {sorted(fields)}"
+        )
+    values = dict(PRESETS[preset])
+    values.update(overrides)
+    return EnvConfig(preset=preset, **values)

@@ -1,0 +1,111 @@
+"""`make_env` and `make_vec_env`: the ways user code builds environments."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+from gymnasium.utils import seeding
+
+from sb3_egonav.envs.pointnav import PointNavEnv
+
+__all__ = ["make_env", "make_vec_env", "LOCALIZATION_CHOICES"]
+
+LOCALIZATION_CHOICES = ("gt", "none", "dead_reckoning", "ego")
+
+
+def make_env(
+    preset: str = "habitat2019",
+    split: str = "train",
+    *,
+    localization: str = "gt",
+    odometer: Any = None,
+    seed: int | None = None,
+    render_mode: str | None = None,
+    expose_pose: bool = False,
+    privileged: str | None = None,
+    episodes: Any = None,
+    **overrides: Any,
+) -> gym.Env:
+    """Build a PointNav environment with a localization source.
+
+    Args:
+        preset: a preset name (see ``sb3_egonav.presets``).
+        split: ``train``, ``val``, ``test`` or ``tiny``.
+        localization: where the ``pointgoal`` observation comes from: ``"gt"`` (GPS+Compass),
+            ``"none"`` (the goal at the start, held fixed), ``"dead_reckoning"`` (nominal motion
+            integrated) or ``"ego"`` (a visual odometer integrated, needs ``odometer``).
+        odometer: for ``"ego"``: an odometer object, a checkpoint path, ``"pretrained:<name>"``,
+            ``"oracle"`` or ``"dead_reckoning"``.
+        seed: seeds the env's random generator (and its action space) without resetting it.
+        render_mode: ``None`` or ``"rgb_array"``.
+        expose_pose: add the estimated pose (start frame) as observation ``pose_estimate``.
+        privileged: ``"goal"`` or ``"ego"`` adds the aux-loss target observation ``privileged``.
+        episodes: an episode file or list of episodes replacing the split's.
+        **overrides: any :class:`~sb3_egonav.envs.config.EnvConfig` field.
+
+    Raises:
+        ValueError: unknown preset, split, localization or keyword (the message lists the choices).
+    """
+    if localization not in LOCALIZATION_CHOICES:
+        raise ValueError(f"unknown localization {localization!r}; choose one of {LOCALIZATION_CHOICES}")
+    if localization != "ego" and odometer is not None:
+        raise ValueError(f"an odometer is only used with localization='ego', not {localization!r}")
+    env: gym.Env = PointNavEnv(preset, split, episodes=episodes, render_mode=render_mode, **overrides)
+    if seed is not None:
+        env.np_random, _ = seeding.np_random(int(seed))
+        env.action_space.seed(int(seed))
+    from sb3_egonav.wrappers import make_localization
+
+    env = make_localization(env, localization, odometer=odometer, expose_pose=expose_pose)
+    if privileged is not None:
+        from sb3_egonav.wrappers.privileged import PrivilegedTargets
+
+        env = PrivilegedTargets(env, kind=privileged)
+    return env
+
+
+def make_vec_env(
+    n_envs: int = 2,
+    preset: str = "habitat2019",
+    split: str = "train",
+    *,
+    seed: int = 0,
+    vec_env_cls: str = "subproc",
+    monitor: bool = True,
+    **kwargs: Any,
+):
+    """An SB3 ``VecEnv`` of ``n_envs`` PointNav envs (env ``i`` seeded with ``seed + i``).
+
+    Args:
+        n_envs: number of environments (>= 1).
+        vec_env_cls: ``"subproc"`` (one process per env) or ``"dummy"`` (in this process).
+        monitor: wrap each env in SB3's ``Monitor`` (episode returns and lengths for logging).
+        **kwargs: passed to :func:`make_env` (odometers must be picklable: pass a checkpoint path).
+    """
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    if n_envs < 1:
+        raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+    if vec_env_cls not in ("subproc", "dummy"):
+        raise ValueError(f"unknown vec_env_cls {vec_env_cls!r}; choose 'subproc' or 'dummy'")
+    # validate the arguments once here, so errors surface in this process
+    from sb3_egonav.envs.config import resolve_config
+
+    resolve_config(preset, **{k: v for k, v in kwargs.items() if k not in _MAKE_ENV_KEYS})
+
+    def factory(i: int):
+        def _init():
+            env = make_env(preset, split, seed=seed + i, **kwargs)
+            return Monitor(env) if monitor else env
+
+        return _init
+
+    fns = [factory(i) for i in range(n_envs)]
+    if vec_env_cls == "dummy" or n_envs == 1:
+        return DummyVecEnv(fns)
+    return SubprocVecEnv(fns, start_method="forkserver")
+
+
+_MAKE_ENV_KEYS = {"localization", "odometer", "render_mode", "expose_pose", "privileged", "episodes"}

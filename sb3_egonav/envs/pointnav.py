@@ -1,0 +1,406 @@
+"""`PointNavEnv`: the Gymnasium PointNav environment (simulator + task)."""
+
+from __future__ import annotations
+
+import math
+import operator
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from sb3_egonav import geometry
+from sb3_egonav.actions import MOVE_FORWARD, NO_ACTION, STOP, TURN_LEFT, TURN_RIGHT
+from sb3_egonav.envs.config import EnvConfig, resolve_config
+from sb3_egonav.metrics import EpisodeMetricsTracker
+from sb3_egonav.sim.camera import CameraSpec
+from sb3_egonav.sim.motion import move
+from sb3_egonav.tasks.episodes import Episode, load_episodes
+from sb3_egonav.tasks.reward import pointnav_reward
+
+__all__ = ["PointNavEnv", "SPLIT_CHOICES"]
+
+SPLIT_CHOICES = ("train", "val", "test", "tiny")
+_MAX_GOAL_DISTANCE = 100.0
+
+
+def _action_code(action: Any) -> int:
+    """The integer code of an action given as an int, a numpy integer or a 1-element array."""
+    try:
+        return operator.index(action)
+    except TypeError:
+        arr = np.asarray(action)
+        if arr.size == 1 and np.issubdtype(arr.dtype, np.integer):
+            return int(arr.reshape(()).item())
+    raise ValueError(f"action must be an integer in [0, 3], got {action!r}")
+
+
+class PointNavEnv(gym.Env):
+    """Point-goal navigation in an indoor scene, rendered by pybullet.
+
+    The agent starts at a pose in a house and must reach a goal given relative to itself, then
+    call STOP within ``success_distance`` (geodesic) of it.
+
+    **Action space** ``Discrete(4)``: 0 STOP, 1 MOVE_FORWARD (``forward_step`` m), 2 TURN_LEFT,
+    3 TURN_RIGHT (``turn_angle`` degrees), optionally with LoCoBot actuation noise.
+
+    **Observation space** ``Dict``:
+
+    * ``depth``: ``float32 (1, H, W)`` in [0, 1]: z-depth in metres clipped to
+      ``[min_depth, max_depth]`` then scaled, ``(d - min) / (max - min)``.
+    * ``rgb`` (when ``rgb=True``): ``uint8 (3, H, W)``.
+    * ``pointgoal``: ``float32 (2,)``: ``(distance, angle)`` of the goal in the current agent frame
+      (the GPS+Compass reading), angle counter-clockwise from forward in ``(-pi, pi]``.
+    * ``prev_action``: ``Discrete(5)``, the previous action; 4 (NO_ACTION) at the episode start.
+
+    **Reward** ``r_t = success_reward * 1[success] + (d_{t-1} - d_t) + slack_reward`` with ``d`` the
+    geodesic distance to the goal (paper: 1.0 and -0.01).
+
+    **Episode end**: terminated when the agent calls STOP (success when the geodesic distance is
+    below ``success_distance``); truncated at ``max_episode_steps``.
+
+    **Info** (every step): ``pose`` (true x, y, yaw), ``egomotion`` (true dx, dy, dz, dyaw of the
+    step in the previous agent frame), ``collided``, ``distance_to_goal``, ``scene_id``,
+    ``episode_id``, ``goal``, ``start_pose``; at the episode end also ``metrics`` and ``is_success``.
+
+    Args:
+        preset: one of ``sb3_egonav.presets`` (``habitat2019``, ``noisy``, ``challenge2020``,
+            ``challenge2021``).
+        split: episode split, one of ``train``, ``val``, ``test``, ``tiny``.
+        episodes: optional path of an episode file or a list of :class:`Episode` replacing the
+            split's episodes (their scene ids must resolve with ``sb3_egonav.scenes.get_scene``).
+        render_mode: ``None`` or ``"rgb_array"`` (egocentric view beside a top-down map).
+        **overrides: any field of :class:`~sb3_egonav.envs.config.EnvConfig`.
+
+    Reset options: ``episode_index`` (int) picks an episode of the split in order,
+    ``episode_id`` (str) picks one by id, ``episode`` (an :class:`Episode`) runs a given one.
+
+    Version history: v0 — first release.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        preset: str = "habitat2019",
+        split: str = "train",
+        *,
+        episodes: str | Sequence[Episode] | None = None,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        super().__init__()
+        self.config: EnvConfig = resolve_config(preset, **overrides)
+        cfg = self.config
+        if split not in SPLIT_CHOICES:
+            raise ValueError(f"unknown split {split!r}; choose one of {SPLIT_CHOICES}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"unknown render_mode {render_mode!r}; choose None or one of {self.metadata['render_modes']}"
+            )
+        self.split = split
+        self.render_mode = render_mode
+        self.camera = CameraSpec(
+            width=cfg.width,
+            height=cfg.height,
+            hfov=cfg.hfov,
+            camera_height=cfg.camera_height,
+            tilt=cfg.camera_tilt,
+            near=0.01,
+            far=max(cfg.max_depth * 1.05, 1.0),
+        )
+        self._turn = math.radians(cfg.turn_angle)
+        self._depth_lo = float(cfg.min_depth)
+        self._depth_scale = 1.0 / float(cfg.max_depth - cfg.min_depth)
+        self._episodes_arg = episodes
+        self._episodes: tuple[Episode, ...] | None = None
+        self._episode_index: dict[str, int] = {}
+
+        from sb3_egonav.sim.actuation_noise import make_actuation_noise
+
+        self._actuation = make_actuation_noise(cfg.actuation_noise, cfg.noise_multiplier)
+        if self._actuation is not None and cfg.noise_multiplier == 0.0:
+            self._actuation = None
+        self._depth_noise = None
+        self._rgb_noise = None
+        if cfg.depth_noise > 0:
+            from sb3_egonav.sim.sensor_noise import RedwoodDepthNoise
+
+            self._depth_noise = RedwoodDepthNoise(cfg.depth_noise, max_range=cfg.max_depth)
+        if cfg.rgb and cfg.rgb_noise > 0:
+            from sb3_egonav.sim.sensor_noise import GaussianRGBNoise
+
+            self._rgb_noise = GaussianRGBNoise(cfg.rgb_noise)
+
+        obs = {
+            "depth": spaces.Box(0.0, 1.0, (1, cfg.height, cfg.width), np.float32),
+            "pointgoal": spaces.Box(
+                np.array([0.0, -math.pi], np.float32),
+                np.array([_MAX_GOAL_DISTANCE, math.pi], np.float32),
+                dtype=np.float32,
+            ),
+            "prev_action": spaces.Discrete(5),
+        }
+        if cfg.rgb:
+            obs["rgb"] = spaces.Box(0, 255, (3, cfg.height, cfg.width), np.uint8)
+        self.observation_space = spaces.Dict(obs)
+        self.action_space = spaces.Discrete(4)
+
+        self._world = None  # built lazily (pybullet)
+        self.navgrid = None
+        self.scene = None
+        self.episode: Episode | None = None
+        self.field = None
+        self.pose = (0.0, 0.0, 0.0)
+        self._trajectory: list[tuple[float, float, float]] = []
+        self._tracker = EpisodeMetricsTracker()
+        self._done = True
+        self._steps = 0
+        self._distance = 0.0
+        self._prev_action = NO_ACTION
+        self._shortest_path: np.ndarray | None = None
+        self._last_depth_m: np.ndarray | None = None
+        self._last_rgb: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def episodes(self) -> tuple[Episode, ...]:
+        """The episodes this env draws from."""
+        if self._episodes is None:
+            arg = self._episodes_arg
+            if arg is None:
+                from sb3_egonav.tasks.splits import split_episodes
+
+                eps = split_episodes(
+                    self.split, round(self.config.agent_radius, 2), round(self.config.agent_height, 2)
+                )
+            elif isinstance(arg, (str, bytes)) or hasattr(arg, "__fspath__"):
+                eps = tuple(load_episodes(arg)[0])
+            else:
+                eps = tuple(arg)
+                if not all(isinstance(e, Episode) for e in eps):
+                    raise TypeError("episodes must be a path or a sequence of Episode objects")
+            if not eps:
+                raise ValueError("the episode set is empty")
+            self._episodes = eps
+            self._episode_index = {e.episode_id: i for i, e in enumerate(eps)}
+        return self._episodes
+
+    @property
+    def world(self):
+        """The pybullet world (created on first use)."""
+        if self._world is None:
+            from sb3_egonav.sim.world import BulletWorld
+
+            self._world = BulletWorld(self.camera, renderer=self.config.renderer, rgb=self.config.rgb)
+        return self._world
+
+    @property
+    def goal(self) -> tuple[float, float]:
+        """Goal position (world x, y) of the current episode."""
+        if self.episode is None:
+            raise RuntimeError("call reset() first")
+        return self.episode.goal
+
+    @property
+    def distance_to_goal(self) -> float:
+        """Geodesic distance from the agent to the goal."""
+        return self._distance
+
+    def sensor_contract(self) -> dict[str, Any]:
+        """What the sensors deliver; odometer checkpoints are checked against this."""
+        cfg = self.config
+        return dict(
+            width=cfg.width,
+            height=cfg.height,
+            hfov=float(cfg.hfov),
+            camera_height=float(cfg.camera_height),
+            camera_tilt=float(cfg.camera_tilt),
+            min_depth=float(cfg.min_depth),
+            max_depth=float(cfg.max_depth),
+            rgb=bool(cfg.rgb),
+            preset=cfg.preset,
+            depth_noise=float(cfg.depth_noise),
+            actuation_noise=cfg.actuation_noise,
+            noise_multiplier=float(cfg.noise_multiplier),
+            forward_step=float(cfg.forward_step),
+            turn_angle=float(cfg.turn_angle),
+        )
+
+    # ------------------------------------------------------------------ scene / episode
+    def _load_scene(self, scene_id: str) -> None:
+        if self.scene is not None and self.scene.scene_id == scene_id:
+            return
+        from sb3_egonav.scenes import get_scene
+        from sb3_egonav.tasks.splits import get_navgrid
+
+        spec = get_scene(scene_id)
+        cfg = self.config
+        self.navgrid = get_navgrid(scene_id, cfg.agent_radius, cfg.agent_height, cfg.nav_resolution)
+        self.world.load_scene(spec)
+        self.scene = spec
+
+    def _pick_episode(self, options: dict | None) -> Episode:
+        options = options or {}
+        unknown = set(options) - {"episode_index", "episode_id", "episode"}
+        if unknown:
+            raise ValueError(
+                f"unknown reset option(s) {sorted(unknown)}; valid: episode_index, episode_id, episode"
+            )
+        if "episode" in options:
+            ep = options["episode"]
+            if not isinstance(ep, Episode):
+                raise TypeError("reset option 'episode' must be an Episode")
+            return ep
+        eps = self.episodes
+        if "episode_id" in options:
+            eid = options["episode_id"]
+            if eid not in self._episode_index:
+                raise ValueError(f"unknown episode_id {eid!r} in split {self.split!r}")
+            return eps[self._episode_index[eid]]
+        if "episode_index" in options:
+            i = int(options["episode_index"])
+            if not 0 <= i < len(eps):
+                raise ValueError(f"episode_index {i} out of range [0, {len(eps)})")
+            return eps[i]
+        return eps[int(self.np_random.integers(len(eps)))]
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start an episode (see the class docstring for ``options``)."""
+        super().reset(seed=seed)
+        ep = self._pick_episode(options)
+        self._load_scene(ep.scene_id)
+        self.episode = ep
+        self.field = self.navgrid.geodesic_field(ep.goal)
+        sx, sy, syaw = ep.start
+        if not self.navgrid.is_navigable(sx, sy):
+            raise ValueError(
+                f"episode {ep.episode_id}: start {ep.start[:2]} is not navigable for an agent of "
+                f"radius {self.config.agent_radius} m"
+            )
+        self.pose = (float(sx), float(sy), geometry.wrap_angle(float(syaw)))
+        self._distance = self.field.distance(sx, sy)
+        if not math.isfinite(self._distance):
+            raise ValueError(f"episode {ep.episode_id}: goal unreachable from start")
+        self._tracker.reset((sx, sy), max(self._distance, 1e-6))
+        self._trajectory = [self.pose]
+        self._shortest_path = None
+        self._steps = 0
+        self._done = False
+        self._prev_action = NO_ACTION
+        obs = self._observe()
+        info = self._info(np.zeros(4), False)
+        return obs, info
+
+    # ------------------------------------------------------------------ step
+    def step(self, action):
+        """Apply one action; see the class docstring."""
+        if self._done:
+            raise RuntimeError("episode is over: call reset() before step()")
+        a = _action_code(action)
+        if not 0 <= a <= 3:
+            raise ValueError(f"action must be in [0, 3] (STOP, FORWARD, LEFT, RIGHT), got {a}")
+        cfg = self.config
+        old = self.pose
+        collided = False
+        if a == STOP:
+            ego = (0.0, 0.0, 0.0, 0.0)
+        else:
+            if self._actuation is not None:
+                delta = self._actuation.sample(a, cfg.forward_step, self._turn, self.np_random)
+            elif a == MOVE_FORWARD:
+                delta = (cfg.forward_step, 0.0, 0.0)
+            elif a == TURN_LEFT:
+                delta = (0.0, 0.0, self._turn)
+            else:
+                delta = (0.0, 0.0, -self._turn)
+            self.pose, collided = move(self.navgrid, old, delta, cfg.sliding)
+            ego = geometry.egomotion(old, self.pose)
+        self._steps += 1
+        prev_d = self._distance
+        self._distance = self.field.distance(self.pose[0], self.pose[1])
+        self._tracker.step(self.pose, collided)
+        self._trajectory.append(self.pose)
+        self._prev_action = a
+        terminated = a == STOP
+        truncated = (not terminated) and self._steps >= cfg.max_episode_steps
+        success = terminated and self._distance < cfg.success_distance
+        reward = pointnav_reward(prev_d, self._distance, success, cfg.success_reward, cfg.slack_reward)
+        obs = self._observe()
+        info = self._info(np.asarray(ego, dtype=np.float64), collided)
+        if terminated or truncated:
+            self._done = True
+            metrics = self._tracker.finish(terminated, self._distance, cfg.success_distance)
+            info["metrics"] = metrics
+            info["is_success"] = float(metrics["success"])
+        return obs, float(reward), terminated, truncated, info
+
+    # ------------------------------------------------------------------ observation
+    def pointgoal(self, pose: Sequence[float] | None = None) -> np.ndarray:
+        """GT point goal ``(distance, angle)`` from ``pose`` (default: the agent's pose)."""
+        pose = self.pose if pose is None else pose
+        gx, gy = geometry.world_to_agent(pose, self.goal)
+        d, ang = geometry.cartesian_to_polar(gx, gy)
+        return np.array([min(d, _MAX_GOAL_DISTANCE), ang], dtype=np.float32)
+
+    def _observe(self) -> dict[str, Any]:
+        x, y, yaw = self.pose
+        depth_m, rgb = self.world.render(x, y, yaw)
+        if self._depth_noise is not None:
+            depth_m = self._depth_noise.apply(depth_m, self.np_random)
+        self._last_depth_m = depth_m
+        depth = (np.clip(depth_m, self._depth_lo, self.config.max_depth) - self._depth_lo) * self._depth_scale
+        obs: dict[str, Any] = {
+            "depth": depth.astype(np.float32, copy=False).reshape(1, *depth.shape),
+            "pointgoal": self.pointgoal(),
+            "prev_action": self._prev_action,
+        }
+        if rgb is not None:
+            if self._rgb_noise is not None:
+                rgb = self._rgb_noise.apply(rgb, self.np_random)
+            self._last_rgb = rgb
+            obs["rgb"] = np.ascontiguousarray(rgb.transpose(2, 0, 1))
+        return obs
+
+    def _info(self, ego: np.ndarray, collided: bool) -> dict[str, Any]:
+        ep = self.episode
+        return {
+            "pose": np.array(self.pose, dtype=np.float64),
+            "egomotion": ego,
+            "collided": bool(collided),
+            "distance_to_goal": float(self._distance),
+            "scene_id": ep.scene_id,
+            "episode_id": ep.episode_id,
+            "goal": np.array(ep.goal, dtype=np.float64),
+            "start_pose": np.array(ep.start, dtype=np.float64),
+        }
+
+    # ------------------------------------------------------------------ render
+    @property
+    def trajectory(self) -> list[tuple[float, float, float]]:
+        """True poses visited in the current episode."""
+        return list(self._trajectory)
+
+    def shortest_path(self) -> np.ndarray:
+        """Shortest path from the episode start to the goal, ``(N, 2)`` world points."""
+        if self._shortest_path is None:
+            self._shortest_path = self.field.path(self.episode.start[:2])
+        return self._shortest_path
+
+    def render(self):
+        """``rgb_array``: the egocentric view (RGB or colour-mapped depth) beside a top-down map."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without render_mode='rgb_array'")
+            return None
+        from sb3_egonav.envs.topdown import compose_frame
+
+        return compose_frame(self)
+
+    def close(self) -> None:
+        """Release the pybullet client."""
+        if self._world is not None:
+            self._world.close()
+            self._world = None
+        self.scene = None

@@ -1,0 +1,126 @@
+"""Coordinate conventions, written once.
+
+* World frame: pybullet's, Z up, metres, floor at z = 0.
+* Agent frame: x forward, y left, z up (ROS REP-103). Yaw is counter-clockwise about +z.
+* A 2-D pose is ``(x, y, yaw)`` in the world; a 3-D pose is a 4x4 homogeneous matrix.
+* Egomotion between a source and a target state: ``T_tgt->src = inv(T_src->world) @ T_tgt->world``;
+  the VO regression target is ``(dx, dy, dz, dyaw)`` of the target expressed in the source frame.
+* The point-goal observation is the goal in the *current* agent frame, polar
+  ``(distance, angle)``, the angle counter-clockwise from forward in ``(-pi, pi]``.
+  Integrating an egomotion estimate updates the goal as ``g_t = inv(T_t->t-1) @ g_t-1``.
+
+Everything here is plain numpy / math, so it is cheap to call from ``env.step``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = [
+    "wrap_angle",
+    "pose_to_matrix",
+    "matrix_to_pose",
+    "egomotion",
+    "egomotion_matrix",
+    "compose",
+    "apply_egomotion_to_goal",
+    "world_to_agent",
+    "agent_to_world",
+    "cartesian_to_polar",
+    "polar_to_cartesian",
+]
+
+
+def wrap_angle(angle: float) -> float:
+    """Wrap an angle in radians to ``(-pi, pi]``."""
+    a = math.fmod(angle + math.pi, 2.0 * math.pi)
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+def pose_to_matrix(pose: Sequence[float], z: float = 0.0) -> np.ndarray:
+    """4x4 homogeneous matrix ``T_agent->world`` of a 2-D pose ``(x, y, yaw)`` at height ``z``."""
+    x, y, yaw = float(pose[0]), float(pose[1]), float(pose[2])
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array(
+        [[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, z], [0.0, 0.0, 0.0, 1.0]],
+        dtype=np.float64,
+    )
+
+
+def matrix_to_pose(matrix: np.ndarray) -> tuple[float, float, float]:
+    """2-D pose ``(x, y, yaw)`` of a 4x4 homogeneous matrix (yaw of its x axis)."""
+    m = np.asarray(matrix, dtype=np.float64)
+    return float(m[0, 3]), float(m[1, 3]), math.atan2(float(m[1, 0]), float(m[0, 0]))
+
+
+def egomotion(src: Sequence[float], tgt: Sequence[float]) -> tuple[float, float, float, float]:
+    """Egomotion ``(dx, dy, dz, dyaw)`` of pose ``tgt`` expressed in the frame of pose ``src``.
+
+    Both poses are 2-D ``(x, y, yaw)``; ``dz`` is always 0 for a ground robot.
+    Equal to ``inv(T_src->world) @ T_tgt->world`` written out in closed form.
+    """
+    ddx = float(tgt[0]) - float(src[0])
+    ddy = float(tgt[1]) - float(src[1])
+    c, s = math.cos(float(src[2])), math.sin(float(src[2]))
+    return (c * ddx + s * ddy, -s * ddx + c * ddy, 0.0, wrap_angle(float(tgt[2]) - float(src[2])))
+
+
+def egomotion_matrix(delta: Sequence[float]) -> np.ndarray:
+    """4x4 matrix ``T_tgt->src`` of an egomotion ``(dx, dy, dz, dyaw)``."""
+    m = pose_to_matrix((delta[0], delta[1], delta[3]))
+    m[2, 3] = float(delta[2])
+    return m
+
+
+def compose(pose: Sequence[float], delta: Sequence[float]) -> tuple[float, float, float]:
+    """Pose reached from ``pose`` after moving by egomotion ``delta`` (given in the pose's frame)."""
+    x, y, yaw = float(pose[0]), float(pose[1]), float(pose[2])
+    c, s = math.cos(yaw), math.sin(yaw)
+    return (
+        x + c * float(delta[0]) - s * float(delta[1]),
+        y + s * float(delta[0]) + c * float(delta[1]),
+        wrap_angle(yaw + float(delta[-1])),
+    )
+
+
+def apply_egomotion_to_goal(goal_xy: Sequence[float], delta: Sequence[float]) -> tuple[float, float]:
+    """Goal in the new agent frame: ``g_t = inv(T_t->t-1) @ g_t-1`` for egomotion ``delta``.
+
+    ``goal_xy`` is the cartesian goal in the previous agent frame, ``delta`` the egomotion
+    ``(dx, dy, [dz,] dyaw)`` of the new frame in the previous one.
+    """
+    gx = float(goal_xy[0]) - float(delta[0])
+    gy = float(goal_xy[1]) - float(delta[1])
+    yaw = float(delta[-1])
+    c, s = math.cos(yaw), math.sin(yaw)
+    return (c * gx + s * gy, -s * gx + c * gy)
+
+
+def world_to_agent(pose: Sequence[float], point_xy: Sequence[float]) -> tuple[float, float]:
+    """A world point expressed in the agent frame of ``pose``."""
+    dx = float(point_xy[0]) - float(pose[0])
+    dy = float(point_xy[1]) - float(pose[1])
+    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
+    return (c * dx + s * dy, -s * dx + c * dy)
+
+
+def agent_to_world(pose: Sequence[float], point_xy: Sequence[float]) -> tuple[float, float]:
+    """A point given in the agent frame of ``pose`` expressed in the world frame."""
+    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
+    px, py = float(point_xy[0]), float(point_xy[1])
+    return (float(pose[0]) + c * px - s * py, float(pose[1]) + s * px + c * py)
+
+
+def cartesian_to_polar(x: float, y: float) -> tuple[float, float]:
+    """``(distance, angle)`` of a point in the agent frame; angle in ``(-pi, pi]``, CCW from +x."""
+    return math.hypot(x, y), wrap_angle(math.atan2(y, x))
+
+
+def polar_to_cartesian(distance: float, angle: float) -> tuple[float, float]:
+    """Inverse of :func:`cartesian_to_polar`."""
+    return distance * math.cos(angle), distance * math.sin(angle)

@@ -1,0 +1,285 @@
+"""The pybullet world: builds a scene's geometry and renders the agent's camera.
+
+pybullet is used only as a renderer here (one ``BulletClient`` in DIRECT mode per world);
+agent motion and collisions are resolved on the navigation grid, as Habitat does on its navmesh.
+Scene geometry is uploaded as few, merged meshes (one per colour), with faces that can never be
+seen (box bottoms, wall tops at the ceiling) left out, because TinyRenderer's cost grows with
+the triangles it draws.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections import defaultdict
+
+import numpy as np
+
+from sb3_egonav.scenes.spec import Box, SceneSpec
+from sb3_egonav.sim.camera import CameraSpec
+
+__all__ = ["BulletWorld", "RENDERERS", "box_triangles"]
+
+RENDERERS = ("tiny", "egl")
+
+# For each face: (axis, sign). Vertices of a face in counter-clockwise order seen from outside.
+_FACES = [(0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1)]
+
+
+def _inside_any(points: np.ndarray, boxes: list[Box], skip: int, regions: np.ndarray | None) -> np.ndarray:
+    """Which of ``points`` (N, 3) lie inside a box other than ``skip`` or outside every region."""
+    covered = np.zeros(len(points), dtype=bool)
+    for k, b in enumerate(boxes):
+        if k == skip:
+            continue
+        c, s = math.cos(b.yaw), math.sin(b.yaw)
+        d = points - np.asarray(b.center)
+        lx = c * d[:, 0] + s * d[:, 1]
+        ly = -s * d[:, 0] + c * d[:, 1]
+        hx, hy, hz = b.half_extents
+        covered |= (np.abs(lx) <= hx) & (np.abs(ly) <= hy) & (np.abs(d[:, 2]) <= hz)
+    if regions is not None and len(regions):
+        x, y = points[:, 0:1], points[:, 1:2]
+        inside = ((x >= regions[:, 0]) & (x <= regions[:, 2]) & (y >= regions[:, 1]) & (y <= regions[:, 3])).any(axis=1)
+        covered |= ~inside
+    return covered
+
+
+def box_triangles(
+    box: Box,
+    ceiling: float,
+    others: list[Box] | None = None,
+    index: int = -1,
+    regions: np.ndarray | None = None,
+) -> tuple[list, list, list]:
+    """Vertices, triangle indices and normals of the faces of a box that can ever be seen.
+
+    Left out: the bottom face on the floor, a top face at the ceiling, and (when ``others`` /
+    ``regions`` are given) faces entirely covered by other boxes or facing the outside of the
+    house's floor regions.
+    """
+    c, s = math.cos(box.yaw), math.sin(box.yaw)
+    hx, hy, hz = box.half_extents
+    cx, cy, cz = box.center
+    verts: list[list[float]] = []
+    idx: list[int] = []
+    nrm: list[list[float]] = []
+    for axis, sign in _FACES:
+        if axis == 2 and sign < 0 and box.z_min <= 1e-3:
+            continue  # bottom face on the floor
+        if axis == 2 and sign > 0 and box.z_max >= ceiling - 1e-3:
+            continue  # top face hidden by the ceiling
+        a1, a2 = (axis + 1) % 3, (axis + 2) % 3
+        n_local = [0.0, 0.0, 0.0]
+        n_local[axis] = float(sign)
+        n_world = [c * n_local[0] - s * n_local[1], s * n_local[0] + c * n_local[1], n_local[2]]
+        corners = []
+        for s1, s2 in ((-1, -1), (1, -1), (1, 1), (-1, 1)):
+            q = [0.0, 0.0, 0.0]
+            q[axis] = float(sign)
+            q[a1] = float(s1)
+            q[a2] = float(s2)
+            lx, ly, lz = q[0] * hx, q[1] * hy, q[2] * hz
+            corners.append([cx + c * lx - s * ly, cy + s * lx + c * ly, cz + lz])
+        if others is not None:
+            pts = np.asarray(corners)
+            centre = pts.mean(axis=0)
+            samples = np.concatenate([centre + 0.9 * (pts - centre), centre[None]], axis=0)
+            samples = samples + 0.02 * np.asarray(n_world)
+            samples[:, 2] = np.clip(samples[:, 2], 0.01, ceiling - 0.01)
+            face_regions = regions if axis != 2 else None
+            if _inside_any(samples, others, index, face_regions).all():
+                continue
+        base = len(verts)
+        verts.extend(corners)
+        nrm.extend([n_world] * 4)
+        tri = [0, 1, 2, 0, 2, 3] if sign > 0 else [0, 2, 1, 0, 3, 2]
+        idx.extend(base + t for t in tri)
+    return verts, idx, nrm
+
+
+def _quad(x0: float, y0: float, x1: float, y1: float, z: float, up: bool) -> tuple[list, list, list]:
+    verts = [[x0, y0, z], [x1, y0, z], [x1, y1, z], [x0, y1, z]]
+    idx = [0, 1, 2, 0, 2, 3] if up else [0, 2, 1, 0, 3, 2]
+    n = [0.0, 0.0, 1.0 if up else -1.0]
+    return verts, idx, [n] * 4
+
+
+class BulletWorld:
+    """A pybullet client holding one scene at a time, and the agent's camera.
+
+    Args:
+        camera: the camera to render.
+        renderer: ``"tiny"`` (TinyRenderer, CPU, default) or ``"egl"`` (hardware OpenGL through
+            pybullet's EGL plugin; raises ``RuntimeError`` where EGL is unavailable).
+        rgb: whether RGB images are wanted (depth is always rendered).
+    """
+
+    # pybullet refuses meshes with more vertices than this in one shape
+    _MAX_VERTS = 8000
+
+    def __init__(self, camera: CameraSpec, renderer: str = "tiny", rgb: bool = False) -> None:
+        import pybullet as p
+        from pybullet_utils import bullet_client
+
+        if renderer not in RENDERERS:
+            raise ValueError(f"unknown renderer {renderer!r}; choose one of {RENDERERS}")
+        self._p = p
+        self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
+        self.camera = camera
+        self.rgb = rgb
+        self.renderer_name = renderer
+        self._renderer = p.ER_TINY_RENDERER
+        self._egl_plugin = None
+        if renderer == "egl":
+            self._load_egl()
+        self.scene: SceneSpec | None = None
+        self._bodies: list[int] = []
+        self._tmpdir: tempfile.TemporaryDirectory | None = None
+        self.set_camera(camera)
+
+    def _load_egl(self) -> None:
+        import pkgutil
+
+        p = self._p
+        egl = pkgutil.get_loader("eglRenderer")
+        plugin = -1
+        if egl is not None:
+            plugin = self.client.loadPlugin(egl.get_filename(), "_eglRendererPlugin")
+        if plugin < 0:
+            plugin = self.client.loadPlugin("eglRendererPlugin")
+        if plugin < 0:
+            raise RuntimeError(
+                "renderer='egl' requested but pybullet's EGL renderer plugin could not be loaded "
+                "(needs libEGL and a GPU driver); use renderer='tiny'"
+            )
+        self._egl_plugin = plugin
+        self._renderer = p.ER_BULLET_HARDWARE_OPENGL
+
+    def set_camera(self, camera: CameraSpec) -> None:
+        """Change the camera (resolution, field of view, mounting)."""
+        self.camera = camera
+        self._proj = self._p.computeProjectionMatrixFOV(
+            camera.vfov, camera.aspect, camera.near, camera.far
+        )
+        self._tilt = math.radians(camera.tilt)
+        n, f = camera.near, camera.far
+        self._zn, self._zf = n, f
+
+    # ------------------------------------------------------------------ scene
+    def load_scene(self, spec: SceneSpec) -> None:
+        """Replace the current scene by ``spec`` (all previous bodies and shapes are freed)."""
+        cl = self.client
+        cl.resetSimulation()
+        self._bodies = []
+        groups: dict[tuple, tuple[list, list, list]] = defaultdict(lambda: ([], [], []))
+
+        def add(color, tri):
+            key = tuple(round(float(v), 3) for v in color)
+            verts, idx, nrm = groups[key]
+            if len(verts) + len(tri[0]) > self._MAX_VERTS:
+                self._flush(key, groups.pop(key))
+                verts, idx, nrm = groups[key]
+            base = len(verts)
+            verts.extend(tri[0])
+            idx.extend(base + i for i in tri[1])
+            nrm.extend(tri[2])
+
+        for x0, y0, x1, y1 in spec.floor_regions:
+            add(spec.floor_color, _quad(x0, y0, x1, y1, 0.0, True))
+            add(spec.ceiling_color, _quad(x0, y0, x1, y1, spec.wall_height, False))
+        boxes = list(spec.boxes)
+        regions = np.asarray(spec.floor_regions, dtype=np.float64).reshape(-1, 4)
+        for k, box in enumerate(boxes):
+            add(box.color, box_triangles(box, spec.wall_height, boxes, k, regions if len(regions) else None))
+        for key, data in list(groups.items()):
+            self._flush(key, data)
+        if spec.mesh_path is not None:
+            self._load_mesh(spec)
+        self.scene = spec
+
+    def _flush(self, color: tuple, data: tuple[list, list, list]) -> None:
+        verts, idx, nrm = data
+        if not idx:
+            return
+        cl = self.client
+        vs = cl.createVisualShape(
+            self._p.GEOM_MESH, vertices=verts, indices=idx, normals=nrm, rgbaColor=list(color)
+        )
+        self._bodies.append(cl.createMultiBody(baseMass=0, baseVisualShapeIndex=vs))
+
+    def _load_mesh(self, spec: SceneSpec) -> None:
+        from sb3_egonav.scenes.mesh import load_mesh
+
+        mesh = load_mesh(spec.mesh_path, scale=spec.mesh_scale, z_up=spec.mesh_z_up)
+        if self._tmpdir is None:
+            self._tmpdir = tempfile.TemporaryDirectory(prefix="sb3_egonav_mesh_")
+        path = os.path.join(self._tmpdir.name, f"{abs(hash(spec.mesh_path))}.obj")
+        v = np.asarray(mesh.vertices, dtype=np.float64)
+        f = np.asarray(mesh.faces, dtype=np.int64) + 1
+        with open(path, "w") as fh:
+            np.savetxt(fh, v, fmt="v %.5f %.5f %.5f")
+            np.savetxt(fh, f, fmt="f %d %d %d")
+        cl = self.client
+        vs = cl.createVisualShape(self._p.GEOM_MESH, fileName=path, rgbaColor=[0.75, 0.72, 0.68, 1])
+        if vs < 0:
+            raise ValueError(f"pybullet could not load the mesh of scene {spec.scene_id!r}")
+        self._bodies.append(cl.createMultiBody(baseMass=0, baseVisualShapeIndex=vs))
+
+    @property
+    def num_bodies(self) -> int:
+        """Number of bodies in the pybullet world (for leak checks)."""
+        return self.client.getNumBodies()
+
+    # ------------------------------------------------------------------ render
+    def view_matrix(self, x: float, y: float, yaw: float) -> tuple:
+        """pybullet view matrix of the agent camera at pose ``(x, y, yaw)``."""
+        cam = self.camera
+        ct, st = math.cos(self._tilt), math.sin(self._tilt)
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        eye = (x, y, cam.camera_height)
+        target = (x + cy * ct, y + sy * ct, cam.camera_height + st)
+        up = (-cy * st, -sy * st, ct)
+        return self._p.computeViewMatrix(eye, target, up)
+
+    def render(self, x: float, y: float, yaw: float) -> tuple[np.ndarray, np.ndarray | None]:
+        """Render the camera at pose ``(x, y, yaw)``.
+
+        Returns:
+            ``(depth, rgb)``: depth ``float32 (H, W)`` in metres along the optical axis (``far``
+            where nothing was hit), and RGB ``uint8 (H, W, 3)`` or ``None`` when RGB is off.
+        """
+        cam = self.camera
+        _, _, rgba, zbuf, _ = self.client.getCameraImage(
+            cam.width,
+            cam.height,
+            self.view_matrix(x, y, yaw),
+            self._proj,
+            renderer=self._renderer,
+            flags=self._p.ER_NO_SEGMENTATION_MASK,
+        )
+        zbuf = np.asarray(zbuf, dtype=np.float32).reshape(cam.height, cam.width)
+        zn, zf = self._zn, self._zf
+        depth = (zf * zn) / (zf - (zf - zn) * zbuf)
+        rgb = None
+        if self.rgb:
+            rgb = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)[:, :, :3]
+        return depth, rgb
+
+    def close(self) -> None:
+        """Disconnect from pybullet (idempotent)."""
+        if getattr(self, "client", None) is not None:
+            try:
+                if self._egl_plugin is not None:
+                    self.client.unloadPlugin(self._egl_plugin)
+                self.client.disconnect()
+            except Exception:  # already disconnected
+                pass
+            self.client = None
+        if self._tmpdir is not None:
+            self._tmpdir.cleanup()
+            self._tmpdir = None
+
+    def __del__(self) -> None:
+        self.close()

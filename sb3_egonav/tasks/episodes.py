@@ -1,0 +1,194 @@
+"""PointNav episodes: sampling (following Habitat's generator) and gzipped-JSON split files.
+
+Habitat's PointNav generator draws a start and a goal on the same navigable island, keeps the
+pair when the geodesic distance lies in a range and the geodesic/euclidean ratio is at least
+1.1 (a small share of near-straight episodes is kept), and rejects starts on small islands.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import math
+import os
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sb3_egonav.sim.navgrid import NavGrid
+
+__all__ = [
+    "Episode",
+    "sample_episodes",
+    "save_episodes",
+    "load_episodes",
+    "EPISODE_FORMAT",
+]
+
+EPISODE_FORMAT = "sb3_egonav.pointnav_episodes"
+_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One PointNav episode: start pose and goal position in a scene."""
+
+    episode_id: str
+    scene_id: str
+    start: tuple[float, float, float]
+    goal: tuple[float, float]
+    geodesic_distance: float
+    euclidean_distance: float
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Episode:
+        """Build from the JSON form (validating the fields)."""
+        try:
+            start = tuple(float(v) for v in d["start"])
+            goal = tuple(float(v) for v in d["goal"])
+            ep = cls(
+                str(d["episode_id"]),
+                str(d["scene_id"]),
+                start,  # type: ignore[arg-type]
+                goal,  # type: ignore[arg-type]
+                float(d["geodesic_distance"]),
+                float(d["euclidean_distance"]),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"malformed episode record {d!r}: {exc}") from exc
+        if len(ep.start) != 3 or len(ep.goal) != 2:
+            raise ValueError(f"malformed episode record {d!r}: start needs 3 and goal 2 numbers")
+        return ep
+
+
+def sample_episodes(
+    grid: NavGrid,
+    scene_id: str,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    min_geodesic: float = 1.0,
+    max_geodesic: float = 30.0,
+    min_ratio: float = 1.1,
+    straight_keep_prob: float = 0.02,
+    min_island_area: float = 2.0,
+    max_goal_tries: int = 200,
+    starts_per_goal: int = 128,
+    id_prefix: str | None = None,
+) -> list[Episode]:
+    """Sample ``n`` episodes in one scene.
+
+    Each episode draws a goal (one fast-marching solve), then up to ``starts_per_goal`` start
+    candidates on the goal's island, keeping the first that passes the filters.
+
+    Raises:
+        ValueError: bad arguments, or no valid episode could be found within the bounded number
+            of tries (the scene is too small for the requested distance range).
+    """
+    if n < 0:
+        raise ValueError(f"number of episodes must be >= 0, got {n}")
+    if not (0 < min_geodesic < max_geodesic):
+        raise ValueError(f"need 0 < min_geodesic < max_geodesic, got {min_geodesic}, {max_geodesic}")
+    if min_ratio < 1.0:
+        raise ValueError(f"min_ratio must be >= 1, got {min_ratio}")
+    labels, areas = grid.islands()
+    good_islands = np.nonzero(areas >= min_island_area)[0]
+    good_islands = good_islands[good_islands > 0]
+    if good_islands.size == 0:
+        raise ValueError(
+            f"scene {scene_id!r} has no navigable island of at least {min_island_area} m²"
+        )
+    ok = np.isin(labels, good_islands)
+    cells = np.argwhere(ok)
+    prefix = id_prefix if id_prefix is not None else scene_id
+    episodes: list[Episode] = []
+    res = grid.resolution
+    for k in range(n):
+        found = None
+        for _ in range(max_goal_tries):
+            gy, gx = cells[rng.integers(len(cells))]
+            goal = grid.cell_center(int(gy), int(gx))
+            field = grid.geodesic_field(goal)
+            island = labels[gy, gx]
+            same = np.argwhere(labels == island)
+            cand = same[rng.integers(len(same), size=starts_per_goal)]
+            d_geo = field.values[cand[:, 0], cand[:, 1]]
+            sx = grid.origin[0] + (cand[:, 1] + 0.5) * res
+            sy = grid.origin[1] + (cand[:, 0] + 0.5) * res
+            d_euc = np.hypot(sx - goal[0], sy - goal[1])
+            ratio = d_geo / np.maximum(d_euc, 1e-9)
+            keep_straight = rng.random(starts_per_goal) < straight_keep_prob
+            valid = (
+                np.isfinite(d_geo)
+                & (d_geo >= min_geodesic)
+                & (d_geo <= max_geodesic)
+                & ((ratio >= min_ratio) | keep_straight)
+            )
+            idx = np.nonzero(valid)[0]
+            if idx.size:
+                i = int(idx[0])
+                start = (float(sx[i]), float(sy[i]), float(rng.uniform(-math.pi, math.pi)))
+                geo = field.distance(start[0], start[1])
+                found = Episode(
+                    f"{prefix}_{k:05d}",
+                    scene_id,
+                    start,
+                    (float(goal[0]), float(goal[1])),
+                    float(geo),
+                    float(d_euc[i]),
+                )
+                break
+        if found is None:
+            raise ValueError(
+                f"could not sample a valid episode in scene {scene_id!r} after {max_goal_tries} "
+                f"goals (geodesic range [{min_geodesic}, {max_geodesic}] m, ratio >= {min_ratio})"
+            )
+        episodes.append(found)
+    return episodes
+
+
+def save_episodes(path: str | os.PathLike, episodes: list[Episode], **meta) -> Path:
+    """Write episodes as gzipped JSON atomically (temp file + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    doc = {"format": EPISODE_FORMAT, "version": _VERSION, **meta,
+           "episodes": [asdict(e) for e in episodes]}
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as fh:
+            fh.write(json.dumps(doc, separators=(",", ":")).encode())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def load_episodes(path: str | os.PathLike) -> tuple[list[Episode], dict]:
+    """Read an episode file written by :func:`save_episodes`.
+
+    Returns:
+        ``(episodes, metadata)``.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: the file is not a valid episode file.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"episode file not found: {path}")
+    try:
+        with gzip.open(path, "rb") as fh:
+            doc = json.loads(fh.read().decode())
+    except (OSError, EOFError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"episode file {path} is corrupted or not gzipped JSON: {exc}") from exc
+    if not isinstance(doc, dict) or doc.get("format") != EPISODE_FORMAT:
+        raise ValueError(f"{path} is not an sb3_egonav episode file (format field missing)")
+    if doc.get("version") != _VERSION:
+        raise ValueError(f"{path}: unsupported episode file version {doc.get('version')!r}")
+    eps = [Episode.from_dict(d) for d in doc.get("episodes", [])]
+    meta = {k: v for k, v in doc.items() if k != "episodes"}
+    return eps, meta

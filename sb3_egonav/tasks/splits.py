@@ -1,0 +1,136 @@
+"""Episode files of the built-in scene splits: bundled, cached, or generated on demand.
+
+Episodes depend on the agent (its radius and height decide the navigable area), so a split's
+episode file is keyed by ``(split, agent_radius, agent_height)``. Lookup order:
+
+1. the package's bundled files (``sb3_egonav/data/episodes``),
+2. the user cache (``$SB3_EGONAV_CACHE`` or ``~/.cache/sb3_egonav``),
+3. generation, deterministic from the split's seed, written to the cache.
+"""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from sb3_egonav.tasks.episodes import Episode, load_episodes, sample_episodes, save_episodes
+
+__all__ = [
+    "DEFAULT_EPISODE_COUNTS",
+    "EPISODE_SEEDS",
+    "episode_file_name",
+    "generate_split_episodes",
+    "split_episodes",
+    "get_navgrid",
+    "cache_dir",
+    "scenes_fingerprint",
+    "BUNDLED_EPISODE_DIR",
+]
+
+#: Default number of episodes per split, like Habitat's Gibson PointNav (~8.8k train, ~1k val).
+DEFAULT_EPISODE_COUNTS = {"train": 8784, "val": 994, "test": 994, "tiny": 30}
+#: Seed of each split's episode generator.
+EPISODE_SEEDS = {"train": 11, "val": 22, "test": 33, "tiny": 44}
+
+BUNDLED_EPISODE_DIR = Path(__file__).resolve().parent.parent / "data" / "episodes"
+
+
+def cache_dir() -> Path:
+    """The user cache folder for generated files."""
+    root = os.environ.get("SB3_EGONAV_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "sb3_egonav")
+    return Path(root)
+
+
+@lru_cache(maxsize=8)
+def scenes_fingerprint(split: str) -> str:
+    """A short hash of the geometry of a split's scenes: episode files are only valid for it."""
+    import hashlib
+
+    from sb3_egonav.scenes import split_scenes
+
+    h = hashlib.sha1()
+    for spec in split_scenes(split):
+        h.update(repr((spec.scene_id, spec.bounds, spec.floor_regions, spec.boxes)).encode())
+    return h.hexdigest()[:10]
+
+
+def episode_file_name(split: str, agent_radius: float, agent_height: float, n_episodes: int | None = None) -> str:
+    """File name of a split's episodes for an agent size (includes the scenes' fingerprint)."""
+    n = DEFAULT_EPISODE_COUNTS[split] if n_episodes is None else n_episodes
+    return f"{split}_r{agent_radius:.2f}_h{agent_height:.2f}_n{n}_{scenes_fingerprint(split)}.json.gz"
+
+
+@lru_cache(maxsize=16)
+def get_navgrid(scene_id: str, agent_radius: float, agent_height: float, resolution: float = 0.05):
+    """The (cached) navigation grid of a scene for an agent size."""
+    from sb3_egonav.scenes import get_scene
+    from sb3_egonav.sim.navgrid import NavGrid
+
+    return NavGrid.from_scene(get_scene(scene_id), agent_radius, agent_height, resolution)
+
+
+def generate_split_episodes(
+    split: str,
+    agent_radius: float = 0.1,
+    agent_height: float = 1.5,
+    n_episodes: int | None = None,
+    seed: int | None = None,
+    n_scenes: int | None = None,
+    resolution: float = 0.05,
+    progress: bool = False,
+) -> list[Episode]:
+    """Sample a split's episodes, spread evenly over its scenes (deterministic from ``seed``)."""
+    from sb3_egonav.scenes import scene_ids
+
+    if split not in DEFAULT_EPISODE_COUNTS:
+        raise ValueError(f"unknown split {split!r}; choose one of {sorted(DEFAULT_EPISODE_COUNTS)}")
+    n_total = DEFAULT_EPISODE_COUNTS[split] if n_episodes is None else int(n_episodes)
+    if n_total < 1:
+        raise ValueError(f"n_episodes must be >= 1, got {n_total}")
+    seed = EPISODE_SEEDS[split] if seed is None else int(seed)
+    ids = scene_ids(split, n_scenes)
+    per = [n_total // len(ids) + (1 if i < n_total % len(ids) else 0) for i in range(len(ids))]
+    it = zip(ids, per)
+    if progress:
+        from tqdm.auto import tqdm
+
+        it = tqdm(list(it), desc=f"episodes {split}", unit="scene")
+    out: list[Episode] = []
+    for k, (sid, n) in enumerate(it):
+        if n == 0:
+            continue
+        grid = get_navgrid(sid, agent_radius, agent_height, resolution)
+        rng = np.random.default_rng([seed, k])
+        out.extend(sample_episodes(grid, sid, n, rng))
+    return out
+
+
+@lru_cache(maxsize=8)
+def split_episodes(
+    split: str, agent_radius: float = 0.1, agent_height: float = 1.5, n_episodes: int | None = None
+) -> tuple[Episode, ...]:
+    """The episodes of a built-in split for an agent size (bundled, cached or generated)."""
+    if split not in DEFAULT_EPISODE_COUNTS:
+        raise ValueError(f"unknown split {split!r}; choose one of {sorted(DEFAULT_EPISODE_COUNTS)}")
+    name = episode_file_name(split, agent_radius, agent_height, n_episodes)
+    for folder in (BUNDLED_EPISODE_DIR, cache_dir() / "episodes"):
+        path = folder / name
+        if path.exists():
+            return tuple(load_episodes(path)[0])
+    eps = generate_split_episodes(split, agent_radius, agent_height, n_episodes)
+    try:
+        save_episodes(
+            cache_dir() / "episodes" / name,
+            eps,
+            split=split,
+            agent_radius=agent_radius,
+            agent_height=agent_height,
+            seed=EPISODE_SEEDS[split],
+            scenes_fingerprint=scenes_fingerprint(split),
+        )
+    except OSError:  # read-only home: keep the episodes in memory only
+        pass
+    return tuple(eps)

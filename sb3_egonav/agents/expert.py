@@ -52,6 +52,10 @@ class ShortestPathExpert:
         self.stop_margin = float(stop_margin)
         self.rng = np.random.default_rng(seed)
 
+    def seed(self, seed: int | None = None) -> None:
+        """Reseed the exploration random generator."""
+        self.rng = np.random.default_rng(seed)
+
     def act(self, observation: Any = None) -> int:
         """The expert action in the env's current state (the observation is not needed)."""
         base = self.base
@@ -86,6 +90,10 @@ class RandomAgent:
     def __init__(self, action_space: gym.Space | None = None, allow_stop: bool = False,
                  seed: int | None = None) -> None:
         self.allow_stop = allow_stop
+        self.rng = np.random.default_rng(seed)
+
+    def seed(self, seed: int | None = None) -> None:
+        """Reseed the random generator."""
         self.rng = np.random.default_rng(seed)
 
     def act(self, observation: Any = None) -> int:

@@ -1,0 +1,628 @@
+"""Scenes from a user's mesh file (OBJ, GLB/GLTF, PLY or URDF).
+
+:func:`load_mesh` reads a file into a :class:`MeshData` in the simulator's world frame
+(metres, z up, floor at z = 0); :func:`scene_from_mesh` wraps a file as a
+:class:`~sb3_egonav.scenes.spec.SceneSpec`; :func:`mesh_navigability` rasterizes the mesh into
+floor and obstacle grids, the input of the navigation grid.
+
+Conventions:
+
+* GLB/GLTF files are Y-up by the glTF convention; they are rotated to Z-up unless ``z_up=True``
+  says the file is already Z-up. OBJ, PLY and URDF files are taken as Z-up unless
+  ``z_up=False``. The rotation maps the file's ``+y`` to ``+z`` (``(x, y, z) -> (x, -z, y)``).
+* The floor is the lowest *large* roughly horizontal surface: the lowest 5 cm height bin of
+  horizontal faces whose area is at least a quarter of the largest bin's area. The mesh is
+  shifted in z so that this floor is at z = 0 (stray geometry below it is kept).
+* URDF: every ``<visual>`` (or, for a link without visuals, ``<collision>``) element of every
+  link is placed with its ``<origin>`` and the fixed (zero-position) joint origins above it.
+  ``<mesh filename=... scale=...>`` files are resolved against the URDF's folder
+  (``package://`` and ``file://`` prefixes are stripped); ``<box>``, ``<cylinder>`` and
+  ``<sphere>`` primitives are supported; ``<material><color rgba=...>`` colours primitives and
+  meshes without colours of their own.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from sb3_egonav.scenes.spec import SceneSpec
+
+__all__ = ["MeshData", "load_mesh", "scene_from_mesh", "mesh_navigability", "MESH_SUFFIXES"]
+
+MESH_SUFFIXES = (".obj", ".glb", ".gltf", ".ply", ".urdf")
+_Y_UP_SUFFIXES = (".glb", ".gltf")
+_DEFAULT_RGBA = (0.7, 0.7, 0.7, 1.0)
+_HORIZONTAL_COS = 0.9  # |n_z| above this: a roughly horizontal face (about 25 degrees)
+_FLOOR_BIN = 0.05
+_FLOOR_SHARE = 0.25
+_MAX_POINTS_PER_CHUNK = 2_000_000
+_EDGE_EPS = 1e-6  # in cells
+
+
+@dataclass(frozen=True, eq=False)
+class MeshData:
+    """A triangle mesh in the world frame (metres, z up, floor at z = 0).
+
+    Attributes:
+        vertices: ``(N, 3)`` float64 positions.
+        faces: ``(M, 3)`` int64 vertex indices.
+        vertex_colors: optional ``(N, 4)`` float RGBA in ``[0, 1]``.
+        face_colors: optional ``(M, 4)`` float RGBA in ``[0, 1]`` (set instead of
+            ``vertex_colors`` when a file mixes per-face and per-vertex colours).
+        floor_offset: the height (in the file's scaled, Z-up frame) that was moved to z = 0.
+        source: the file the mesh was read from.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    vertex_colors: np.ndarray | None = None
+    face_colors: np.ndarray | None = None
+    floor_offset: float = 0.0
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        v, f = self.vertices, self.faces
+        if v.ndim != 2 or v.shape[1] != 3:
+            raise ValueError(f"vertices must have shape (N, 3), got {v.shape}")
+        if f.ndim != 2 or f.shape[1] != 3:
+            raise ValueError(f"faces must have shape (M, 3), got {f.shape}")
+        if self.vertex_colors is not None and self.vertex_colors.shape != (len(v), 4):
+            raise ValueError(f"vertex_colors must have shape ({len(v)}, 4)")
+        if self.face_colors is not None and self.face_colors.shape != (len(f), 4):
+            raise ValueError(f"face_colors must have shape ({len(f)}, 4)")
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """``(2, 3)`` array: minimum and maximum corner."""
+        return np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)])
+
+    def face_rgba(self) -> np.ndarray:
+        """Per-face RGBA ``(M, 4)`` (averaged from vertex colours, or a default grey)."""
+        if self.face_colors is not None:
+            return self.face_colors
+        if self.vertex_colors is not None:
+            return self.vertex_colors[self.faces].mean(axis=1)
+        return np.tile(np.asarray(_DEFAULT_RGBA), (len(self.faces), 1))
+
+
+# A part of a mesh: vertices, faces, vertex colours or None, face colours or None.
+_Part = tuple[np.ndarray, np.ndarray, "np.ndarray | None", "np.ndarray | None"]
+
+
+def _colors(geom) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Vertex or face colours (float RGBA) of a trimesh geometry, if it defines any."""
+    vis = geom.visual
+    try:
+        if vis.kind == "texture":
+            vis = vis.to_color()
+        kind = vis.kind
+        if kind == "vertex":
+            return np.asarray(vis.vertex_colors, dtype=np.float64)[:, :4] / 255.0, None
+        if kind == "face":
+            return None, np.asarray(vis.face_colors, dtype=np.float64)[:, :4] / 255.0
+    except Exception:  # a broken texture or material: fall back to no colour
+        return None, None
+    return None, None
+
+
+def _apply(transform: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return v @ transform[:3, :3].T + transform[:3, 3]
+
+
+def _trimesh_parts(path: Path) -> list[_Part]:
+    """The triangle meshes of a file trimesh can read, placed by the file's scene graph."""
+    import trimesh
+
+    try:
+        loaded = trimesh.load(str(path), force="scene", process=False)
+    except Exception as exc:
+        raise ValueError(f"cannot read mesh file {path}: {exc}") from exc
+    parts: list[_Part] = []
+    for node in loaded.graph.nodes_geometry:
+        transform, name = loaded.graph[node]
+        geom = loaded.geometry.get(name)
+        if not isinstance(geom, trimesh.Trimesh) or len(geom.faces) == 0:
+            continue
+        v = _apply(np.asarray(transform, dtype=np.float64), np.asarray(geom.vertices, np.float64))
+        vc, fc = _colors(geom)
+        parts.append((v, np.asarray(geom.faces, dtype=np.int64), vc, fc))
+    return parts
+
+
+def _floats(text: str | None, n: int, default: tuple[float, ...], what: str) -> tuple[float, ...]:
+    if text is None:
+        return default
+    try:
+        vals = tuple(float(x) for x in text.split())
+    except ValueError as exc:
+        raise ValueError(f"bad {what} {text!r}") from exc
+    if len(vals) == 1 and n == 3 and what.endswith("scale"):
+        vals = vals * 3
+    if len(vals) != n:
+        raise ValueError(f"bad {what} {text!r}: expected {n} numbers")
+    return vals
+
+
+def _origin(elem: ET.Element | None, where: str) -> np.ndarray:
+    """4x4 transform of a URDF ``<origin xyz rpy>`` (fixed-axis roll, pitch, yaw)."""
+    t = np.eye(4)
+    if elem is None:
+        return t
+    x, y, z = _floats(elem.get("xyz"), 3, (0.0, 0.0, 0.0), f"{where} origin xyz")
+    r, p, yw = _floats(elem.get("rpy"), 3, (0.0, 0.0, 0.0), f"{where} origin rpy")
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(r),
+        math.sin(r),
+        math.cos(p),
+        math.sin(p),
+        math.cos(yw),
+        math.sin(yw),
+    )
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    t[:3, :3] = rz @ ry @ rx
+    t[:3, 3] = (x, y, z)
+    return t
+
+
+def _resolve_urdf_mesh(filename: str, urdf: Path) -> Path:
+    base = urdf.parent
+    name = filename
+    for prefix in ("file://",):
+        if name.startswith(prefix):
+            name = name[len(prefix) :]
+    candidates: list[Path] = []
+    if name.startswith("package://"):
+        rest = name[len("package://") :]
+        pkg_rest = rest.split("/", 1)[1] if "/" in rest else rest
+        candidates += [base / pkg_rest, base / rest, base.parent / rest]
+    else:
+        p = Path(name)
+        candidates.append(p if p.is_absolute() else base / p)
+    for c in candidates:
+        if c.is_file():
+            return c
+    raise FileNotFoundError(
+        f"mesh file {filename!r} referenced by {urdf} not found (looked at "
+        f"{', '.join(str(c) for c in candidates)})"
+    )
+
+
+def _urdf_parts(path: Path) -> list[_Part]:
+    """The visual geometry of a URDF file, placed by link, joint and visual origins."""
+    import trimesh
+
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError) as exc:
+        raise ValueError(f"cannot read URDF file {path}: {exc}") from exc
+    if root.tag != "robot":
+        raise ValueError(f"{path}: not a URDF file (root element <{root.tag}>, expected <robot>)")
+
+    def rgba_of(mat: ET.Element | None) -> tuple[float, ...] | None:
+        if mat is None:
+            return None
+        color = mat.find("color")
+        if color is not None:
+            return _floats(color.get("rgba"), 4, _DEFAULT_RGBA, "material rgba")
+        return named.get(mat.get("name", ""))
+
+    named: dict[str, tuple[float, ...]] = {}
+    for mat in root.findall("material"):
+        color = mat.find("color")
+        if color is not None and mat.get("name"):
+            named[mat.get("name")] = _floats(color.get("rgba"), 4, _DEFAULT_RGBA, "material rgba")
+
+    links = {link.get("name"): link for link in root.findall("link")}
+    parent_of: dict[str, tuple[str, np.ndarray]] = {}
+    for joint in root.findall("joint"):
+        par, chi = joint.find("parent"), joint.find("child")
+        if par is None or chi is None:
+            raise ValueError(f"{path}: joint {joint.get('name')!r} lacks <parent> or <child>")
+        parent_of[chi.get("link")] = (par.get("link"), _origin(joint.find("origin"), "joint"))
+
+    def link_pose(name: str, depth: int = 0) -> np.ndarray:
+        if depth > len(links) + 1:
+            raise ValueError(f"{path}: the joints form a cycle at link {name!r}")
+        if name not in parent_of:
+            return np.eye(4)
+        par, t = parent_of[name]
+        return link_pose(par, depth + 1) @ t
+
+    parts: list[_Part] = []
+    for name, link in links.items():
+        pose = link_pose(name)
+        elems = link.findall("visual") or link.findall("collision")
+        for vis in elems:
+            geom = vis.find("geometry")
+            if geom is None or len(geom) == 0:
+                continue
+            t = pose @ _origin(vis.find("origin"), f"link {name!r}")
+            rgba = rgba_of(vis.find("material"))
+            shape = geom[0]
+            if shape.tag == "mesh":
+                fname = shape.get("filename")
+                if not fname:
+                    raise ValueError(f"{path}: <mesh> without filename in link {name!r}")
+                scale = np.array(_floats(shape.get("scale"), 3, (1.0, 1.0, 1.0), "mesh scale"))
+                for v, f, vc, fc in _trimesh_parts(_resolve_urdf_mesh(fname, path)):
+                    if vc is None and fc is None and rgba is not None:
+                        fc = np.tile(np.asarray(rgba, dtype=np.float64), (len(f), 1))
+                    parts.append((_apply(t, v * scale), f, vc, fc))
+                continue
+            if shape.tag == "box":
+                if shape.get("size") is None:
+                    raise ValueError(f"{path}: <box> without size in link {name!r}")
+                prim = trimesh.creation.box(extents=_floats(shape.get("size"), 3, (), "box size"))
+            elif shape.tag == "cylinder":
+                radius = float(shape.get("radius", "nan"))
+                length = float(shape.get("length", "nan"))
+                if not (radius > 0 and length > 0):
+                    raise ValueError(f"{path}: bad <cylinder> in link {name!r}")
+                prim = trimesh.creation.cylinder(radius=radius, height=length, sections=24)
+            elif shape.tag == "sphere":
+                radius = float(shape.get("radius", "nan"))
+                if not radius > 0:
+                    raise ValueError(f"{path}: bad <sphere> in link {name!r}")
+                prim = trimesh.creation.icosphere(subdivisions=2, radius=radius)
+            else:
+                raise ValueError(
+                    f"{path}: unsupported URDF geometry <{shape.tag}> in link {name!r} "
+                    "(supported: mesh, box, cylinder, sphere)"
+                )
+            f = np.asarray(prim.faces, dtype=np.int64)
+            fc = np.tile(np.asarray(rgba or _DEFAULT_RGBA, dtype=np.float64), (len(f), 1))
+            parts.append((_apply(t, np.asarray(prim.vertices, np.float64)), f, None, fc))
+    return parts
+
+
+def _merge(
+    parts: list[_Part],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Concatenate parts, keeping vertex colours when every coloured part has them."""
+    verts, faces, offset = [], [], 0
+    for v, f, _, _ in parts:
+        verts.append(v)
+        faces.append(f + offset)
+        offset += len(v)
+    vertices = np.concatenate(verts) if verts else np.zeros((0, 3))
+    all_faces = np.concatenate(faces) if faces else np.zeros((0, 3), dtype=np.int64)
+    has_v = [vc is not None for _, _, vc, _ in parts]
+    has_f = [fc is not None for _, _, _, fc in parts]
+    if not any(has_v) and not any(has_f):
+        return vertices, all_faces, None, None
+    default = np.asarray(_DEFAULT_RGBA, dtype=np.float64)
+    if not any(has_f):
+        vcols = [vc if vc is not None else np.tile(default, (len(v), 1)) for v, _, vc, _ in parts]
+        return vertices, all_faces, np.concatenate(vcols), None
+    fcols = []
+    for _v, f, vc, fc in parts:
+        if fc is not None:
+            fcols.append(fc)
+        elif vc is not None:
+            fcols.append(vc[f].mean(axis=1))
+        else:
+            fcols.append(np.tile(default, (len(f), 1)))
+    return vertices, all_faces, None, np.concatenate(fcols)
+
+
+def _cross_z_share(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signed ``n_z / |n|`` of the face normals and twice the face areas ``|n|``."""
+    u, w = b - a, c - a
+    nx = u[:, 1] * w[:, 2] - u[:, 2] * w[:, 1]
+    ny = u[:, 2] * w[:, 0] - u[:, 0] * w[:, 2]
+    nz = u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0]
+    norm = np.sqrt(nx * nx + ny * ny + nz * nz)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = np.where(norm > 0, nz / norm, 0.0)
+    return share, norm
+
+
+def _floor_height(v: np.ndarray, f: np.ndarray, source: str) -> float:
+    """Height of the lowest large horizontal surface (see the module docstring)."""
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    share, norm = _cross_z_share(a, b, c)
+    horiz = (norm > 0) & (np.abs(share) >= _HORIZONTAL_COS)
+    if not horiz.any():
+        raise ValueError(f"{source}: no floor found (the mesh has no horizontal surface)")
+    z = (a[horiz, 2] + b[horiz, 2] + c[horiz, 2]) / 3.0
+    w = 0.5 * norm[horiz]
+    up = share[horiz] > 0
+    idx = np.floor((z - z.min()) / _FLOOR_BIN).astype(np.int64)
+    hist = np.bincount(idx, weights=w)
+    lo = int(np.flatnonzero(hist >= _FLOOR_SHARE * hist.max())[0])
+    sel = (idx >= lo - 1) & (idx <= lo + 1)
+    # Prefer the upward-facing faces there (the top of a floor slab, not its underside).
+    if w[sel & up].sum() >= _FLOOR_SHARE * w[sel].sum():
+        sel &= up
+    zs, ws = z[sel], w[sel]
+    order = np.argsort(zs)
+    cum = np.cumsum(ws[order])
+    return float(zs[order][np.searchsorted(cum, 0.5 * cum[-1])])  # area-weighted median
+
+
+@lru_cache(maxsize=4)
+def _load_cached(path: str, _mtime: int, _size: int, scale: float, z_up: bool) -> MeshData:
+    p = Path(path)
+    parts = _urdf_parts(p) if p.suffix.lower() == ".urdf" else _trimesh_parts(p)
+    v, f, vc, fc = _merge(parts)
+    if len(f) == 0:
+        raise ValueError(f"mesh file {p} has no faces")
+    if not z_up:  # Y-up -> Z-up: (x, y, z) -> (x, -z, y)
+        v = np.stack([v[:, 0], -v[:, 2], v[:, 1]], axis=1)
+    v = v * scale
+    if not np.isfinite(v).all():
+        raise ValueError(f"mesh file {p} has non-finite vertex coordinates")
+    floor_z = _floor_height(v, f, str(p))
+    v = v - np.array([0.0, 0.0, floor_z])
+    arrays = [v, f, vc, fc]
+    for a in arrays:
+        if a is not None:
+            a.flags.writeable = False
+    return MeshData(
+        vertices=v.astype(np.float64, copy=False),
+        faces=f.astype(np.int64, copy=False),
+        vertex_colors=vc,
+        face_colors=fc,
+        floor_offset=floor_z,
+        source=str(p),
+    )
+
+
+def _check_path(path: str | os.PathLike) -> Path:
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"mesh file not found: {p}")
+    if not p.is_file():
+        raise ValueError(f"mesh path is not a file: {p}")
+    if p.suffix.lower() not in MESH_SUFFIXES:
+        raise ValueError(
+            f"unsupported mesh file extension {p.suffix!r} of {p}; supported: "
+            f"{', '.join(MESH_SUFFIXES)}"
+        )
+    return p
+
+
+def _resolve_z_up(p: Path, z_up: bool | None) -> bool:
+    if z_up is None:
+        return p.suffix.lower() not in _Y_UP_SUFFIXES
+    if not isinstance(z_up, (bool, np.bool_)):
+        raise TypeError(f"z_up must be True, False or None, got {z_up!r}")
+    return bool(z_up)
+
+
+def _check_scale(scale: float) -> float:
+    try:
+        s = float(scale)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"scale must be a number, got {scale!r}") from exc
+    if not (math.isfinite(s) and s > 0):
+        raise ValueError(f"scale must be a positive finite number, got {scale!r}")
+    return s
+
+
+def load_mesh(path: str | os.PathLike, scale: float = 1.0, z_up: bool | None = None) -> MeshData:
+    """Read a mesh file into the world frame (metres, z up, floor at z = 0).
+
+    Results are cached per (file, modification time, scale, z_up); the arrays are read-only.
+
+    Args:
+        path: an ``.obj``, ``.glb``, ``.gltf``, ``.ply`` or ``.urdf`` file.
+        scale: uniform scale to metres, applied before the floor is found.
+        z_up: whether the file is Z-up. ``None``: GLB/GLTF are Y-up (rotated), others Z-up.
+
+    Returns:
+        A :class:`MeshData`.
+
+    Raises:
+        FileNotFoundError: if the file (or a mesh a URDF references) does not exist.
+        ValueError: for an unsupported extension, an unreadable file, a mesh without faces,
+            or a mesh without a horizontal floor surface.
+        TypeError: for a non-numeric ``scale`` or a non-boolean ``z_up``.
+    """
+    p = _check_path(path)
+    s = _check_scale(scale)
+    up = _resolve_z_up(p, z_up)
+    st = p.stat()
+    return _load_cached(str(p.resolve()), st.st_mtime_ns, st.st_size, s, up)
+
+
+def scene_from_mesh(
+    path: str | os.PathLike,
+    scene_id: str | None = None,
+    scale: float = 1.0,
+    z_up: bool | None = None,
+) -> SceneSpec:
+    """A :class:`SceneSpec` for a mesh file (see :func:`load_mesh` for the arguments).
+
+    The scene's ``bounds`` are the mesh's x-y extent plus 0.1 m, ``wall_height`` its top
+    (at least 0.5 m), ``mesh_path`` the absolute file path and ``mesh_z_up`` the resolved
+    axis convention, so ``load_mesh(spec.mesh_path, spec.mesh_scale, spec.mesh_z_up)`` gives
+    the same mesh back. ``scene_id`` defaults to the file's stem.
+
+    Raises:
+        FileNotFoundError, ValueError, TypeError: as :func:`load_mesh`; ValueError also when
+            the mesh is flat in x or y.
+    """
+    p = _check_path(path)
+    up = _resolve_z_up(p, z_up)
+    mesh = load_mesh(p, scale=scale, z_up=up)
+    lo, hi = mesh.bounds
+    if not (hi[0] > lo[0] and hi[1] > lo[1]):
+        raise ValueError(f"mesh file {p} has no extent in x or y (bounds {lo} .. {hi})")
+    pad = 0.1
+    bounds = (float(lo[0] - pad), float(lo[1] - pad), float(hi[0] + pad), float(hi[1] + pad))
+    return SceneSpec(
+        scene_id=scene_id if scene_id is not None else p.stem,
+        bounds=bounds,
+        wall_height=max(float(hi[2]), 0.5),
+        mesh_path=str(p.resolve()),
+        mesh_scale=_check_scale(scale),
+        mesh_z_up=up,
+        metadata={
+            "source": "mesh",
+            "num_vertices": int(len(mesh.vertices)),
+            "num_faces": int(len(mesh.faces)),
+            "floor_offset": mesh.floor_offset,
+            "z_range": (float(lo[2]), float(hi[2])),
+        },
+    )
+
+
+def _bucket(k: np.ndarray) -> np.ndarray:
+    """Round subdivision counts up to a few values (exact up to 8, then x1.25 steps)."""
+    k = np.maximum(k, 1)
+    big = k > 8
+    steps = np.ceil(np.log(np.where(big, k, 8) / 8.0) / np.log(1.25) - 1e-9)
+    return np.where(big, np.ceil(8.0 * 1.25**steps).astype(np.int64), k)
+
+
+def _barycentric(k: int) -> np.ndarray:
+    """``(P, 3)`` barycentric weights of a triangle's grid with ``k`` steps per edge."""
+    i, j = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
+    keep = i + j <= k
+    a, b = i[keep] / k, j[keep] / k
+    return np.stack([a, b, 1.0 - a - b], axis=1)
+
+
+def _splat(
+    grid: np.ndarray,
+    tri: np.ndarray,
+    origin: tuple[float, float],
+    resolution: float,
+    z_lo: float,
+    z_hi: float,
+    strict: bool,
+    both_sides: bool,
+) -> None:
+    """Mark the cells hit by points sampled on triangles (spacing <= resolution / 2) in a z band."""
+    if len(tri) == 0:
+        return
+    ny, nx = grid.shape
+    spacing = resolution / 2.0
+    edges = np.stack(
+        [
+            np.linalg.norm(tri[:, 1] - tri[:, 0], axis=1),
+            np.linalg.norm(tri[:, 2] - tri[:, 1], axis=1),
+            np.linalg.norm(tri[:, 0] - tri[:, 2], axis=1),
+        ],
+        axis=1,
+    )
+    k = _bucket(np.ceil(edges.max(axis=1) / spacing).astype(np.int64))
+    flat = grid.reshape(-1)
+    for kv in np.unique(k):
+        bary = _barycentric(int(kv))
+        sel = np.flatnonzero(k == kv)
+        chunk = max(1, _MAX_POINTS_PER_CHUNK // len(bary))
+        for start in range(0, len(sel), chunk):
+            t = tri[sel[start : start + chunk]]
+            pts = np.einsum("pk,tkd->tpd", bary, t).reshape(-1, 3)
+            z = pts[:, 2]
+            band = (z > z_lo) & (z < z_hi) if strict else (z >= z_lo) & (z <= z_hi)
+            gx = (pts[band, 0] - origin[0]) / resolution
+            gy = (pts[band, 1] - origin[1]) / resolution
+            for eps in (-_EDGE_EPS, _EDGE_EPS) if both_sides else (0.0,):
+                # a point on a cell edge marks both cells when ``both_sides`` (conservative)
+                ix = np.floor(gx + eps).astype(np.int64)
+                iy = np.floor(gy + eps).astype(np.int64)
+                ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+                flat[iy[ok] * nx + ix[ok]] = True
+
+
+def mesh_navigability(
+    mesh: MeshData,
+    bounds: tuple[float, float, float, float],
+    resolution: float,
+    agent_height: float,
+    max_step: float = 0.1,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Floor and obstacle grids of a mesh.
+
+    Cell ``(iy, ix)`` is centred at ``(xmin + (ix + 0.5) * res, ymin + (iy + 0.5) * res)``; the
+    grids have shape ``(ceil((ymax - ymin) / res), ceil((xmax - xmin) / res))``. The triangles
+    are sampled densely (points at most ``resolution / 2`` apart) and the points binned:
+
+    * ``floor``: a point of a roughly horizontal face (within about 25 degrees) at
+      ``|z| <= max_step`` lies in the cell;
+    * ``obstacle``: a point of any face at ``max_step < z < agent_height`` lies in the cell.
+
+    Only surfaces are seen: the inside of a closed solid whose top is above ``agent_height``
+    (a hollow pillar) is enclosed by obstacle cells but not marked itself; it stays an
+    unreachable island of the navigation grid. Points on a cell edge mark both cells of the
+    obstacle grid (conservative).
+
+    Args:
+        mesh: from :func:`load_mesh` (floor at z = 0).
+        bounds: ``(xmin, ymin, xmax, ymax)`` of the grid.
+        resolution: cell size in metres.
+        agent_height: geometry at or above this height does not block the agent.
+        max_step: the highest step the agent climbs; lower geometry is floor, not obstacle.
+
+    Returns:
+        ``(floor, obstacle)``, boolean arrays of shape ``(ny, nx)``.
+
+    Raises:
+        ValueError: on bad bounds or sizes, or when no floor lies inside ``bounds``.
+    """
+    xmin, ymin, xmax, ymax = (float(b) for b in bounds)
+    if not (xmax > xmin and ymax > ymin):
+        raise ValueError(f"empty bounds {bounds}")
+    if not (resolution > 0 and math.isfinite(resolution)):
+        raise ValueError(f"resolution must be > 0, got {resolution}")
+    if not max_step >= 0:
+        raise ValueError(f"max_step must be >= 0, got {max_step}")
+    if not agent_height > max_step:
+        raise ValueError(f"agent_height ({agent_height}) must exceed max_step ({max_step})")
+    nx = int(math.ceil((xmax - xmin) / resolution))
+    ny = int(math.ceil((ymax - ymin) / resolution))
+    floor = np.zeros((ny, nx), dtype=bool)
+    obstacle = np.zeros((ny, nx), dtype=bool)
+    v, f = mesh.vertices, mesh.faces
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    lo = np.minimum(np.minimum(a, b), c)
+    hi = np.maximum(np.maximum(a, b), c)
+    inside = (hi[:, 0] >= xmin) & (lo[:, 0] <= xmax) & (hi[:, 1] >= ymin) & (lo[:, 1] <= ymax)
+    share, _ = _cross_z_share(a, b, c)
+    floor_faces = (
+        inside
+        & (np.abs(share) >= _HORIZONTAL_COS)
+        & (lo[:, 2] <= max_step)
+        & (hi[:, 2] >= -max_step)
+    )
+    obst_faces = inside & (hi[:, 2] > max_step) & (lo[:, 2] < agent_height)
+    del a, b, c, lo, hi, share
+    origin = (xmin, ymin)
+    _splat(
+        floor,
+        v[f[floor_faces]],
+        origin,
+        resolution,
+        -max_step,
+        max_step,
+        strict=False,
+        both_sides=False,
+    )
+    _splat(
+        obstacle,
+        v[f[obst_faces]],
+        origin,
+        resolution,
+        max_step,
+        agent_height,
+        strict=True,
+        both_sides=True,
+    )
+    if not floor.any():
+        raise ValueError(
+            f"no floor found in bounds {bounds}: no horizontal surface at |z| <= {max_step} m"
+            f" ({mesh.source or 'mesh'})"
+        )
+    return floor, obstacle

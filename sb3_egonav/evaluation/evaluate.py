@@ -1,0 +1,745 @@
+"""Run any agent on an episode split and collect per-episode records and aggregate metrics.
+
+Every agent sees the same episodes with the same seeds: episode ``i`` of the split is played after
+``env.reset(seed=episode_seed(seed, i), options={"episode_index": i})``. With ``n_workers > 1`` the
+episode indices are split over worker processes (``spawn`` context), each building its own env with
+:func:`sb3_egonav.make_env`; records are merged back in episode order, so the result does not depend
+on the number of workers. Scripts that use workers need the usual
+``if __name__ == "__main__":`` guard.
+
+Agents accepted by :func:`evaluate` (and :func:`make_runner`):
+
+* an SB3 model, or any object with ``predict(obs, state, episode_start, deterministic)``
+  (recurrent state and episode starts are handled as in SB3's ``evaluate_policy``);
+* ``"expert"`` / ``"random"``, or the classes :class:`sb3_egonav.agents.ShortestPathExpert` /
+  :class:`sb3_egonav.agents.RandomAgent` — built per env as ``cls(env)`` and driven by ``.act()``;
+* a factory ``agent_factory(env) -> agent`` returning either kind above;
+* a path to an SB3 ``.zip`` (loaded with :class:`sb3_contrib.RecurrentPPO`, falling back to
+  :class:`stable_baselines3.PPO`).
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+import multiprocessing as mp
+import os
+import queue
+import sys
+import tempfile
+import traceback
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from sb3_egonav import metrics as _metrics
+from sb3_egonav.evaluation.records import EpisodeRecord, format_table, write_records
+
+__all__ = [
+    "EvaluationResult",
+    "AgentRunner",
+    "evaluate",
+    "episode_seed",
+    "make_runner",
+    "load_sb3_model",
+    "run_episode",
+]
+
+BUILTIN_AGENTS = ("expert", "random")
+
+#: Hard bound on the steps of one episode when the env reports no step limit.
+_FALLBACK_STEP_LIMIT = 10_000
+
+
+def episode_seed(seed: int, index: int) -> int:
+    """The ``env.reset`` seed of episode ``index`` under evaluation seed ``seed``.
+
+    Derived with :class:`numpy.random.SeedSequence` from ``(seed, index)``, so it is the same for
+    every agent, process and worker count.
+
+    Raises:
+        ValueError: ``seed`` or ``index`` is negative.
+    """
+    if int(seed) < 0 or int(index) < 0:
+        raise ValueError(f"seed and episode index must be >= 0, got {seed}, {index}")
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1, np.uint32)[0])
+
+
+def _agent_seed(seed: int, index: int) -> int:
+    """Seed of the agent's own randomness in episode ``index`` (a stream apart from the env's)."""
+    return int(np.random.SeedSequence([int(seed), int(index), 1]).generate_state(1, np.uint32)[0])
+
+
+# --------------------------------------------------------------------------- agents
+class AgentRunner(Protocol):
+    """What the evaluation loop drives: one agent bound to one env."""
+
+    def reset(self, seed: int | None) -> None:
+        """Prepare for a new episode (clear recurrent state, reseed)."""
+
+    def act(self, obs: Any) -> int:
+        """The action for observation ``obs``."""
+
+
+def _is_sb3_model(obj: Any) -> bool:
+    """Whether ``obj`` is a stable-baselines3 algorithm (without importing SB3 needlessly)."""
+    if "stable_baselines3" not in sys.modules:
+        return False
+    from stable_baselines3.common.base_class import BaseAlgorithm
+
+    return isinstance(obj, BaseAlgorithm)
+
+
+def _accepts_positional(fn: Callable[..., Any]) -> bool:
+    """Whether ``fn`` (a bound method) takes at least one positional argument."""
+    try:
+        params = inspect.signature(fn).parameters.values()
+    except (TypeError, ValueError):
+        return True
+    return any(
+        p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD, p.VAR_POSITIONAL) for p in params
+    )
+
+
+def _accepts_kwarg(fn: Callable[..., Any], name: str) -> bool:
+    """Whether ``fn`` accepts keyword ``name``."""
+    try:
+        params = inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return False
+    return name in params or any(p.kind == p.VAR_KEYWORD for p in params.values())
+
+
+class _PredictRunner:
+    """Drives an object with ``predict(obs, state, episode_start, deterministic)``."""
+
+    def __init__(self, model: Any, deterministic: bool) -> None:
+        self.model = model
+        self.deterministic = bool(deterministic)
+        self.state: Any = None
+        self.episode_start = np.ones((1,), dtype=bool)
+
+    def reset(self, seed: int | None) -> None:
+        self.state = None
+        self.episode_start = np.ones((1,), dtype=bool)
+        if _is_sb3_model(self.model):
+            if seed is not None and not self.deterministic:
+                import torch
+
+                torch.manual_seed(seed)
+        else:
+            _reset_agent(self.model, seed)
+
+    def act(self, obs: Any) -> int:
+        action, self.state = self.model.predict(
+            obs, self.state, self.episode_start, self.deterministic
+        )
+        self.episode_start = np.zeros((1,), dtype=bool)
+        return int(np.asarray(action).reshape(-1)[0])
+
+
+class _ActRunner:
+    """Drives an object with ``act()`` (privileged agents) or ``act(obs)``."""
+
+    def __init__(self, agent: Any) -> None:
+        self.agent = agent
+        self._takes_obs = _accepts_positional(agent.act)
+
+    def reset(self, seed: int | None) -> None:
+        _reset_agent(self.agent, seed)
+
+    def act(self, obs: Any) -> int:
+        action = self.agent.act(obs) if self._takes_obs else self.agent.act()
+        return int(np.asarray(action).reshape(-1)[0])
+
+
+def _reset_agent(agent: Any, seed: int | None) -> None:
+    """Start a new episode for a non-SB3 agent and reseed its randomness.
+
+    Calls ``agent.reset(seed=seed)`` when ``reset`` takes a seed, else ``agent.reset()``; then,
+    when ``seed`` is given and ``reset`` did not take it, ``agent.seed(seed)`` if the agent has
+    such a method, else replaces a :class:`numpy.random.Generator` attribute ``rng``. So agents
+    with their own randomness (random agent, exploring expert, classic agent's escape actions)
+    act the same whatever the worker count.
+    """
+    seeded = False
+    if callable(getattr(agent, "reset", None)):
+        if _accepts_kwarg(agent.reset, "seed"):
+            agent.reset(seed=seed)
+            seeded = True
+        else:
+            agent.reset()
+    if seed is None or seeded:
+        return
+    if callable(getattr(agent, "seed", None)):
+        agent.seed(seed)
+    elif isinstance(getattr(agent, "rng", None), np.random.Generator):
+        agent.rng = np.random.default_rng(seed)
+
+
+def _builtin_agent_class(name: str) -> type:
+    """The class of a built-in agent name."""
+    from sb3_egonav import agents
+
+    return {"expert": agents.ShortestPathExpert, "random": agents.RandomAgent}[name]
+
+
+def load_sb3_model(path: str | os.PathLike[str], device: str = "auto") -> Any:
+    """Load an SB3 ``.zip``: :class:`sb3_contrib.RecurrentPPO`, else :class:`stable_baselines3.PPO`.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: neither class can load it (both errors are named).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"SB3 model file not found: {path}")
+    from sb3_contrib import RecurrentPPO
+    from stable_baselines3 import PPO
+
+    try:
+        return RecurrentPPO.load(path, device=device)
+    except Exception as rec_err:  # noqa: BLE001 - any failure means "try the other class"
+        try:
+            return PPO.load(path, device=device)
+        except Exception as ppo_err:  # noqa: BLE001
+            raise ValueError(
+                f"{path} is neither a RecurrentPPO ({type(rec_err).__name__}: {rec_err}) nor a "
+                f"PPO ({type(ppo_err).__name__}: {ppo_err}) model; load it yourself and pass "
+                "the model object"
+            ) from ppo_err
+
+
+@dataclass(frozen=True)
+class _SavedModel:
+    """An SB3 model saved for worker processes: its ``.zip`` and ``"module:Class"``."""
+
+    path: str
+    cls: str
+
+    def load(self, device: str) -> Any:
+        """Load the model with its own class."""
+        module, _, qualname = self.cls.partition(":")
+        obj: Any = importlib.import_module(module)
+        for part in qualname.split("."):
+            obj = getattr(obj, part)
+        return obj.load(self.path, device=device)
+
+
+def _is_model_path(agent: Any) -> bool:
+    """Whether ``agent`` names a model file (a path, or a string that is not a built-in name)."""
+    if isinstance(agent, os.PathLike):
+        return True
+    return isinstance(agent, str) and agent not in BUILTIN_AGENTS
+
+
+def make_runner(
+    agent: Any, env: Any, deterministic: bool = True, device: str = "auto"
+) -> AgentRunner:
+    """Bind ``agent`` (any kind :func:`evaluate` accepts) to ``env``.
+
+    Args:
+        agent: model, predict-object, ``"expert"``/``"random"``, agent class, factory or ``.zip``.
+        env: the env the agent acts in (privileged agents and factories receive it).
+        deterministic: passed to ``predict``.
+        device: torch device for a model loaded from a path.
+
+    Returns:
+        An :class:`AgentRunner`.
+
+    Raises:
+        ValueError: unknown agent name or unloadable file.
+        TypeError: an object that has neither ``predict`` nor ``act``.
+    """
+    if isinstance(agent, str) and agent in BUILTIN_AGENTS:
+        cls = _builtin_agent_class(agent)
+        agent = cls(env.action_space) if agent == "random" else cls(env)
+    elif isinstance(agent, _SavedModel):
+        agent = agent.load(device)
+    elif _is_model_path(agent):
+        p = Path(agent)
+        if not p.is_file() and not str(p).endswith(".zip") and p.with_suffix(".zip").is_file():
+            p = p.with_suffix(".zip")
+        if not p.is_file():
+            raise ValueError(
+                f"unknown agent {str(agent)!r}: not one of {BUILTIN_AGENTS} and no such model file"
+            )
+        agent = load_sb3_model(p, device=device)
+    elif isinstance(agent, type) and issubclass(agent, _builtin_agent_class("random")):
+        agent = agent(env.action_space)
+    elif isinstance(agent, type) or (
+        callable(agent) and not hasattr(agent, "predict") and not hasattr(agent, "act")
+    ):
+        agent = agent(env)
+    if hasattr(agent, "predict"):
+        return _PredictRunner(agent, deterministic)
+    if hasattr(agent, "act"):
+        return _ActRunner(agent)
+    raise TypeError(
+        f"agent of type {type(agent).__name__} has neither predict(obs, state, episode_start, "
+        "deterministic) nor act(); pass an SB3 model, 'expert', 'random', an agent class, a "
+        "factory agent_factory(env) -> agent, or a path to an SB3 .zip"
+    )
+
+
+def _default_agent_name(agent: Any) -> str:
+    """A readable row name for ``agent``."""
+    if isinstance(agent, str) and agent in BUILTIN_AGENTS:
+        return agent
+    if _is_model_path(agent):
+        return Path(agent).stem
+    if isinstance(agent, type):
+        return agent.__name__
+    name = getattr(agent, "__name__", None)
+    return str(name) if name else type(agent).__name__
+
+
+# --------------------------------------------------------------------------- episodes
+def _step_limit(env: Any) -> int:
+    """Max steps of one episode: the largest step limit the env declares, else a hard bound."""
+    limits = [
+        getattr(getattr(env, "spec", None), "max_episode_steps", None),
+        getattr(getattr(env.unwrapped, "config", None), "max_episode_steps", None),
+    ]
+    known = [int(v) for v in limits if v]
+    return max(known) if known else _FALLBACK_STEP_LIMIT
+
+
+def _pose3(value: Any, what: str) -> list[float]:
+    """``[x, y, yaw]`` of an info entry."""
+    arr = np.asarray(value, dtype=np.float64).ravel()
+    if arr.shape != (3,):
+        raise ValueError(f"info[{what!r}] must be (x, y, yaw), got shape {arr.shape}")
+    return arr.tolist()
+
+
+def _complete_metrics(metrics: Mapping[str, Any], steps: int, collisions: int) -> dict[str, float]:
+    """The env's end-of-episode metrics, with any of :data:`METRIC_KEYS` it lacks filled in."""
+    out = {str(k): float(v) for k, v in metrics.items()}
+    out.setdefault("steps", float(steps))
+    out.setdefault("collisions", float(collisions))
+    if "softspl_unclipped" not in out and {"distance_to_goal", "geodesic_start", "path_length"} <= (
+        out.keys()
+    ):
+        out["softspl_unclipped"] = _metrics.softspl(
+            out["distance_to_goal"], out["geodesic_start"], out["path_length"], allow_negative=True
+        )
+    return out
+
+
+def _shortest_path(env: Any, start: Sequence[float], goal: Sequence[float]) -> list | None:
+    """The geodesic shortest path from start to goal (the env's, else from its navigation grid)."""
+    base = env.unwrapped
+    if callable(getattr(base, "shortest_path", None)):
+        path = base.shortest_path()
+    else:
+        grid = getattr(base, "navgrid", None)
+        if grid is None or not len(goal):
+            return None
+        path = grid.geodesic_field(goal).path(start[:2])
+    return np.asarray(path, dtype=np.float64).reshape(-1, 2).tolist()
+
+
+def run_episode(
+    env: Any,
+    runner: AgentRunner,
+    index: int,
+    seed: int,
+    *,
+    agent_name: str = "agent",
+    preset: str = "",
+    split: str = "",
+    localization: str = "",
+    record_shortest_path: bool = True,
+) -> EpisodeRecord:
+    """Play episode ``index`` of the env's split with evaluation seed ``seed``.
+
+    Args:
+        env: an env made by :func:`sb3_egonav.make_env` (any wrapper stack).
+        runner: the agent (see :func:`make_runner`).
+        index: episode index in the split.
+        seed: evaluation seed (the reset seed is :func:`episode_seed` of ``(seed, index)``).
+        agent_name, preset, split, localization: labels stored in the record.
+        record_shortest_path: store the geodesic shortest path (one extra distance-field solve).
+
+    Returns:
+        The episode's record.
+
+    Raises:
+        RuntimeError: the episode did not end within the step limit, or the env reported no
+            ``info["metrics"]`` at the end.
+    """
+    ep_seed = episode_seed(seed, index)
+    obs, info = env.reset(seed=ep_seed, options={"episode_index": int(index)})
+    runner.reset(_agent_seed(seed, index))
+    start = _pose3(info.get("start_pose", info.get("pose")), "start_pose")
+    pose = _pose3(info.get("pose", start), "pose")
+    trajectory = [pose]
+    estimated = [
+        _pose3(info["pose_estimate"], "pose_estimate") if "pose_estimate" in info else pose
+    ]
+    goal = np.asarray(info.get("goal", ()), dtype=np.float64).ravel().tolist()
+    episode_id = str(info.get("episode_id", index))
+    scene_id = str(info.get("scene_id", ""))
+    actions: list[int] = []
+    collisions = 0
+    limit = _step_limit(env)
+    done = False
+    for _ in range(limit + 1):
+        action = runner.act(obs)
+        obs, _reward, terminated, truncated, info = env.step(action)
+        actions.append(action)
+        collisions += bool(info.get("collided", False))
+        pose = _pose3(info["pose"], "pose")
+        trajectory.append(pose)
+        estimated.append(
+            _pose3(info["pose_estimate"], "pose_estimate") if "pose_estimate" in info else pose
+        )
+        if terminated or truncated:
+            done = True
+            break
+    if not done:
+        raise RuntimeError(
+            f"episode {index} did not end within {limit + 1} steps: wrap the env in a TimeLimit"
+        )
+    if "metrics" not in info:
+        raise RuntimeError(f"episode {index}: the env reported no info['metrics'] at episode end")
+    return EpisodeRecord(
+        episode_index=int(index),
+        episode_id=episode_id,
+        scene_id=scene_id,
+        agent=agent_name,
+        localization=localization,
+        preset=preset,
+        split=split,
+        seed=ep_seed,
+        metrics=_complete_metrics(info["metrics"], len(actions), collisions),
+        trajectory=trajectory,
+        estimated_trajectory=estimated,
+        goal=goal,
+        start_pose=start,
+        actions=actions,
+        shortest_path=_shortest_path(env, start, goal) if record_shortest_path else None,
+    )
+
+
+def _split_size(env: Any) -> int:
+    """Number of episodes in the env's split."""
+    base = env.unwrapped
+    for attr in ("num_episodes", "n_episodes"):
+        value = getattr(base, attr, None)
+        if value is not None:
+            return int(value() if callable(value) else value)
+    for owner in (base, getattr(base, "task", None)):
+        episodes = getattr(owner, "episodes", None)
+        if episodes is not None:
+            return len(episodes)
+    raise RuntimeError(
+        f"cannot tell how many episodes the split of {type(base).__name__} has "
+        "(no num_episodes / episodes attribute): pass n_episodes"
+    )
+
+
+# --------------------------------------------------------------------------- workers
+@dataclass
+class _Job:
+    """Everything a worker process needs (picklable)."""
+
+    agent: Any  # "expert", "random", a model path, a class, a factory or a predict-object
+    env_args: dict[str, Any]
+    indices: list[int]
+    seed: int
+    deterministic: bool
+    labels: dict[str, str]
+    record_shortest_path: bool
+    device: str
+
+
+def _make_env(env_args: Mapping[str, Any]) -> Any:
+    """Build the evaluation env."""
+    from sb3_egonav import make_env
+
+    return make_env(**env_args)
+
+
+def _worker_main(job: _Job, out: Any) -> None:
+    """Worker process: play ``job.indices`` and send each record to the ``out`` queue."""
+    try:
+        if (
+            "torch" in sys.modules
+            or _is_model_path(job.agent)
+            or isinstance(job.agent, _SavedModel)
+        ):
+            import torch
+
+            torch.set_num_threads(1)
+        env = _make_env(job.env_args)
+        try:
+            runner = make_runner(job.agent, env, job.deterministic, device=job.device)
+            for i in job.indices:
+                rec = run_episode(
+                    env,
+                    runner,
+                    i,
+                    job.seed,
+                    record_shortest_path=job.record_shortest_path,
+                    **job.labels,
+                )
+                out.put(("record", rec.to_dict()))
+        finally:
+            env.close()
+        out.put(("done", None))
+    except BaseException:  # noqa: BLE001 - forwarded to the parent, which raises
+        out.put(("error", traceback.format_exc()))
+
+
+def _run_parallel(jobs: list[_Job], total: int, bar: Any) -> list[EpisodeRecord]:
+    """Run jobs in spawned processes, collecting records as they arrive."""
+    ctx = mp.get_context("spawn")
+    out = ctx.Queue()
+    procs = [ctx.Process(target=_worker_main, args=(job, out), daemon=True) for job in jobs]
+    for p in procs:
+        p.start()
+    records: list[EpisodeRecord] = []
+    finished = 0
+    try:
+        while finished < len(procs):
+            try:
+                kind, payload = out.get(timeout=5.0)
+            except queue.Empty:
+                dead = [p for p in procs if not p.is_alive() and p.exitcode not in (0, None)]
+                if dead:
+                    raise RuntimeError(
+                        f"evaluation worker died with exit code {dead[0].exitcode}"
+                    ) from None
+                continue
+            if kind == "record":
+                records.append(EpisodeRecord.from_dict(payload))
+                bar.update(1)
+            elif kind == "done":
+                finished += 1
+            else:
+                raise RuntimeError(f"evaluation worker failed:\n{payload}")
+    finally:
+        for p in procs:
+            p.join(timeout=10.0)
+            if p.is_alive():
+                p.terminate()
+                p.join()
+    if len(records) != total:
+        raise RuntimeError(f"workers returned {len(records)} of {total} episodes")
+    return records
+
+
+# --------------------------------------------------------------------------- API
+@dataclass
+class EvaluationResult:
+    """Outcome of :func:`evaluate`.
+
+    Attributes:
+        records: one :class:`EpisodeRecord` per episode, in episode order.
+        aggregate: ``{metric: {mean, low, high, n}}`` (see :func:`sb3_egonav.metrics.aggregate`).
+        agent_name: row label of the agent.
+        preset, split, localization: the evaluation setting.
+        seed: evaluation seed.
+    """
+
+    records: list[EpisodeRecord]
+    aggregate: dict[str, dict[str, float]]
+    agent_name: str
+    preset: str = ""
+    split: str = ""
+    localization: str = ""
+    seed: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def table(
+        self,
+        metrics: Sequence[str] = ("softspl", "spl", "success", "distance_to_goal"),
+        fmt: str = "markdown",
+        ci: str = "pm",
+    ) -> str:
+        """A one-row table of this agent's metrics (see :func:`format_table`)."""
+        return format_table({self.agent_name: self.aggregate}, metrics=metrics, fmt=fmt, ci=ci)
+
+    def mean(self, metric: str) -> float:
+        """Mean of one metric over the episodes."""
+        if metric not in self.aggregate:
+            raise KeyError(f"no metric {metric!r}; have {sorted(self.aggregate)}")
+        return self.aggregate[metric]["mean"]
+
+
+def evaluate(
+    agent: Any,
+    preset: str = "habitat2019",
+    split: str = "val",
+    localization: str = "gt",
+    odometer: Any = None,
+    n_episodes: int | None = None,
+    seed: int = 0,
+    n_workers: int = 1,
+    records_path: str | os.PathLike[str] | None = None,
+    progress: bool = True,
+    deterministic: bool = True,
+    agent_name: str | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
+    *,
+    record_shortest_path: bool = True,
+    n_boot: int = 1000,
+    device: str = "auto",
+) -> EvaluationResult:
+    """Evaluate an agent on the first ``n_episodes`` episodes of a split.
+
+    Args:
+        agent: an SB3 model or predict-object, ``"expert"``, ``"random"``, an agent class, a
+            factory ``agent_factory(env) -> agent``, or a path to an SB3 ``.zip``.
+        preset: env preset (``habitat2019``, ``noisy``, ``challenge2020``, ``challenge2021``).
+        split: episode split (``train``, ``val``, ``test``, ``tiny``).
+        localization: ``gt``, ``none``, ``dead_reckoning`` or ``ego``.
+        odometer: odometer (checkpoint path or object) for ``localization="ego"``.
+        n_episodes: how many episodes, from the start of the split; ``None``: all of them.
+        seed: evaluation seed (env construction, and per-episode reset seeds).
+        n_workers: worker processes (1: in this process). With workers, an in-memory model is
+            saved to a temporary ``.zip`` and reloaded in each worker; other objects must be
+            picklable.
+        records_path: if given, the records are written there as JSON lines (atomically).
+        progress: show a tqdm progress bar.
+        deterministic: deterministic actions for predict-style agents.
+        agent_name: row label (default: derived from the agent).
+        env_kwargs: extra :func:`sb3_egonav.make_env` overrides (e.g. ``width``, ``height``).
+        record_shortest_path: store the geodesic shortest path in each record.
+        n_boot: bootstrap resamples for the confidence intervals.
+        device: torch device for models loaded from a path.
+
+    Returns:
+        An :class:`EvaluationResult`.
+
+    Raises:
+        ValueError: bad ``n_episodes``/``n_workers``/``seed``, or more episodes than the split has.
+        RuntimeError: a worker failed (its traceback is in the message).
+    """
+    if int(n_workers) < 1:
+        raise ValueError(f"n_workers must be >= 1, got {n_workers}")
+    if int(seed) < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    if n_episodes is not None and int(n_episodes) < 1:
+        raise ValueError(f"n_episodes must be >= 1 or None, got {n_episodes}")
+    if agent_name is None:
+        agent_name = _default_agent_name(agent)
+    env_args: dict[str, Any] = dict(env_kwargs or {})
+    env_args.update(
+        preset=preset, split=split, seed=int(seed), localization=localization, odometer=odometer
+    )
+    labels = {
+        "agent_name": agent_name,
+        "preset": preset,
+        "split": split,
+        "localization": localization,
+    }
+    from tqdm.auto import tqdm
+
+    env = _make_env(env_args)
+    try:
+        size = _split_size(env)
+        n = size if n_episodes is None else int(n_episodes)
+        if n > size:
+            raise ValueError(f"n_episodes={n} but split {split!r} has only {size} episodes")
+        indices = list(range(n))
+        workers = min(int(n_workers), n)
+        with tqdm(total=n, desc=f"eval {agent_name}", disable=not progress) as bar:
+            if workers == 1:
+                runner = make_runner(agent, env, deterministic, device=device)
+                records = []
+                for i in indices:
+                    records.append(
+                        run_episode(
+                            env,
+                            runner,
+                            i,
+                            seed,
+                            record_shortest_path=record_shortest_path,
+                            **labels,
+                        )
+                    )
+                    bar.update(1)
+            else:
+                env.close()
+                env = None
+                records = _evaluate_parallel(
+                    agent,
+                    env_args,
+                    indices,
+                    workers,
+                    seed,
+                    deterministic,
+                    labels,
+                    record_shortest_path,
+                    device,
+                    bar,
+                )
+    finally:
+        if env is not None:
+            env.close()
+    records.sort(key=lambda r: r.episode_index)
+    if records_path is not None:
+        write_records(records_path, records)
+    return EvaluationResult(
+        records=records,
+        aggregate=_metrics.aggregate(records, n_boot=n_boot, seed=seed),
+        agent_name=agent_name,
+        preset=preset,
+        split=split,
+        localization=localization,
+        seed=int(seed),
+    )
+
+
+def _evaluate_parallel(
+    agent: Any,
+    env_args: dict[str, Any],
+    indices: list[int],
+    workers: int,
+    seed: int,
+    deterministic: bool,
+    labels: dict[str, str],
+    record_shortest_path: bool,
+    device: str,
+    bar: Any,
+) -> list[EpisodeRecord]:
+    """Split ``indices`` into ``workers`` contiguous chunks and run them in processes."""
+    chunks = [c.tolist() for c in np.array_split(np.asarray(indices), workers) if len(c)]
+    with tempfile.TemporaryDirectory(prefix="sb3_egonav_eval_") as tmp:
+        spec = agent
+        if _is_sb3_model(agent):
+            path = os.path.join(tmp, "model.zip")
+            agent.save(path)
+            cls = type(agent)
+            spec = _SavedModel(path=path, cls=f"{cls.__module__}:{cls.__qualname__}")
+        elif isinstance(agent, os.PathLike):
+            spec = os.fspath(agent)
+        jobs = [
+            _Job(
+                agent=spec,
+                env_args=env_args,
+                indices=chunk,
+                seed=int(seed),
+                deterministic=deterministic,
+                labels=labels,
+                record_shortest_path=record_shortest_path,
+                device=device,
+            )
+            for chunk in chunks
+        ]
+        import pickle
+
+        try:
+            pickle.dumps(jobs[0])
+        except Exception as exc:  # noqa: BLE001 - any pickling failure has the same remedy
+            raise TypeError(
+                f"the agent or env arguments cannot be sent to worker processes ({exc}); "
+                "use n_workers=1, or pass a module-level factory function or class"
+            ) from exc
+        return _run_parallel(jobs, len(indices), bar)

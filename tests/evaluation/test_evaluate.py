@@ -1,0 +1,144 @@
+"""Tests of sb3_egonav.evaluation.evaluate on the tiny split with small images."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sb3_egonav.agents import RandomAgent, ShortestPathExpert
+from sb3_egonav.evaluation import EvaluationResult, evaluate, read_records
+from sb3_egonav.evaluation.evaluate import episode_seed, make_runner
+
+SMALL = {"width": 32, "height": 32}
+
+
+def _eval(agent, env_kwargs: dict | None = None, **kwargs) -> EvaluationResult:
+    kwargs.setdefault("n_episodes", 3)
+    env_kwargs = {**SMALL, **(env_kwargs or {})}
+    return evaluate(agent, split="tiny", progress=False, env_kwargs=env_kwargs, **kwargs)
+
+
+@pytest.fixture(scope="module")
+def expert_result() -> EvaluationResult:
+    return _eval("expert")
+
+
+def test_expert_succeeds(expert_result: EvaluationResult) -> None:
+    res = expert_result
+    assert [r.episode_index for r in res.records] == [0, 1, 2]
+    assert res.aggregate["success"]["mean"] == 1.0
+    assert res.aggregate["spl"]["mean"] > 0.8
+    assert res.aggregate["softspl"]["n"] == 3
+    for rec in res.records:
+        assert rec.agent == "expert" and rec.split == "tiny" and rec.preset == "habitat2019"
+        assert rec.seed == episode_seed(0, rec.episode_index)
+        assert rec.metrics["steps"] == len(rec.actions) == len(rec.trajectory) - 1
+        assert rec.actions[-1] == 0  # STOP
+        assert rec.trajectory[0] == rec.start_pose
+        # GT localization: the estimate is the true pose
+        np.testing.assert_allclose(rec.estimated_trajectory, rec.trajectory, atol=1e-9)
+        assert rec.shortest_path is not None and len(rec.shortest_path) >= 2
+        np.testing.assert_allclose(rec.shortest_path[-1], rec.goal, atol=0.1)
+        # path length is that of the recorded trajectory
+        xy = np.asarray(rec.trajectory)[:, :2]
+        length = np.hypot(*np.diff(xy, axis=0).T).sum()
+        assert rec.metrics["path_length"] == pytest.approx(length, rel=1e-9)
+    table = res.table()
+    assert table.splitlines()[2].startswith("| expert")
+
+
+def test_random_agent_is_worse_and_reproducible(expert_result: EvaluationResult) -> None:
+    short = {"max_episode_steps": 60}
+    a = _eval("random", n_episodes=2, env_kwargs=short)
+    b = _eval(RandomAgent, n_episodes=2, agent_name="random", env_kwargs=short)
+    assert a.records == b.records  # same episodes, same seeds: same random actions
+    assert a.aggregate["success"]["mean"] == 0.0  # never calls STOP
+    assert all(r.metrics["steps"] == 60 for r in a.records)  # runs to the step limit
+    assert len({tuple(r.actions) for r in a.records}) == 2  # but not the same actions each time
+    # same episodes as the expert
+    assert [r.episode_id for r in a.records] == [r.episode_id for r in expert_result.records[:2]]
+
+
+def test_workers_give_same_records(tmp_path, expert_result: EvaluationResult) -> None:
+    path = tmp_path / "expert.jsonl"
+    res = _eval(ShortestPathExpert, n_workers=2, records_path=path, agent_name="expert")
+    assert res.records == expert_result.records
+    assert res.aggregate == expert_result.aggregate
+    assert read_records(path) == res.records
+
+
+def test_factory_and_predict_object() -> None:
+    calls = []
+
+    class Forward:
+        """Predict-style agent: forward five times, then STOP."""
+
+        def predict(self, obs, state, episode_start, deterministic):
+            state = 0 if episode_start[0] else state + 1
+            calls.append((int(obs["prev_action"]), bool(episode_start[0])))
+            return np.array(1 if state < 5 else 0), state
+
+    res = _eval(lambda env: Forward(), n_episodes=2, agent_name="forward")
+    assert all(r.metrics["steps"] == 6 and r.actions == [1] * 5 + [0] for r in res.records)
+    assert calls[0] == (4, True) and calls[6] == (4, True)  # episode starts are flagged
+    assert not any(start for _, start in calls[1:6])
+
+
+def test_bad_arguments() -> None:
+    with pytest.raises(ValueError, match="unknown agent 'nobody'"):
+        _eval("nobody", n_episodes=1)
+    with pytest.raises(TypeError, match="neither predict"):
+        _eval(lambda env: object(), n_episodes=1)
+    with pytest.raises(ValueError, match="n_workers"):
+        _eval("expert", n_workers=0)
+    with pytest.raises(ValueError, match="only .* episodes"):
+        _eval("expert", n_episodes=10_000)
+
+
+def test_sb3_model_path(tmp_path) -> None:
+    torch = pytest.importorskip("torch")
+    from sb3_contrib import RecurrentPPO
+
+    import sb3_egonav
+
+    torch.set_num_threads(1)
+    env = sb3_egonav.make_env(split="tiny", **SMALL)
+    model = RecurrentPPO(
+        "MultiInputLstmPolicy",
+        env,
+        n_steps=8,
+        batch_size=8,
+        policy_kwargs={"lstm_hidden_size": 8, "net_arch": [8]},
+        device="cpu",
+    )
+    path = tmp_path / "policy.zip"
+    model.save(path)
+    env.close()
+    short = {"max_episode_steps": 50}
+    res = _eval(str(path), n_episodes=2, device="cpu", env_kwargs=short)
+    assert res.agent_name == "policy"
+    assert len(res.records) == 2
+    assert all(1 <= r.metrics["steps"] <= 50 for r in res.records)
+    # the in-memory model and its file act the same
+    res_model = _eval(model, n_episodes=2, agent_name="policy", env_kwargs=short)
+    assert [r.actions for r in res_model.records] == [r.actions for r in res.records]
+    runner = make_runner(path, sb3_egonav.make_env(split="tiny", **SMALL), device="cpu")
+    assert type(runner.model).__name__ == "RecurrentPPO"
+
+
+def test_package_import_is_light() -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    code = (
+        "import sys, sb3_egonav.evaluation as e; "
+        "assert callable(e.evaluate); "
+        "heavy = [m for m in ('torch', 'matplotlib', 'pybullet') if m in sys.modules]; "
+        "print(heavy)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True
+    )
+    assert out.stdout.strip() == "[]"

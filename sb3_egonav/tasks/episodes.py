@@ -159,6 +159,7 @@ def save_episodes(path: str | os.PathLike, episodes: list[Episode], **meta) -> P
     try:
         with os.fdopen(fd, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as fh:
             fh.write(json.dumps(doc, separators=(",", ":")).encode())
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -1,0 +1,78 @@
+"""Bundled pretrained models: odometers and policies trained by the project's own commands.
+
+Each model is listed in ``MODELS.json`` beside this file with its file, kind, the exact command
+and seed that produced it and its measured metrics. ``load_pretrained(name)`` loads one;
+``make_env(..., localization="ego", odometer="pretrained:<name>")`` uses a bundled odometer.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+__all__ = ["available", "model_info", "pretrained_path", "load_pretrained", "PRETRAINED_DIR"]
+
+PRETRAINED_DIR = Path(__file__).resolve().parent
+_KINDS = ("odometer", "policy")
+
+
+@lru_cache(maxsize=1)
+def _manifest() -> dict[str, dict[str, Any]]:
+    path = PRETRAINED_DIR / "MODELS.json"
+    if not path.exists():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"corrupted pretrained model list {path}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ValueError(f"corrupted pretrained model list {path}: expected an object")
+    return data
+
+
+def available() -> list[str]:
+    """Names of the bundled models whose files are present."""
+    return sorted(n for n, info in _manifest().items() if (PRETRAINED_DIR / info["file"]).exists())
+
+
+def model_info(name: str) -> dict[str, Any]:
+    """Kind, file, command, seed and measured metrics of a bundled model.
+
+    Raises:
+        ValueError: no bundled model of that name (the message lists the available ones).
+    """
+    models = _manifest()
+    if name not in models:
+        raise ValueError(f"unknown pretrained model {name!r}; available: {available() or 'none'}")
+    return dict(models[name])
+
+
+def pretrained_path(name: str) -> Path:
+    """Path of a bundled model's file.
+
+    Raises:
+        ValueError: unknown name. FileNotFoundError: the file is missing from the installation.
+    """
+    info = model_info(name)
+    path = PRETRAINED_DIR / info["file"]
+    if not path.exists():
+        raise FileNotFoundError(f"pretrained model {name!r}: file {path} is missing")
+    return path
+
+
+def load_pretrained(name: str, device: str = "cpu") -> Any:
+    """Load a bundled model: an ``Odometer`` or an SB3 model, depending on its kind."""
+    info = model_info(name)
+    path = pretrained_path(name)
+    kind = info.get("kind")
+    if kind == "odometer":
+        from sb3_egonav.odometry.odometer import Odometer
+
+        return Odometer.load(path, device=device)
+    if kind == "policy":
+        from sb3_egonav.evaluation.evaluate import load_sb3_model
+
+        return load_sb3_model(path, device=device)
+    raise ValueError(f"pretrained model {name!r} has unknown kind {kind!r}; expected one of {_KINDS}")

@@ -10,6 +10,7 @@ import numpy as np
 
 from sb3_egonav.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
 from sb3_egonav.geometry import wrap_angle
+from sb3_egonav.sim.motion import move
 
 __all__ = ["ShortestPathExpert", "RandomAgent"]
 
@@ -65,9 +66,18 @@ class ShortestPathExpert:
         if self.exploration > 0.0 and self.rng.random() < self.exploration:
             return int(self.rng.integers(1, 4))
         x, y, yaw = base.pose
-        wx, wy = base.field.lookahead(x, y, self.lookahead)
-        err = wrap_angle(math.atan2(wy - y, wx - x) - yaw)
         half = 0.5 * math.radians(cfg.turn_angle) + 1e-6
+        d0 = base.distance_to_goal
+        # aim far along the path; when the straight move that way is blocked (it would cut a
+        # corner), aim at nearer points of the path, which can be reached without touching
+        heading = yaw
+        for reach in (self.lookahead, 0.5 * self.lookahead, 0.1):
+            wx, wy = base.field.lookahead(x, y, reach)
+            heading = math.atan2(wy - y, wx - x)
+            (nx, ny, _), _ = move(base.navgrid, (x, y, heading), (cfg.forward_step, 0.0, 0.0), cfg.sliding)
+            if d0 - base.field.distance(nx, ny) > 0.2 * cfg.forward_step:
+                break
+        err = wrap_angle(heading - yaw)
         if abs(err) <= half:
             return MOVE_FORWARD
         return TURN_LEFT if err > 0 else TURN_RIGHT

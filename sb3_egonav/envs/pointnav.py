@@ -12,7 +12,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_egonav import geometry
-from sb3_egonav.actions import MOVE_FORWARD, NO_ACTION, STOP, TURN_LEFT, TURN_RIGHT
+from sb3_egonav.actions import MOVE_FORWARD, NO_ACTION, STOP, TURN_LEFT
 from sb3_egonav.envs.config import EnvConfig, resolve_config
 from sb3_egonav.metrics import EpisodeMetricsTracker
 from sb3_egonav.sim.camera import CameraSpec
@@ -63,7 +63,9 @@ class PointNavEnv(gym.Env):
 
     **Info** (every step): ``pose`` (true x, y, yaw), ``egomotion`` (true dx, dy, dz, dyaw of the
     step in the previous agent frame), ``collided``, ``distance_to_goal``, ``scene_id``,
-    ``episode_id``, ``goal``, ``start_pose``; at the episode end also ``metrics`` and ``is_success``.
+    ``episode_id``, ``goal``, ``start_pose``, and ``metrics`` / ``is_success`` of the episode as if
+    it ended at this step (final at the episode end; so they are right even when an outer
+    ``TimeLimit`` truncates the episode).
 
     Args:
         preset: one of ``sb3_egonav.presets`` (``habitat2019``, ``noisy``, ``challenge2020``,
@@ -332,9 +334,11 @@ class PointNavEnv(gym.Env):
         info = self._info(np.asarray(ego, dtype=np.float64), collided)
         if terminated or truncated:
             self._done = True
-            metrics = self._tracker.finish(terminated, self._distance, cfg.success_distance)
-            info["metrics"] = metrics
-            info["is_success"] = float(metrics["success"])
+        # metrics of the episode as if it ended now: final at the episode end, and also right
+        # when an outer TimeLimit (e.g. gymnasium.make(..., max_episode_steps=N)) truncates
+        metrics = self._tracker.finish(terminated, self._distance, cfg.success_distance)
+        info["metrics"] = metrics
+        info["is_success"] = float(metrics["success"])
         return obs, float(reward), terminated, truncated, info
 
     # ------------------------------------------------------------------ observation

@@ -98,6 +98,7 @@ class GeodesicField:
     grid: NavGrid
     goal: tuple[float, float]
     values: np.ndarray  # float64 (ny, nx), +inf where unreachable or not navigable
+    seed_radius: float = 0.0  # within this distance of the goal the exact euclidean distance applies
 
     def distance(self, x: float, y: float) -> float:
         """Geodesic distance from world point ``(x, y)`` to the goal (``inf`` if unreachable).
@@ -105,6 +106,9 @@ class GeodesicField:
         Bilinear interpolation over the reachable cells among the four surrounding cell centres.
         """
         g = self.grid
+        near = math.hypot(x - self.goal[0], y - self.goal[1])
+        if near <= self.seed_radius:
+            return near
         fx = (x - g.origin[0]) / g.resolution - 0.5
         fy = (y - g.origin[1]) / g.resolution - 0.5
         ix = math.floor(fx)
@@ -175,12 +179,30 @@ class GeodesicField:
                     break
                 x, y = g.cell_center(best[1], best[2])
             else:
-                x -= step * gx / n
-                y -= step * gy / n
+                x, y = self._descend(x, y, gx / n, gy / n, step)
             d = self.distance(x, y)
             pts.append((x, y))
         pts.append(self.goal)
         return np.asarray(pts, dtype=np.float64)
+
+    def _descend(self, x: float, y: float, ux: float, uy: float, step: float) -> tuple[float, float]:
+        """One step down the field along unit direction ``(ux, uy)``, pushed back onto the
+        navigable area along the clearance gradient when it grazes an obstacle."""
+        g = self.grid
+        nx_, ny_ = x - step * ux, y - step * uy
+        r = g.agent_radius
+        for _ in range(4):
+            c = g.clearance_at(nx_, ny_)
+            if c >= r:
+                break
+            cgx, cgy = g.clearance_gradient(nx_, ny_)
+            m = math.hypot(cgx, cgy)
+            if m < 1e-9:
+                break
+            push = (r - c) + 0.1 * g.resolution
+            nx_ += push * cgx / m
+            ny_ += push * cgy / m
+        return nx_, ny_
 
     def lookahead(self, x: float, y: float, distance: float) -> tuple[float, float]:
         """The point about ``distance`` metres further along the shortest path from ``(x, y)``
@@ -198,8 +220,7 @@ class GeodesicField:
             n = math.hypot(gx, gy)
             if n < 1e-9 or not math.isfinite(n):
                 break
-            px -= step * gx / n
-            py -= step * gy / n
+            px, py = self._descend(px, py, gx / n, gy / n, step)
             travelled += step
             if math.hypot(px - self.goal[0], py - self.goal[1]) <= step:
                 return self.goal
@@ -207,9 +228,14 @@ class GeodesicField:
 
     def _gradients(self) -> tuple[np.ndarray, np.ndarray]:
         if not hasattr(self, "_grad"):
-            v = np.where(np.isfinite(self.values), self.values, np.nan)
-            big = np.nanmax(v) + 10.0 if np.isfinite(v).any() else 1.0
-            v = np.where(np.isnan(v), big, v)
+            finite = np.isfinite(self.values)
+            if finite.all() or not finite.any():
+                v = np.where(finite, self.values, 0.0)
+            else:
+                # extend the field into blocked cells with the nearest finite value, so that
+                # the gradient next to walls points along the path, not away from the wall
+                idx = ndimage.distance_transform_edt(~finite, return_distances=False, return_indices=True)
+                v = self.values[tuple(idx)]
             self._grad = np.gradient(v)  # (d/dy, d/dx) per cell
         return self._grad
 
@@ -243,7 +269,9 @@ class NavGrid:
         self.floor = floor.astype(bool)
         self.obstacle = obstacle.astype(bool) | ~self.floor
         # distance from each cell centre to the nearest blocked cell's boundary (metres)
-        edt = ndimage.distance_transform_edt(~self.obstacle) * self.resolution
+        # pad with blocked cells: beyond the grid there is no floor
+        padded = np.pad(~self.obstacle, 1, constant_values=False)
+        edt = ndimage.distance_transform_edt(padded)[1:-1, 1:-1] * self.resolution
         self.clearance = np.maximum(edt - 0.5 * self.resolution, 0.0)
         self.free = self.clearance >= self.agent_radius
         self.shape = self.free.shape
@@ -367,7 +395,7 @@ class NavGrid:
         block = out[j0:j1, i0:i1]
         seed = sub & (near <= r0)
         block[seed] = near[seed]
-        return GeodesicField(self, (gx, gy), out)
+        return GeodesicField(self, (gx, gy), out, r0)
 
     def geodesic_distance(self, a: Sequence[float], b: Sequence[float]) -> float:
         """Geodesic distance between two points (``inf`` when not connected)."""

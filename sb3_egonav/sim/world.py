@@ -120,6 +120,9 @@ class BulletWorld:
     _MAX_VERTS = 8000
 
     def __init__(self, camera: CameraSpec, renderer: str = "tiny", rgb: bool = False) -> None:
+        self._tmpdir: tempfile.TemporaryDirectory | None = None
+        self._egl_plugin = None
+        self.client = None
         import pybullet as p
         from pybullet_utils import bullet_client
 
@@ -131,12 +134,11 @@ class BulletWorld:
         self.rgb = rgb
         self.renderer_name = renderer
         self._renderer = p.ER_TINY_RENDERER
-        self._egl_plugin = None
         if renderer == "egl":
             self._load_egl()
         self.scene: SceneSpec | None = None
         self._bodies: list[int] = []
-        self._tmpdir: tempfile.TemporaryDirectory | None = None
+        self._mesh_files = 0
         self.set_camera(camera)
 
     def _load_egl(self) -> None:
@@ -160,9 +162,13 @@ class BulletWorld:
     def set_camera(self, camera: CameraSpec) -> None:
         """Change the camera (resolution, field of view, mounting)."""
         self.camera = camera
-        self._proj = self._p.computeProjectionMatrixFOV(
-            camera.vfov, camera.aspect, camera.near, camera.far
-        )
+        proj = list(self._p.computeProjectionMatrixFOV(camera.vfov, camera.aspect, camera.near, camera.far))
+        if self._egl_plugin is None:
+            # TinyRenderer samples pixel corners, not centres: shift the image by half a pixel so
+            # that pixel (u, v) looks along the ray of CameraSpec.intrinsics()
+            proj[8] += 1.0 / camera.width
+            proj[9] += 1.0 / camera.height
+        self._proj = tuple(proj)
         self._tilt = math.radians(camera.tilt)
         n, f = camera.near, camera.far
         self._zn, self._zf = n, f
@@ -186,13 +192,18 @@ class BulletWorld:
             idx.extend(base + i for i in tri[1])
             nrm.extend(tri[2])
 
+        # Draw order matters to TinyRenderer: walls first, then furniture, then the large floor
+        # and ceiling quads, so that the hidden parts of later bodies fail the cheap depth test
+        # instead of being shaded and overwritten.
+        boxes = list(spec.boxes)
+        regions = np.asarray(spec.floor_regions, dtype=np.float64).reshape(-1, 4)
+        order = sorted(range(len(boxes)), key=lambda k: boxes[k].kind != "wall")
+        for k in order:
+            box = boxes[k]
+            add(box.color, box_triangles(box, spec.wall_height, boxes, k, regions if len(regions) else None))
         for x0, y0, x1, y1 in spec.floor_regions:
             add(spec.floor_color, _quad(x0, y0, x1, y1, 0.0, True))
             add(spec.ceiling_color, _quad(x0, y0, x1, y1, spec.wall_height, False))
-        boxes = list(spec.boxes)
-        regions = np.asarray(spec.floor_regions, dtype=np.float64).reshape(-1, 4)
-        for k, box in enumerate(boxes):
-            add(box.color, box_triangles(box, spec.wall_height, boxes, k, regions if len(regions) else None))
         for key, data in list(groups.items()):
             self._flush(key, data)
         if spec.mesh_path is not None:
@@ -204,10 +215,28 @@ class BulletWorld:
         if not idx:
             return
         cl = self.client
-        vs = cl.createVisualShape(
-            self._p.GEOM_MESH, vertices=verts, indices=idx, normals=nrm, rgbaColor=list(color)
-        )
+        if self._egl_plugin is not None:
+            # the EGL plugin crashes on vertex-list meshes: go through an OBJ file instead
+            vs = cl.createVisualShape(
+                self._p.GEOM_MESH, fileName=self._write_obj(verts, idx, nrm), rgbaColor=list(color)
+            )
+        else:
+            vs = cl.createVisualShape(
+                self._p.GEOM_MESH, vertices=verts, indices=idx, normals=nrm, rgbaColor=list(color)
+            )
         self._bodies.append(cl.createMultiBody(baseMass=0, baseVisualShapeIndex=vs))
+
+    def _write_obj(self, verts: list, idx: list, nrm: list) -> str:
+        if self._tmpdir is None:
+            self._tmpdir = tempfile.TemporaryDirectory(prefix="sb3_egonav_mesh_")
+        self._mesh_files += 1
+        path = os.path.join(self._tmpdir.name, f"group_{self._mesh_files}.obj")
+        tri = np.asarray(idx, dtype=np.int64).reshape(-1, 3) + 1
+        with open(path, "w") as fh:
+            np.savetxt(fh, np.asarray(verts), fmt="v %.5f %.5f %.5f")
+            np.savetxt(fh, np.asarray(nrm), fmt="vn %.5f %.5f %.5f")
+            np.savetxt(fh, np.repeat(tri, 2, axis=1), fmt="f %d//%d %d//%d %d//%d")
+        return path
 
     def _load_mesh(self, spec: SceneSpec) -> None:
         from sb3_egonav.scenes.mesh import load_mesh

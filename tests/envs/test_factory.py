@@ -1,0 +1,88 @@
+"""`make_env` with each localization source, and `make_vec_env`."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import sb3_egonav
+from sb3_egonav.actions import MOVE_FORWARD, TURN_LEFT
+
+
+def _goal_after_moves(env, episode_index: int):
+    obs, info = env.reset(seed=0, options={"episode_index": episode_index})
+    first = obs["pointgoal"].copy()
+    collided = False
+    for a in (MOVE_FORWARD, TURN_LEFT, MOVE_FORWARD, MOVE_FORWARD):
+        obs, _, _, _, info = env.step(a)
+        collided |= info["collided"]
+    return first, obs["pointgoal"], env.unwrapped.pointgoal(), collided
+
+
+@pytest.mark.parametrize(
+    "localization, odometer", [("gt", None), ("none", None), ("dead_reckoning", None), ("ego", "oracle")]
+)
+def test_make_env_localizations(localization, odometer):
+    env = sb3_egonav.make_env("habitat2019", "tiny", localization=localization, odometer=odometer,
+                              width=16, height=16)
+    try:
+        assert env.observation_space.contains(env.reset(seed=0)[0])
+        # tiny episode 3 starts in the open (no collision), episode 0 next to a wall
+        first, now, true_goal, collided = _goal_after_moves(env, 3)
+        assert not collided
+        assert now.shape == (2,) and now.dtype == np.float32
+        if localization == "none":
+            np.testing.assert_allclose(now, first)  # held fixed at the start's reading
+            assert not np.allclose(now, true_goal, atol=1e-3)
+        else:
+            # GT, oracle VO and (noiseless, collision-free) dead reckoning track the goal
+            np.testing.assert_allclose(now, true_goal, atol=1e-4)
+        _, now, true_goal, collided = _goal_after_moves(env, 0)
+        assert collided
+        if localization in ("gt", "ego"):
+            np.testing.assert_allclose(now, true_goal, atol=1e-4)
+        else:  # dead reckoning does not know about the collisions
+            assert not np.allclose(now, true_goal, atol=1e-3)
+    finally:
+        env.close()
+
+
+def test_make_env_errors():
+    with pytest.raises(ValueError, match=r"unknown localization 'gps'.*dead_reckoning"):
+        sb3_egonav.make_env("habitat2019", "tiny", localization="gps")
+    with pytest.raises(ValueError, match=r"unknown preset 'habitat'.*habitat2019"):
+        sb3_egonav.make_env("habitat", "tiny")
+    with pytest.raises(ValueError, match=r"unknown split 'validation'.*val"):
+        sb3_egonav.make_env("habitat2019", "validation")
+    with pytest.raises(ValueError, match="only used with localization='ego'"):
+        sb3_egonav.make_env("habitat2019", "tiny", localization="gt", odometer="oracle")
+    with pytest.raises(ValueError, match="unknown env keyword"):
+        sb3_egonav.make_env("habitat2019", "tiny", widht=16)
+
+
+@pytest.mark.parametrize("vec_env_cls", ["dummy", "subproc"])
+def test_make_vec_env(vec_env_cls):
+    venv = sb3_egonav.make_vec_env(2, "habitat2019", "tiny", seed=3, vec_env_cls=vec_env_cls,
+                                   width=16, height=16)
+    try:
+        assert venv.num_envs == 2
+        obs = venv.reset()
+        assert obs["depth"].shape == (2, 1, 16, 16)
+        assert obs["pointgoal"].shape == (2, 2)
+        for _ in range(3):
+            obs, rewards, dones, infos = venv.step(np.array([MOVE_FORWARD, TURN_LEFT]))
+        assert rewards.shape == (2,) and len(infos) == 2
+        assert all("pose" in i for i in infos)
+        # env i is seeded with seed + i: the two envs are not copies of each other
+        assert not np.array_equal(infos[0]["pose"], infos[1]["pose"])
+    finally:
+        venv.close()
+
+
+def test_make_vec_env_errors():
+    with pytest.raises(ValueError, match="n_envs"):
+        sb3_egonav.make_vec_env(0, "habitat2019", "tiny")
+    with pytest.raises(ValueError, match="vec_env_cls"):
+        sb3_egonav.make_vec_env(2, "habitat2019", "tiny", vec_env_cls="ray")
+    with pytest.raises(ValueError, match="unknown env keyword"):
+        sb3_egonav.make_vec_env(2, "habitat2019", "tiny", vec_env_cls="dummy", fov=90)

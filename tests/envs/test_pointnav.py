@@ -1,0 +1,340 @@
+"""`PointNavEnv`: the env checkers on every registered id, the observation / info contract,
+episode end, reward, determinism, reset options and bad inputs."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium
+import numpy as np
+import pytest
+
+import sb3_egonav
+from sb3_egonav import geometry
+from sb3_egonav.actions import MOVE_FORWARD, NO_ACTION, STOP, TURN_LEFT, TURN_RIGHT
+from sb3_egonav.agents import ShortestPathExpert
+
+INFO_KEYS = {"pose", "egomotion", "collided", "distance_to_goal", "scene_id", "episode_id", "goal", "start_pose"}
+METRIC_KEYS = {"success", "spl", "softspl", "distance_to_goal", "path_length", "collisions", "geodesic_start"}
+
+
+@pytest.mark.parametrize("env_id", sorted(sb3_egonav.ENV_IDS))
+def test_gymnasium_check_env(env_id):
+    from gymnasium.utils.env_checker import check_env
+
+    env = gymnasium.make(env_id, split="tiny", width=32, height=32, render_mode="rgb_array")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            check_env(env.unwrapped, skip_render_check=False)
+            check_env(env, skip_render_check=False)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("env_id", sorted(sb3_egonav.ENV_IDS))
+def test_sb3_check_env(env_id):
+    from stable_baselines3.common.env_checker import check_env
+
+    env = gymnasium.make(env_id, split="tiny", width=32, height=32)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            check_env(env, warn=True)
+    finally:
+        env.close()
+
+
+def test_make_with_module_prefix():
+    env = gymnasium.make("sb3_egonav:sb3_egonav/PointNav-v0", split="tiny", width=16, height=16)
+    obs, _ = env.reset(seed=0)
+    assert env.observation_space.contains(obs)
+    assert env.spec.max_episode_steps == 500
+    env.close()
+
+
+def test_observation_contents(tiny_env_factory):
+    env = tiny_env_factory(width=24, height=16, rgb=True)
+    base = env.unwrapped
+    obs, info = env.reset(seed=3)
+    assert set(obs) == {"depth", "rgb", "pointgoal", "prev_action"}
+    assert obs["depth"].shape == (1, 16, 24) and obs["depth"].dtype == np.float32
+    assert obs["rgb"].shape == (3, 16, 24) and obs["rgb"].dtype == np.uint8
+    assert obs["pointgoal"].shape == (2,) and obs["pointgoal"].dtype == np.float32
+    assert obs["prev_action"] == NO_ACTION
+    assert env.observation_space.contains(obs)
+    for a in [MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, MOVE_FORWARD, MOVE_FORWARD]:
+        obs, _, _, _, info = env.step(a)
+        assert obs["prev_action"] == a
+        d = obs["depth"]
+        assert 0.0 <= d.min() and d.max() <= 1.0
+        assert d.std() > 0.0  # a house, not a blank image
+        # depth is (clip(z, min, max) - min) / (max - min) of the rendered metres
+        cfg = base.config
+        expect = (np.clip(base._last_depth_m, cfg.min_depth, cfg.max_depth) - cfg.min_depth) / (
+            cfg.max_depth - cfg.min_depth
+        )
+        np.testing.assert_allclose(d[0], expect, atol=1e-6)
+        # GT point goal in the current agent frame, polar
+        gx, gy = geometry.world_to_agent(info["pose"], info["goal"])
+        assert obs["pointgoal"] == pytest.approx(geometry.cartesian_to_polar(gx, gy), abs=1e-5)
+        assert env.observation_space.contains(obs)
+
+
+def test_info_every_step_and_metrics_at_end(tiny_env_factory):
+    env = tiny_env_factory()
+    _, info = env.reset(seed=0, options={"episode_index": 2})
+    assert INFO_KEYS <= set(info)
+    assert "metrics" not in info  # nothing happened yet
+    ep = env.unwrapped.episode
+    assert info["episode_id"] == ep.episode_id and info["scene_id"] == ep.scene_id
+    np.testing.assert_allclose(info["start_pose"], ep.start)
+    np.testing.assert_allclose(info["pose"][:2], ep.start[:2])
+    assert info["distance_to_goal"] == pytest.approx(ep.geodesic_distance, abs=0.05)
+    prev = info["pose"]
+    for a in [MOVE_FORWARD, TURN_LEFT, MOVE_FORWARD, TURN_RIGHT, MOVE_FORWARD]:
+        _, _, term, trunc, info = env.step(a)
+        assert INFO_KEYS <= set(info)
+        # metrics so far, as if the episode ended now without STOP: never a success
+        assert info["metrics"]["steps"] == env.unwrapped._steps and info["is_success"] == 0.0
+        assert info["pose"].dtype == np.float64 and info["pose"].shape == (3,)
+        assert info["egomotion"].dtype == np.float64 and info["egomotion"].shape == (4,)
+        assert isinstance(info["collided"], bool)
+        assert isinstance(info["distance_to_goal"], float)
+        np.testing.assert_allclose(info["egomotion"], geometry.egomotion(prev, info["pose"]), atol=1e-12)
+        # noiseless: turns are exactly 10 degrees in place, free forward moves exactly 0.25 m
+        if a in (TURN_LEFT, TURN_RIGHT):
+            sign = 1.0 if a == TURN_LEFT else -1.0
+            np.testing.assert_allclose(info["egomotion"], [0, 0, 0, sign * math.radians(10)], atol=1e-12)
+        elif not info["collided"]:
+            np.testing.assert_allclose(info["egomotion"], [0.25, 0, 0, 0], atol=1e-9)
+        prev = info["pose"]
+        assert not (term or trunc)
+    _, _, term, trunc, info = env.step(STOP)
+    assert term and not trunc
+    assert METRIC_KEYS <= set(info["metrics"])
+    assert info["is_success"] in (0.0, 1.0)
+    assert info["metrics"]["geodesic_start"] == pytest.approx(ep.geodesic_distance, abs=0.05)
+
+
+def _run_expert(env, options=None):
+    obs, info = env.reset(seed=0, options=options)
+    expert = ShortestPathExpert(env)
+    d0 = info["distance_to_goal"]
+    rewards = []
+    while True:
+        obs, r, term, trunc, info = env.step(expert.act())
+        rewards.append(r)
+        if term or trunc:
+            return d0, rewards, term, trunc, info
+
+
+def test_stop_success_and_reward_sum(tiny_env_factory):
+    env = tiny_env_factory()
+    slack = env.unwrapped.config.slack_reward
+    d0, rewards, term, trunc, info = _run_expert(env, {"episode_index": 0})
+    assert term and not trunc
+    assert info["distance_to_goal"] < env.unwrapped.config.success_distance
+    assert info["is_success"] == 1.0 and info["metrics"]["success"] == 1.0
+    assert sum(rewards) == pytest.approx((d0 - info["distance_to_goal"]) + slack * len(rewards) + 1.0, abs=1e-9)
+    assert 0.0 < info["metrics"]["spl"] <= 1.0
+    # STOP at the start: terminated, no success (episodes start >= 1 m away)
+    _, info = env.reset(seed=0, options={"episode_index": 0})
+    _, r, term, trunc, info = env.step(STOP)
+    assert term and not trunc and info["is_success"] == 0.0 and info["metrics"]["spl"] == 0.0
+    assert r == pytest.approx(slack)
+
+
+def test_success_needs_the_success_distance(tiny_env_factory):
+    """STOP short of the success radius (the expert told to stop below 0.45 m) is a failure;
+    the same env with a 0.5 m success distance counts the same stop as a success."""
+    for success_distance, expect in ((0.2, 0.0), (0.5, 1.0)):
+        env = tiny_env_factory(success_distance=success_distance)
+        env.reset(seed=0, options={"episode_index": 1})
+        expert = ShortestPathExpert(env, stop_margin=success_distance - 0.45)
+        while True:
+            _, _, term, trunc, info = env.step(expert.act())
+            if term or trunc:
+                break
+        assert term
+        assert 0.2 <= info["distance_to_goal"] < 0.45
+        assert info["is_success"] == expect
+        assert info["metrics"]["success"] == expect
+
+
+def test_truncation_with_metrics(tiny_env_factory):
+    env = tiny_env_factory(max_episode_steps=7)
+    _, info = env.reset(seed=0)
+    d0 = info["distance_to_goal"]
+    total = 0.0
+    for i in range(7):
+        _, r, term, trunc, info = env.step(TURN_LEFT if i % 2 else MOVE_FORWARD)
+        total += r
+        assert not term
+        assert trunc == (i == 6)
+    assert METRIC_KEYS <= set(info["metrics"])
+    assert info["is_success"] == 0.0
+    assert total == pytest.approx(d0 - info["distance_to_goal"] - 0.01 * 7, abs=1e-9)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step(MOVE_FORWARD)
+
+
+def test_gymnasium_make_step_limit_keeps_metrics():
+    env = gymnasium.make("sb3_egonav/PointNav-v0", split="tiny", width=16, height=16, max_episode_steps=5)
+    env.reset(seed=0)
+    for _ in range(5):
+        _, _, term, trunc, info = env.step(TURN_LEFT)
+    env.close()
+    assert trunc
+    assert "metrics" in info and "is_success" in info
+
+
+def _rollout(env, seed: int, actions):
+    obs, info = env.reset(seed=seed)
+    out = [(obs, info["pose"])]
+    for a in actions:
+        obs, r, term, trunc, info = env.step(a)
+        out.append((obs, info["pose"], r))
+        if term or trunc:
+            obs, info = env.reset()
+            out.append((obs, info["pose"]))
+    return out
+
+
+@pytest.mark.parametrize("preset", ["habitat2019", "noisy", "challenge2020"])
+def test_seeded_determinism(tiny_env_factory, preset):
+    rgb = preset == "challenge2020"
+    actions = np.random.default_rng(0).choice([1, 1, 2, 3], size=40).tolist()
+    a = _rollout(tiny_env_factory(preset, rgb=rgb), 11, actions)
+    b = _rollout(tiny_env_factory(preset, rgb=rgb), 11, actions)
+    assert len(a) == len(b)
+    for sa, sb in zip(a, b):
+        for key in sa[0]:
+            np.testing.assert_array_equal(sa[0][key], sb[0][key])
+        np.testing.assert_array_equal(sa[1], sb[1])
+        assert sa[2:] == sb[2:]
+    c = _rollout(tiny_env_factory(preset, rgb=rgb), 12, actions)
+    assert any(not np.array_equal(sa[1], sc[1]) for sa, sc in zip(a, c))
+    if preset != "habitat2019":  # noise: same episode, different seed -> different trajectory
+        env1, env2 = tiny_env_factory(preset), tiny_env_factory(preset)
+        env1.reset(seed=1, options={"episode_index": 0})
+        env2.reset(seed=2, options={"episode_index": 0})
+        for _ in range(5):
+            _, _, _, _, i1 = env1.step(MOVE_FORWARD)
+            _, _, _, _, i2 = env2.step(MOVE_FORWARD)
+        assert not np.array_equal(i1["pose"], i2["pose"])
+
+
+def test_make_env_seed_is_reproducible():
+    poses = []
+    for _ in range(2):
+        env = sb3_egonav.make_env("noisy", "tiny", seed=5, width=16, height=16)
+        _, info = env.reset()
+        for _ in range(5):
+            _, _, _, _, info = env.step(MOVE_FORWARD)
+        poses.append(info["pose"])
+        env.close()
+    np.testing.assert_array_equal(poses[0], poses[1])
+
+
+def test_reset_options(tiny_env_factory):
+    env = tiny_env_factory()
+    base = env.unwrapped
+    eps = base.episodes
+    assert len(eps) == 30
+    _, info = env.reset(options={"episode_index": 4})
+    assert info["episode_id"] == eps[4].episode_id
+    _, info = env.reset(options={"episode_id": eps[17].episode_id})
+    assert info["episode_id"] == eps[17].episode_id
+    _, info = env.reset(options={"episode": eps[9]})
+    assert info["episode_id"] == eps[9].episode_id
+    with pytest.raises(ValueError, match="out of range"):
+        env.reset(options={"episode_index": 30})
+    with pytest.raises(ValueError, match="out of range"):
+        env.reset(options={"episode_index": -1})
+    with pytest.raises(ValueError, match="unknown episode_id"):
+        env.reset(options={"episode_id": "nope"})
+    with pytest.raises(ValueError, match="unknown reset option"):
+        env.reset(options={"episode_idx": 1})
+    with pytest.raises(TypeError, match="Episode"):
+        env.reset(options={"episode": {"episode_id": "x"}})
+    # random episodes cover more than one scene
+    scenes = {env.reset(seed=s)[1]["scene_id"] for s in range(12)}
+    assert len(scenes) >= 2
+
+
+def test_step_before_reset_and_bad_actions(tiny_env_factory):
+    env = tiny_env_factory()
+    with pytest.raises(RuntimeError, match="reset"):
+        env.unwrapped.step(MOVE_FORWARD)
+    env.reset(seed=0)
+    for bad in (4, -1, 7):
+        with pytest.raises(ValueError, match="action"):
+            env.unwrapped.step(bad)
+    for bad in (1.5, "forward", np.array([1, 2])):
+        with pytest.raises(ValueError, match="action"):
+            env.unwrapped.step(bad)
+    # accepted forms: numpy integers and 1-element arrays
+    env.unwrapped.step(np.int64(2))
+    env.unwrapped.step(np.array([3]))
+    _, _, term, _, _ = env.unwrapped.step(STOP)
+    assert term
+    with pytest.raises(RuntimeError, match="reset"):
+        env.unwrapped.step(MOVE_FORWARD)
+
+
+def test_render(tiny_env_factory):
+    env = tiny_env_factory(render_mode="rgb_array")
+    env.reset(seed=0)
+    env.step(MOVE_FORWARD)
+    frame = env.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    assert frame.shape[0] == 256 and frame.shape[1] > 256
+    assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 5
+    quiet = tiny_env_factory()
+    quiet.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert quiet.unwrapped.render() is None
+
+
+def test_constructor_errors():
+    from sb3_egonav.envs.pointnav import PointNavEnv
+
+    with pytest.raises(ValueError, match=r"unknown split 'dev'.*tiny"):
+        PointNavEnv("habitat2019", "dev")
+    with pytest.raises(ValueError, match="render_mode"):
+        PointNavEnv("habitat2019", "tiny", render_mode="human")
+    with pytest.raises(ValueError, match="unknown preset"):
+        PointNavEnv("bogus", "tiny")
+    with pytest.raises(TypeError, match="Episode"):
+        _ = PointNavEnv("habitat2019", "tiny", episodes=[1, 2]).episodes
+    with pytest.raises(ValueError, match="empty"):
+        _ = PointNavEnv("habitat2019", "tiny", episodes=[]).episodes
+
+
+def test_episodes_from_file(tiny_env_factory, tmp_path):
+    from sb3_egonav.tasks.episodes import save_episodes
+
+    env = tiny_env_factory()
+    eps = list(env.unwrapped.episodes[:3])
+    path = save_episodes(tmp_path / "mine.json.gz", eps)
+    mine = tiny_env_factory(episodes=str(path))
+    assert list(mine.unwrapped.episodes) == eps
+    _, info = mine.reset(seed=0)
+    assert info["episode_id"] in {e.episode_id for e in eps}
+
+
+def test_sensor_contract(tiny_env_factory):
+    env = tiny_env_factory("challenge2021", width=32, height=18)
+    c = env.unwrapped.sensor_contract()
+    assert c["width"] == 32 and c["height"] == 18 and c["hfov"] == 70.0
+    assert c["camera_tilt"] == -20.0 and c["camera_height"] == 0.88
+    assert c["preset"] == "challenge2021" and c["actuation_noise"] == "proportional"
+    assert c["noise_multiplier"] == 0.5 and c["depth_noise"] > 0
+    for key in ("min_depth", "max_depth", "rgb"):
+        assert key in c
+    fx, fy, cx, cy = env.unwrapped.camera.intrinsics()
+    assert fx == pytest.approx(16.0 / math.tan(math.radians(35.0)))
+    assert (cx, cy) == pytest.approx((15.5, 8.5))

@@ -1,0 +1,197 @@
+"""`BulletWorld`: depth and RGB rendering of hand-built scenes, scene switching without leaks,
+renderer choice."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from sb3_egonav.scenes import get_scene
+from sb3_egonav.scenes.spec import Box, SceneSpec
+from sb3_egonav.sim.camera import CameraSpec
+from sb3_egonav.sim.world import BulletWorld
+
+H_CAM = 1.25
+WALL_D = 3.0
+RED = (0.9, 0.1, 0.1, 1.0)
+
+
+def _hall(wall: bool = True) -> SceneSpec:
+    """A 13 x 10 m hall; optionally a red wall whose near face is ``WALL_D`` m ahead of (0, 0),
+    wide enough to fill the 90 degree view."""
+    boxes = (Box((WALL_D + 0.1, 0.0, 1.3), (0.1, 5.0, 1.3), color=RED),) if wall else ()
+    return SceneSpec(
+        scene_id=f"test_hall_{int(wall)}",
+        bounds=(-1.5, -5.5, 12.5, 5.5),
+        boxes=boxes,
+        floor_regions=((-1, -5, 12, 5),),
+    )
+
+
+@pytest.fixture
+def world():
+    w = BulletWorld(CameraSpec(width=32, height=32, hfov=90.0, camera_height=H_CAM), rgb=True)
+    yield w
+    w.close()
+
+
+def test_wall_depth_and_rgb(world):
+    world.load_scene(_hall())
+    depth, rgb = world.render(0.0, 0.0, 0.0)
+    assert depth.shape == (32, 32) and depth.dtype == np.float32
+    assert rgb.shape == (32, 32, 3) and rgb.dtype == np.uint8
+    centre = depth[14:18, 14:18]
+    np.testing.assert_allclose(centre, WALL_D, rtol=0.01)
+    # z-depth of a wall facing the camera is the same at every pixel that sees it
+    row = depth[16]
+    assert (np.abs(row - WALL_D) < 0.01 * WALL_D).all()
+    r, g, b = (float(c) for c in rgb[16, 16])
+    assert r > 2 * g and r > 2 * b  # the red wall
+    # seen from 1 m closer, the wall is 1 m nearer
+    depth2, _ = world.render(1.0, 0.5, 0.0)
+    np.testing.assert_allclose(depth2[14:18, 14:18], WALL_D - 1.0, rtol=0.01)
+    # turned around, it is not in view
+    depth3, _ = world.render(0.0, 0.0, math.pi)
+    assert depth3[16, 16] > WALL_D + 0.5
+
+
+def _floor_rows(cam: CameraSpec, max_depth: float) -> tuple[np.ndarray, np.ndarray]:
+    """Rows below the horizon and their floor z-depth ``h / tan(angle)``, angle from intrinsics."""
+    _, fy, _, cy = cam.intrinsics()
+    rows = np.arange(cam.height)
+    rows = rows[rows > cy + 0.25]
+    expect = cam.camera_height * fy / (rows - cy)
+    keep = expect < max_depth
+    return rows[keep], expect[keep]
+
+
+def test_floor_depth_follows_perspective(world):
+    """Below the horizon the depth falls off as 1 / (v - cy), and the bottom row sees the floor."""
+    world.load_scene(_hall())
+    depth, _ = world.render(0.0, 0.0, 0.0)
+    col = depth[:, 16].astype(np.float64)
+    rows, _ = _floor_rows(world.camera, 0.95 * WALL_D)
+    assert len(rows) >= 6
+    assert np.all(np.diff(col[rows]) < 0)  # nearer towards the bottom
+    # the product depth * (v - c) is constant on the floor for the right c: fit it
+    c = np.polyfit(1.0 / col[rows], rows, 1)  # rows = (h fy) / depth + c
+    assert c[0] == pytest.approx(H_CAM * world.camera.intrinsics()[1], rel=0.01)
+
+
+def test_floor_depth_matches_intrinsics(world):
+    world.load_scene(_hall())
+    depth, _ = world.render(0.0, 0.0, 0.0)
+    rows, expect = _floor_rows(world.camera, 0.95 * WALL_D)
+    np.testing.assert_allclose(depth[rows, 16], expect, rtol=0.02)
+    # ceiling above the horizon: (wall_height - h) / tan(angle)
+    _, fy, _, cy = world.camera.intrinsics()
+    up = np.arange(0, 5)
+    np.testing.assert_allclose(depth[up, 16], (2.6 - H_CAM) * fy / (cy - up), rtol=0.02)
+
+
+def test_tilted_camera_sees_the_floor_nearer(world):
+    world.load_scene(_hall(wall=False))
+    level, _ = world.render(0.0, 0.0, 0.0)
+    world.set_camera(CameraSpec(width=32, height=32, hfov=90.0, camera_height=H_CAM, tilt=-20.0))
+    tilted, _ = world.render(0.0, 0.0, 0.0)
+    c_level = float(level[15:17, 15:17].mean())
+    c_tilted = float(tilted[15:17, 15:17].mean())
+    assert c_level > 9.0  # level: looks down the empty hall
+    # tilted 20 degrees down: the optical axis meets the floor at h / sin(20 deg) ~ 3.65 m
+    assert c_tilted == pytest.approx(H_CAM / math.sin(math.radians(20.0)), rel=0.1)
+    # every row of the lower half (the floor) is nearer in the tilted image
+    assert np.all(tilted[16:].mean(axis=1) < level[16:].mean(axis=1))
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as fh:
+        return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="needs /proc for RSS")
+def test_scene_switching_does_not_leak():
+    """200 switches; every 10th loads a procedural house (the others small hand-built scenes,
+    to keep the test fast: the Python-side triangle building of a house dominates its cost)."""
+    world = BulletWorld(CameraSpec(width=16, height=16))
+    houses = [get_scene(f"tiny_{i:03d}") for i in range(2)]
+    halls = [_hall(True), _hall(False)]
+    scenes = []
+    for i in range(200):
+        scenes.append(houses[(i // 10) % 2] if i % 10 == 0 else halls[i % 2])
+    counts = {}
+    for spec in houses + halls:  # warm-up
+        world.load_scene(spec)
+        world.render(1.0, 1.0, 0.0)
+        counts[spec.scene_id] = world.num_bodies
+    assert all(n >= 1 for n in counts.values())
+    rss0 = _rss_mb()
+    for spec in scenes:
+        world.load_scene(spec)
+        assert world.num_bodies == counts[spec.scene_id]
+        assert world.scene is spec
+    world.render(1.0, 1.0, 0.0)
+    growth = _rss_mb() - rss0
+    world.close()
+    assert growth < 50.0, f"RSS grew by {growth:.1f} MB over 200 scene switches"
+
+
+def test_close_is_idempotent():
+    w = BulletWorld(CameraSpec(width=16, height=16))
+    w.load_scene(_hall())
+    w.close()
+    w.close()
+    assert w.client is None
+
+
+def test_bad_renderer_raises_cleanly():
+    import gc
+
+    caught = []
+    old_hook = sys.unraisablehook
+    sys.unraisablehook = caught.append
+    try:
+        with pytest.raises(ValueError, match="renderer") as info:
+            BulletWorld(CameraSpec(width=16, height=16), renderer="opengl")
+        assert "tiny" in str(info.value) and "egl" in str(info.value)
+        del info
+        gc.collect()
+    finally:
+        sys.unraisablehook = old_hook
+    assert not caught, [str(c.exc_value) for c in caught]
+
+
+_EGL_SCRIPT = textwrap.dedent(
+    """
+    import numpy as np
+    from sb3_egonav.scenes.spec import Box, SceneSpec
+    from sb3_egonav.sim.camera import CameraSpec
+    from sb3_egonav.sim.world import BulletWorld
+    try:
+        w = BulletWorld(CameraSpec(width=16, height=16), renderer="egl")
+    except RuntimeError as exc:
+        assert "egl" in str(exc).lower(), exc
+        print("EGL-UNAVAILABLE", exc)
+        raise SystemExit(0)
+    spec = SceneSpec("t", (-1.5, -3.5, 12.5, 3.5), boxes=(Box((3.1, 0.0, 1.3), (0.1, 3.0, 1.3)),),
+                     floor_regions=((-1, -3, 12, 3),))
+    w.load_scene(spec)
+    depth, _ = w.render(0.0, 0.0, 0.0)
+    assert abs(float(depth[8, 8]) - 3.0) < 0.1, depth[8, 8]
+    print("EGL-OK")
+    """
+)
+
+
+def test_egl_renderer_works_or_raises_clearly():
+    """Run in a subprocess: a crash must not take the test worker down."""
+    proc = subprocess.run(
+        [sys.executable, "-c", _EGL_SCRIPT], capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 0, f"rc={proc.returncode}\n{proc.stderr[-2000:]}"
+    assert "EGL-OK" in proc.stdout or "EGL-UNAVAILABLE" in proc.stdout

@@ -150,6 +150,9 @@ class PointNavEnv(gym.Env):
         self.observation_space = spaces.Dict(obs)
         self.action_space = spaces.Discrete(4)
 
+        #: When False, step() and reset() skip rendering (depth/rgb are zeros); see observation_at().
+        self.render_observations = True
+        self._blank: dict[str, np.ndarray] | None = None
         self._world = None  # built lazily (pybullet)
         self.navgrid = None
         self.scene = None
@@ -349,8 +352,24 @@ class PointNavEnv(gym.Env):
         d, ang = geometry.cartesian_to_polar(gx, gy)
         return np.array([min(d, _MAX_GOAL_DISTANCE), ang], dtype=np.float32)
 
-    def _observe(self) -> dict[str, Any]:
-        x, y, yaw = self.pose
+    def observation_at(self, pose: Sequence[float]) -> dict[str, Any]:
+        """The observation the agent would get at ``pose`` (rendered, with sensor noise).
+
+        Used e.g. with ``render_observations = False`` to render only chosen frames.
+        """
+        return self._observe(pose, force=True)
+
+    def _observe(self, pose: Sequence[float] | None = None, force: bool = False) -> dict[str, Any]:
+        pose = self.pose if pose is None else pose
+        if not (self.render_observations or force):
+            if self._blank is None:
+                self._blank = {k: np.zeros(sp.shape, sp.dtype) for k, sp in self.observation_space.spaces.items()
+                               if k in ("depth", "rgb")}
+            obs = {k: v.copy() for k, v in self._blank.items()}
+            obs["pointgoal"] = self.pointgoal(pose)
+            obs["prev_action"] = self._prev_action
+            return obs
+        x, y, yaw = pose
         depth_m, rgb = self.world.render(x, y, yaw)
         if self._depth_noise is not None:
             depth_m = self._depth_noise.apply(depth_m, self.np_random)
@@ -358,7 +377,7 @@ class PointNavEnv(gym.Env):
         depth = (np.clip(depth_m, self._depth_lo, self.config.max_depth) - self._depth_lo) * self._depth_scale
         obs: dict[str, Any] = {
             "depth": depth.astype(np.float32, copy=False).reshape(1, *depth.shape),
-            "pointgoal": self.pointgoal(),
+            "pointgoal": self.pointgoal(pose),
             "prev_action": self._prev_action,
         }
         if rgb is not None:

@@ -1,0 +1,86 @@
+"""Visual-odometry inference latency, as a ratio to one env step measured in the same run.
+
+Measures, on one CPU thread:
+
+* ``PaperVO`` at 64x64 (action-conditioned, as trained by default), batch 1, through
+  ``Odometer.predict`` (the call ``EgoLocalization`` makes every step): ms per pair;
+* one env step (random motion actions in a ``val`` house, 64x64 depth): ms per step;
+* batch throughput: pairs per second at batch 64 (``Odometer.predict_batch``).
+
+Run: ``python benchmarks/vo_latency.py [--pairs 2000] [--steps 500]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+import sb3_egonav
+from sb3_egonav.odometry.models import build_model, default_model_config
+from sb3_egonav.odometry.odometer import Odometer
+
+
+def _odometer(size: int) -> Odometer:
+    cfg = default_model_config("paper", size, size, action_conditioning=True)
+    contract = {"width": size, "height": size, "hfov": 90.0, "camera_height": 1.25,
+                "camera_tilt": 0.0, "min_depth": 0.0, "max_depth": 10.0, "channels": "depth",
+                "action_conditioning": True}
+    return Odometer(build_model(cfg), cfg, contract, [0.1, 0.01, 1e-4, 0.1])
+
+
+def main() -> None:
+    """Run the benchmark and print the figures."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--pairs", type=int, default=2000)
+    p.add_argument("--steps", type=int, default=500)
+    p.add_argument("--size", type=int, default=64)
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    odo = _odometer(args.size)
+    rng = np.random.default_rng(0)
+    a = rng.random((1, args.size, args.size), dtype=np.float32)
+    b = rng.random((1, args.size, args.size), dtype=np.float32)
+    for _ in range(50):
+        odo.predict(a, b, 1)
+    t = time.perf_counter()
+    for i in range(args.pairs):
+        odo.predict(a, b, 1 + i % 3)
+    vo_ms = (time.perf_counter() - t) / args.pairs * 1e3
+
+    env = sb3_egonav.make_env("habitat2019", "val", width=args.size, height=args.size)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    for _ in range(20):
+        env.step(int(rng.integers(1, 4)))
+    t = time.perf_counter()
+    n = 0
+    while n < args.steps:
+        _o, _r, term, trunc, _i = env.step(int(rng.integers(1, 4)))
+        n += 1
+        if term or trunc:
+            env.reset()
+    step_ms = (time.perf_counter() - t) / n * 1e3
+    env.close()
+
+    bs = 64
+    da = rng.random((bs, 1, args.size, args.size), dtype=np.float32)
+    db = rng.random((bs, 1, args.size, args.size), dtype=np.float32)
+    acts = rng.integers(1, 4, bs)
+    odo.predict_batch(da, db, acts)
+    reps = 30
+    t = time.perf_counter()
+    for _ in range(reps):
+        odo.predict_batch(da, db, acts)
+    pairs_per_s = reps * bs / (time.perf_counter() - t)
+
+    print(f"PaperVO {args.size}x{args.size}, 1 thread, batch 1: {vo_ms:.3f} ms/pair")
+    print(f"env step ({args.size}x{args.size} depth, val house, random actions): {step_ms:.3f} ms")
+    print(f"VO / env step: {vo_ms / step_ms:.3f}")
+    print(f"batch {bs} throughput: {pairs_per_s:.0f} pairs/s")
+
+
+if __name__ == "__main__":
+    main()

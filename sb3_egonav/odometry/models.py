@@ -1,0 +1,340 @@
+"""Visual-odometry networks (pure torch): observation pair -> egomotion ``(dx, dy, dz, dyaw)``.
+
+Two encoders:
+
+* :class:`PaperVO` — the paper's odometer: the two depth frames stacked as channels, three
+  convolutions (8x8 stride 4, 4x4 stride 2, 3x3 stride 1, each followed by ReLU), a fully
+  connected layer to a 512-d embedding and a linear head with 4 outputs.
+* :class:`ResNetVO` — a ResNet-18-style encoder (BasicBlocks, GroupNorm), the paper's
+  challenge variant that copes with depth noise; ``base_width`` makes it small enough for a CPU.
+
+Both optionally condition on the action (a learned embedding concatenated to the 512-d
+embedding before the head, as in PointNav-VO) and use dropout before the head. Inputs are
+``(B, C, H, W)`` float tensors: ``C = 2`` for a depth pair ``[depth_src, depth_tgt]`` (values in
+``[0, 1]``), ``C = 8`` for an RGB-D pair ``[rgb_src/255, depth_src, rgb_tgt/255, depth_tgt]``.
+
+The flip helpers implement left-right mirror augmentation: mirroring both frames maps an
+egomotion ``(dx, dy, dz, dyaw)`` to ``(dx, -dy, dz, -dyaw)`` and swaps TURN_LEFT / TURN_RIGHT.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import nn
+
+from sb3_egonav.actions import TURN_LEFT, TURN_RIGHT
+
+__all__ = [
+    "CHANNELS",
+    "PaperVO",
+    "ResNetVO",
+    "build_model",
+    "default_model_config",
+    "flip_images",
+    "flip_actions",
+    "flip_egomotion",
+    "flip_batch",
+]
+
+#: Input channels of an observation pair per input kind.
+CHANNELS = {"depth": 2, "rgbd": 8}
+#: Number of action codes the embedding accepts (STOP, FORWARD, LEFT, RIGHT, NO_ACTION).
+N_ACTION_CODES = 5
+#: Sign applied to each egomotion component by a left-right mirror.
+_FLIP_SIGN = (1.0, -1.0, 1.0, -1.0)
+
+
+class _Head(nn.Module):
+    """512-d embedding (+ optional action embedding) -> dropout -> 4 outputs."""
+
+    def __init__(
+        self, embed_dim: int, action_conditioning: bool, action_embed_dim: int, dropout: float
+    ) -> None:
+        super().__init__()
+        self.action_conditioning = action_conditioning
+        self.action_embedding = (
+            nn.Embedding(N_ACTION_CODES, action_embed_dim) if action_conditioning else None
+        )
+        extra = action_embed_dim if action_conditioning else 0
+        self.dropout = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
+        self.out = nn.Linear(embed_dim + extra, 4)
+
+    def forward(self, embedding: torch.Tensor, actions: torch.Tensor | None) -> torch.Tensor:
+        """Map an embedding (and actions when conditioned) to the 4 egomotion outputs."""
+        if self.action_embedding is not None:
+            if actions is None:
+                raise ValueError("this model is action-conditioned: pass the actions tensor")
+            embedding = torch.cat([embedding, self.action_embedding(actions.long())], dim=1)
+        return self.out(self.dropout(embedding))
+
+
+def _check_input(x: torch.Tensor, in_channels: int, height: int, width: int) -> None:
+    if x.dim() != 4 or x.shape[1] != in_channels or x.shape[2] != height or x.shape[3] != width:
+        raise ValueError(
+            f"expected input of shape (B, {in_channels}, {height}, {width}), got {tuple(x.shape)}"
+        )
+
+
+class PaperVO(nn.Module):
+    """The paper's 3-layer CNN odometer.
+
+    Args:
+        height: Input image height in pixels (at least 36).
+        width: Input image width in pixels (at least 36).
+        in_channels: 2 for a depth pair, 8 for an RGB-D pair.
+        embed_dim: Size of the fully connected embedding (512 in the paper).
+        action_conditioning: Concatenate a learned action embedding before the head.
+        action_embed_dim: Size of that action embedding.
+        dropout: Dropout probability before the head (0 disables it).
+        conv_channels: Widths of the three convolutions (the paper's agent CNN: 32, 64, 32).
+    """
+
+    def __init__(
+        self,
+        height: int = 64,
+        width: int = 64,
+        in_channels: int = 2,
+        embed_dim: int = 512,
+        action_conditioning: bool = False,
+        action_embed_dim: int = 16,
+        dropout: float = 0.0,
+        conv_channels: tuple[int, int, int] = (32, 64, 32),
+    ) -> None:
+        super().__init__()
+        if min(height, width) < 36:
+            raise ValueError(
+                f"PaperVO needs images of at least 36x36 pixels (8x8/4, 4x4/2, 3x3/1 convolutions), "
+                f"got {height}x{width}; use ResNetVO for smaller images"
+            )
+        self.height, self.width, self.in_channels = int(height), int(width), int(in_channels)
+        c1, c2, c3 = conv_channels
+        self.cnn = nn.Sequential(
+            nn.Conv2d(in_channels, c1, kernel_size=8, stride=4),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(c1, c2, kernel_size=4, stride=2),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(c2, c3, kernel_size=3, stride=1),
+            nn.ReLU(inplace=True),
+            nn.Flatten(),
+        )
+        with torch.no_grad():
+            flat = self.cnn(torch.zeros(1, in_channels, height, width)).shape[1]
+        self.fc = nn.Sequential(nn.Linear(flat, embed_dim), nn.ReLU(inplace=True))
+        self.head = _Head(embed_dim, action_conditioning, action_embed_dim, dropout)
+        self.action_conditioning = action_conditioning
+
+    def forward(self, x: torch.Tensor, actions: torch.Tensor | None = None) -> torch.Tensor:
+        """Predict ``(B, 4)`` (normalized) egomotion from ``(B, C, H, W)`` pairs."""
+        _check_input(x, self.in_channels, self.height, self.width)
+        return self.head(self.fc(self.cnn(x)), actions)
+
+
+class _BasicBlock(nn.Module):
+    """ResNet BasicBlock with GroupNorm."""
+
+    def __init__(self, cin: int, cout: int, stride: int, groups: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False)
+        self.gn1 = nn.GroupNorm(_groups(cout, groups), cout)
+        self.conv2 = nn.Conv2d(cout, cout, 3, stride=1, padding=1, bias=False)
+        self.gn2 = nn.GroupNorm(_groups(cout, groups), cout)
+        self.relu = nn.ReLU(inplace=True)
+        self.down: nn.Module = nn.Identity()
+        if stride != 1 or cin != cout:
+            self.down = nn.Sequential(
+                nn.Conv2d(cin, cout, 1, stride=stride, bias=False),
+                nn.GroupNorm(_groups(cout, groups), cout),
+            )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Residual block forward pass."""
+        out = self.relu(self.gn1(self.conv1(x)))
+        out = self.gn2(self.conv2(out))
+        return self.relu(out + self.down(x))
+
+
+def _groups(channels: int, groups: int) -> int:
+    g = min(groups, channels)
+    while channels % g:
+        g -= 1
+    return g
+
+
+class ResNetVO(nn.Module):
+    """ResNet-18-style odometer: 4 stages of 2 BasicBlocks with GroupNorm.
+
+    Args:
+        height: Input image height in pixels (at least 16).
+        width: Input image width in pixels (at least 16).
+        in_channels: 2 for a depth pair, 8 for an RGB-D pair.
+        base_width: Channels of the first stage (64 is ResNet-18; 16 is a CPU-sized variant).
+        blocks: BasicBlocks per stage (``(2, 2, 2, 2)`` is ResNet-18).
+        groups: GroupNorm groups.
+        compression_channels: Channels of the 1x1 compression before flattening (keeps the
+            spatial layout, which odometry needs, instead of global pooling).
+        embed_dim: Size of the fully connected embedding.
+        action_conditioning: Concatenate a learned action embedding before the head.
+        action_embed_dim: Size of that action embedding.
+        dropout: Dropout probability before the head.
+    """
+
+    def __init__(
+        self,
+        height: int = 64,
+        width: int = 64,
+        in_channels: int = 2,
+        base_width: int = 32,
+        blocks: tuple[int, ...] = (2, 2, 2, 2),
+        groups: int = 16,
+        compression_channels: int = 32,
+        embed_dim: int = 512,
+        action_conditioning: bool = False,
+        action_embed_dim: int = 16,
+        dropout: float = 0.0,
+    ) -> None:
+        super().__init__()
+        if min(height, width) < 16:
+            raise ValueError(f"ResNetVO needs images of at least 16x16 pixels, got {height}x{width}")
+        if not blocks:
+            raise ValueError("blocks must list at least one stage")
+        self.height, self.width, self.in_channels = int(height), int(width), int(in_channels)
+        layers: list[nn.Module] = [
+            nn.Conv2d(in_channels, base_width, 5, stride=2, padding=2, bias=False),
+            nn.GroupNorm(_groups(base_width, groups), base_width),
+            nn.ReLU(inplace=True),
+        ]
+        cin = base_width
+        for stage, n in enumerate(blocks):
+            cout = base_width * (2**stage)
+            for b in range(n):
+                stride = 2 if (b == 0 and stage > 0) else 1
+                layers.append(_BasicBlock(cin, cout, stride, groups))
+                cin = cout
+        layers += [
+            nn.Conv2d(cin, compression_channels, 1, bias=False),
+            nn.GroupNorm(_groups(compression_channels, groups), compression_channels),
+            nn.ReLU(inplace=True),
+            nn.Flatten(),
+        ]
+        self.encoder = nn.Sequential(*layers)
+        with torch.no_grad():
+            flat = self.encoder(torch.zeros(1, in_channels, height, width)).shape[1]
+        self.fc = nn.Sequential(nn.Linear(flat, embed_dim), nn.ReLU(inplace=True))
+        self.head = _Head(embed_dim, action_conditioning, action_embed_dim, dropout)
+        self.action_conditioning = action_conditioning
+
+    def forward(self, x: torch.Tensor, actions: torch.Tensor | None = None) -> torch.Tensor:
+        """Predict ``(B, 4)`` (normalized) egomotion from ``(B, C, H, W)`` pairs."""
+        _check_input(x, self.in_channels, self.height, self.width)
+        return self.head(self.fc(self.encoder(x)), actions)
+
+
+_MODELS: dict[str, type[nn.Module]] = {"paper": PaperVO, "resnet": ResNetVO}
+
+
+def default_model_config(
+    name: str = "paper",
+    height: int = 64,
+    width: int = 64,
+    channels: str = "depth",
+    action_conditioning: bool = True,
+    dropout: float = 0.0,
+    **kwargs: Any,
+) -> dict[str, Any]:
+    """A complete model configuration dict for :func:`build_model`.
+
+    Args:
+        name: ``"paper"`` (:class:`PaperVO`) or ``"resnet"`` (:class:`ResNetVO`).
+        height: Input height in pixels.
+        width: Input width in pixels.
+        channels: ``"depth"`` (a depth pair) or ``"rgbd"`` (an RGB-D pair).
+        action_conditioning: Condition the head on the action.
+        dropout: Dropout before the head.
+        **kwargs: Further constructor arguments of the model class.
+
+    Returns:
+        The configuration, a JSON-serialisable dict.
+    """
+    if name not in _MODELS:
+        raise ValueError(f"unknown model {name!r}; choose one of {sorted(_MODELS)}")
+    if channels not in CHANNELS:
+        raise ValueError(f"unknown channels {channels!r}; choose one of {sorted(CHANNELS)}")
+    return {
+        "name": name,
+        "height": int(height),
+        "width": int(width),
+        "channels": channels,
+        "action_conditioning": bool(action_conditioning),
+        "dropout": float(dropout),
+        **kwargs,
+    }
+
+
+def build_model(config: dict[str, Any]) -> nn.Module:
+    """Build a VO network from a configuration dict (see :func:`default_model_config`).
+
+    Args:
+        config: ``{"name": "paper"|"resnet", "height", "width", "channels": "depth"|"rgbd",
+            "action_conditioning", "dropout", ...}``; extra keys go to the model constructor.
+
+    Returns:
+        The (untrained) model.
+    """
+    cfg = dict(config)
+    name = cfg.pop("name", "paper")
+    if name not in _MODELS:
+        raise ValueError(f"unknown model {name!r}; choose one of {sorted(_MODELS)}")
+    channels = cfg.pop("channels", "depth")
+    if channels not in CHANNELS:
+        raise ValueError(f"unknown channels {channels!r}; choose one of {sorted(CHANNELS)}")
+    for key in ("blocks", "conv_channels"):
+        if key in cfg and isinstance(cfg[key], list):
+            cfg[key] = tuple(cfg[key])
+    try:
+        return _MODELS[name](in_channels=CHANNELS[channels], **cfg)
+    except TypeError as exc:
+        raise ValueError(f"bad configuration for model {name!r}: {exc}") from exc
+
+
+def flip_images(x: torch.Tensor) -> torch.Tensor:
+    """Mirror ``(B, C, H, W)`` images left-right."""
+    return torch.flip(x, dims=[-1])
+
+
+def flip_actions(actions: torch.Tensor) -> torch.Tensor:
+    """Swap TURN_LEFT and TURN_RIGHT in an action tensor (other codes unchanged)."""
+    out = actions.clone()
+    out[actions == TURN_LEFT] = TURN_RIGHT
+    out[actions == TURN_RIGHT] = TURN_LEFT
+    return out
+
+
+def flip_egomotion(egomotion: torch.Tensor) -> torch.Tensor:
+    """Egomotion ``(..., 4)`` of the mirrored motion: ``dy`` and ``dyaw`` negated."""
+    sign = torch.tensor(_FLIP_SIGN, dtype=egomotion.dtype, device=egomotion.device)
+    return egomotion * sign
+
+
+def flip_batch(
+    x: torch.Tensor, actions: torch.Tensor, egomotion: torch.Tensor, mask: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Mirror a training batch (all samples, or those where ``mask`` is True).
+
+    Args:
+        x: ``(B, C, H, W)`` observation pairs.
+        actions: ``(B,)`` action codes.
+        egomotion: ``(B, 4)`` targets.
+        mask: Optional ``(B,)`` bool tensor selecting the samples to mirror.
+
+    Returns:
+        The mirrored ``(x, actions, egomotion)`` (new tensors).
+    """
+    if mask is None:
+        return flip_images(x), flip_actions(actions), flip_egomotion(egomotion)
+    m4 = mask.view(-1, 1, 1, 1)
+    x = torch.where(m4, flip_images(x), x)
+    actions = torch.where(mask, flip_actions(actions), actions)
+    egomotion = torch.where(mask.view(-1, 1), flip_egomotion(egomotion), egomotion)
+    return x, actions, egomotion

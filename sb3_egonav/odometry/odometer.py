@@ -1,0 +1,484 @@
+"""Odometers: predict a step's egomotion ``(dx, dy, dz, dyaw)`` for the localization wrappers.
+
+All odometers share :class:`BaseOdometer`'s wrapper-level call
+``predict(src_obs, tgt_obs, action, info=...) -> np.ndarray (4,)`` (observations are the env's
+observation dicts, ``info`` the step's info):
+
+* :class:`Odometer` — a trained VO network loaded from a checkpoint. It also takes arrays:
+  ``predict(depth_src, depth_tgt, action, rgb_src=None, rgb_tgt=None)`` and
+  :meth:`Odometer.predict_batch`.
+* :class:`OracleOdometer` — the true egomotion from ``info["egomotion"]`` (tests, upper bounds).
+* :class:`DeadReckoningOdometer` — the nominal motion of each action.
+
+Checkpoint format (one ``torch.save`` file)::
+
+    {"format": "sb3_egonav.odometer", "format_version": 1,
+     "model_config": {...build_model config...}, "state_dict": {...},
+     "contract": {width, height, hfov, camera_height, camera_tilt, min_depth, max_depth,
+                  channels, action_conditioning},
+     "normalization": {"std": [4 floats]},
+     "trained_on": {preset, actuation_noise, noise_multiplier, depth_noise},
+     "motion": {forward_step, turn_angle}, "train_info": {...}}
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from sb3_egonav.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
+from sb3_egonav.odometry.models import build_model, flip_actions
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "CHECKPOINT_VERSION",
+    "BaseOdometer",
+    "Odometer",
+    "OracleOdometer",
+    "DeadReckoningOdometer",
+    "check_contract",
+]
+
+CHECKPOINT_FORMAT = "sb3_egonav.odometer"
+CHECKPOINT_VERSION = 1
+_FLIP_SIGN = np.array([1.0, -1.0, 1.0, -1.0], dtype=np.float32)
+#: Contract fields compared with the env's sensor contract, with their absolute tolerance.
+_FLOAT_FIELDS = {
+    "hfov": ("hfov", "deg", 1e-3),
+    "camera_height": ("camera height", "m", 1e-4),
+    "camera_tilt": ("camera tilt", "deg", 1e-3),
+    "min_depth": ("min depth", "m", 1e-6),
+    "max_depth": ("max depth", "m", 1e-6),
+}
+
+
+class BaseOdometer:
+    """Protocol of every odometer the localization wrappers use."""
+
+    def predict(
+        self, src_obs: Any, tgt_obs: Any, action: int, info: Mapping[str, Any] | None = None
+    ) -> np.ndarray:
+        """Egomotion ``(dx, dy, dz, dyaw)`` of the step from ``src_obs`` to ``tgt_obs``.
+
+        Args:
+            src_obs: Observation dict before the step.
+            tgt_obs: Observation dict after the step.
+            action: The action taken.
+            info: The step's info dict (only privileged odometers read it).
+
+        Returns:
+            float64 array of shape (4,).
+        """
+        raise NotImplementedError
+
+    def check_compatible(self, sensor_contract: Mapping[str, Any]) -> None:  # noqa: B027
+        """Raise ``ValueError`` if this odometer cannot read the env's observations."""
+
+    def reset(self) -> None:  # noqa: B027
+        """Called at the start of every episode (stateless odometers do nothing)."""
+
+
+class OracleOdometer(BaseOdometer):
+    """Returns the true egomotion of the step (``info["egomotion"]``)."""
+
+    def predict(
+        self, src_obs: Any, tgt_obs: Any, action: int, info: Mapping[str, Any] | None = None
+    ) -> np.ndarray:
+        """The true egomotion from ``info`` (raises ``ValueError`` without it)."""
+        if info is None or "egomotion" not in info:
+            raise ValueError("OracleOdometer needs the step's info with an 'egomotion' entry")
+        return np.asarray(info["egomotion"], dtype=np.float64).reshape(4).copy()
+
+    def __repr__(self) -> str:
+        """Short description."""
+        return "OracleOdometer()"
+
+
+class DeadReckoningOdometer(BaseOdometer):
+    """Nominal motion per action: forward step along the heading, turns on the spot, STOP zero.
+
+    Args:
+        forward_step: MOVE_FORWARD displacement in metres.
+        turn_angle: TURN_LEFT / TURN_RIGHT rotation in degrees.
+    """
+
+    def __init__(self, forward_step: float = 0.25, turn_angle: float = 10.0) -> None:
+        if forward_step < 0 or turn_angle < 0:
+            raise ValueError("forward_step and turn_angle must be non-negative")
+        self.forward_step = float(forward_step)
+        self.turn_angle = float(turn_angle)
+        turn = math.radians(self.turn_angle)
+        self._table = {
+            STOP: np.zeros(4),
+            MOVE_FORWARD: np.array([self.forward_step, 0.0, 0.0, 0.0]),
+            TURN_LEFT: np.array([0.0, 0.0, 0.0, turn]),
+            TURN_RIGHT: np.array([0.0, 0.0, 0.0, -turn]),
+        }
+
+    def motion(self, action: int) -> np.ndarray:
+        """The nominal egomotion of ``action`` (float64 (4,))."""
+        try:
+            return self._table[int(action)].copy()
+        except KeyError:
+            raise ValueError(f"unknown action {action!r}; valid actions are 0..3") from None
+
+    def predict(
+        self, src_obs: Any, tgt_obs: Any, action: int, info: Mapping[str, Any] | None = None
+    ) -> np.ndarray:
+        """The nominal egomotion of ``action`` (observations are ignored)."""
+        return self.motion(action)
+
+    def __repr__(self) -> str:
+        """Short description."""
+        return f"DeadReckoningOdometer(forward_step={self.forward_step}, turn_angle={self.turn_angle})"
+
+
+def check_contract(contract: Mapping[str, Any], sensor_contract: Mapping[str, Any]) -> list[str]:
+    """Differences between a checkpoint's input contract and an env's sensor contract.
+
+    Args:
+        contract: The checkpoint's ``contract`` dict.
+        sensor_contract: ``env.unwrapped.sensor_contract()``.
+
+    Returns:
+        One human-readable line per mismatching field (empty when compatible).
+    """
+    problems: list[str] = []
+    ck_res = (int(contract["width"]), int(contract["height"]))
+    env_res = (int(sensor_contract["width"]), int(sensor_contract["height"]))
+    if ck_res != env_res:
+        problems.append(
+            f"checkpoint expects {ck_res[0]}x{ck_res[1]} depth, env gives {env_res[0]}x{env_res[1]}"
+        )
+    for key, (label, unit, tol) in _FLOAT_FIELDS.items():
+        if key not in contract or key not in sensor_contract:
+            continue
+        a, b = float(contract[key]), float(sensor_contract[key])
+        if abs(a - b) > tol:
+            problems.append(f"checkpoint expects {label} {a:g} {unit}, env gives {b:g} {unit}")
+    if contract.get("channels") == "rgbd" and not sensor_contract.get("rgb", False):
+        problems.append("checkpoint expects RGB-D input, env gives depth only (rgb=False)")
+    return problems
+
+
+class Odometer(BaseOdometer):
+    """A trained visual odometer with its input contract.
+
+    Use :meth:`load` to read a checkpoint. The network predicts egomotion normalized by the
+    train split's per-component std; :meth:`predict` returns metres and radians.
+
+    Args:
+        model: The VO network.
+        model_config: Its :func:`~sb3_egonav.odometry.models.build_model` configuration.
+        contract: Input contract (width, height, hfov, camera_height, camera_tilt, min_depth,
+            max_depth, channels, action_conditioning).
+        std: Per-component normalization std (4,).
+        trained_on: Preset / noise setting of the training data.
+        motion: Nominal ``{"forward_step", "turn_angle"}`` of the training env.
+        train_info: Free-form training record (epochs, losses, ...).
+        device: ``"cpu"``, ``"cuda"``, ``"auto"`` or a torch device.
+        flip_average: Average the prediction with that of the mirrored pair (test-time
+            augmentation; doubles the cost).
+    """
+
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        model_config: dict[str, Any],
+        contract: dict[str, Any],
+        std: np.ndarray | list[float],
+        trained_on: dict[str, Any] | None = None,
+        motion: dict[str, float] | None = None,
+        train_info: dict[str, Any] | None = None,
+        device: str | torch.device = "cpu",
+        flip_average: bool = False,
+    ) -> None:
+        self.device = _resolve_device(device)
+        self.model = model.to(self.device).eval()
+        self.model_config = dict(model_config)
+        self.contract = dict(contract)
+        self.std = np.asarray(std, dtype=np.float32).reshape(4)
+        self.trained_on = dict(trained_on or {})
+        self.motion = dict(motion or {})
+        self.train_info = dict(train_info or {})
+        self.flip_average = bool(flip_average)
+        self.channels = self.contract.get("channels", "depth")
+        self.action_conditioning = bool(self.contract.get("action_conditioning", False))
+        self.height, self.width = int(self.contract["height"]), int(self.contract["width"])
+        c = 2 if self.channels == "depth" else 8
+        n = 2 if self.flip_average else 1
+        self._x1 = torch.zeros((n, c, self.height, self.width), dtype=torch.float32)
+        self._a1 = torch.zeros((n,), dtype=torch.int64)
+        self._x1_dev = self._x1.to(self.device)
+        self._a1_dev = self._a1.to(self.device)
+        self._std_t = torch.as_tensor(self.std, device=self.device)
+        self._sign_t = torch.as_tensor(_FLIP_SIGN, device=self.device)
+
+    # ------------------------------------------------------------------ persistence
+    def state(self) -> dict[str, Any]:
+        """The checkpoint dict (weights on CPU)."""
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "format_version": CHECKPOINT_VERSION,
+            "model_config": self.model_config,
+            "state_dict": {k: v.detach().cpu() for k, v in self.model.state_dict().items()},
+            "contract": self.contract,
+            "normalization": {"std": [float(s) for s in self.std]},
+            "trained_on": self.trained_on,
+            "motion": self.motion,
+            "train_info": self.train_info,
+        }
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Save the checkpoint atomically to ``path`` and return the path."""
+        from sb3_egonav.odometry.dataset import atomic_write_bytes
+
+        path = Path(path)
+        atomic_write_bytes(path, self.to_bytes())
+        return path
+
+    def to_bytes(self) -> bytes:
+        """The checkpoint serialized to bytes (to ship to subprocess envs)."""
+        buf = io.BytesIO()
+        torch.save(self.state(), buf)
+        return buf.getvalue()
+
+    @classmethod
+    def from_state(
+        cls,
+        state: Mapping[str, Any],
+        device: str | torch.device = "cpu",
+        flip_average: bool = False,
+        source: str = "<state>",
+    ) -> Odometer:
+        """Build an odometer from a checkpoint dict (see the module docstring)."""
+        if not isinstance(state, Mapping) or state.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"{source} is not an sb3_egonav odometer checkpoint")
+        version = int(state.get("format_version", -1))
+        if version > CHECKPOINT_VERSION or version < 1:
+            raise ValueError(
+                f"{source}: unsupported odometer checkpoint version {version} "
+                f"(this library reads version {CHECKPOINT_VERSION})"
+            )
+        try:
+            model = build_model(state["model_config"])
+            model.load_state_dict(state["state_dict"])
+            return cls(
+                model,
+                state["model_config"],
+                state["contract"],
+                state["normalization"]["std"],
+                trained_on=state.get("trained_on"),
+                motion=state.get("motion"),
+                train_info=state.get("train_info"),
+                device=device,
+                flip_average=flip_average,
+            )
+        except (KeyError, RuntimeError, TypeError) as exc:
+            raise ValueError(f"{source}: corrupted odometer checkpoint ({exc})") from exc
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike[str] | bytes,
+        device: str | torch.device = "cpu",
+        flip_average: bool = False,
+    ) -> Odometer:
+        """Load a checkpoint file (or the bytes of :meth:`to_bytes`).
+
+        Args:
+            path: Checkpoint file path, or serialized checkpoint bytes.
+            device: ``"cpu"``, ``"cuda"``, ``"auto"`` or a torch device.
+            flip_average: Enable test-time flip averaging.
+
+        Raises:
+            FileNotFoundError: No such file.
+            ValueError: Not an odometer checkpoint, or corrupted (the message names the file).
+        """
+        if isinstance(path, (bytes, bytearray)):
+            source, fileobj = "<bytes>", io.BytesIO(path)
+        else:
+            source = str(path)
+            if not Path(path).is_file():
+                raise FileNotFoundError(f"odometer checkpoint {source} does not exist")
+            fileobj = open(path, "rb")  # noqa: SIM115
+        try:
+            state = torch.load(fileobj, map_location="cpu", weights_only=True)
+        except Exception as exc:  # torch raises many types on garbage input
+            raise ValueError(f"{source} is not a readable odometer checkpoint: {exc}") from exc
+        finally:
+            fileobj.close()
+        return cls.from_state(state, device=device, flip_average=flip_average, source=source)
+
+    # ------------------------------------------------------------------ compatibility
+    def check_compatible(self, sensor_contract: Mapping[str, Any]) -> None:
+        """Check the env's sensor contract against the checkpoint's input contract.
+
+        Raises:
+            ValueError: Naming every mismatching field.
+
+        A different actuation-noise or preset setting only warns (hot-swapping odometers
+        across dynamics is the point of the design, but it is worth knowing).
+        """
+        problems = check_contract(self.contract, sensor_contract)
+        if problems:
+            raise ValueError("odometer checkpoint does not match the env: " + "; ".join(problems))
+        diffs = []
+        for key in ("actuation_noise", "noise_multiplier", "depth_noise"):
+            if key in self.trained_on and key in sensor_contract:
+                if self.trained_on[key] != sensor_contract[key]:
+                    diffs.append(f"{key}: trained {self.trained_on[key]!r}, env {sensor_contract[key]!r}")
+        if diffs:
+            warnings.warn(
+                "odometer was trained with other noise settings than the env (" + "; ".join(diffs) + ")",
+                UserWarning,
+                stacklevel=2,
+            )
+
+    # ------------------------------------------------------------------ inference
+    def _fill(
+        self,
+        x: torch.Tensor,
+        row: int,
+        depth_src: np.ndarray,
+        depth_tgt: np.ndarray,
+        rgb_src: np.ndarray | None,
+        rgb_tgt: np.ndarray | None,
+    ) -> None:
+        ds = torch.from_numpy(np.asarray(depth_src, dtype=np.float32).reshape(self.height, self.width))
+        dt = torch.from_numpy(np.asarray(depth_tgt, dtype=np.float32).reshape(self.height, self.width))
+        if self.channels == "depth":
+            x[row, 0].copy_(ds)
+            x[row, 1].copy_(dt)
+            return
+        if rgb_src is None or rgb_tgt is None:
+            raise ValueError("this odometer takes RGB-D pairs: pass rgb_src and rgb_tgt")
+        x[row, 0:3].copy_(torch.from_numpy(np.asarray(rgb_src)).reshape(3, self.height, self.width))
+        x[row, 0:3].mul_(1.0 / 255.0)
+        x[row, 3].copy_(ds)
+        x[row, 4:7].copy_(torch.from_numpy(np.asarray(rgb_tgt)).reshape(3, self.height, self.width))
+        x[row, 4:7].mul_(1.0 / 255.0)
+        x[row, 7].copy_(dt)
+
+    def _run(self, x: torch.Tensor, actions: torch.Tensor, flip: bool) -> torch.Tensor:
+        a = actions if self.action_conditioning else None
+        if not flip:
+            return self.model(x, a) * self._std_t
+        b = x.shape[0] // 2
+        out = self.model(x, a) * self._std_t
+        return 0.5 * (out[:b] + out[b:] * self._sign_t)
+
+    def predict(  # type: ignore[override]
+        self,
+        depth_src: np.ndarray | Mapping[str, Any],
+        depth_tgt: np.ndarray | Mapping[str, Any],
+        action: int,
+        rgb_src: np.ndarray | Mapping[str, Any] | None = None,
+        rgb_tgt: np.ndarray | None = None,
+        *,
+        info: Mapping[str, Any] | None = None,
+    ) -> np.ndarray:
+        """Egomotion ``(dx, dy, dz, dyaw)`` (float64, metres / radians) of one step.
+
+        Args:
+            depth_src: ``(1, H, W)`` normalized depth before the step, or the observation dict
+                (then ``depth_tgt`` is the next observation dict and RGB is taken from them).
+            depth_tgt: ``(1, H, W)`` normalized depth after the step (or observation dict).
+            action: The action taken (STOP gives zero motion without running the network).
+            rgb_src: ``(3, H, W)`` uint8 RGB before the step (RGB-D odometers only).
+            rgb_tgt: ``(3, H, W)`` uint8 RGB after the step (RGB-D odometers only).
+            info: Ignored (part of the :class:`BaseOdometer` call).
+        """
+        if isinstance(depth_src, Mapping):
+            src, tgt = depth_src, depth_tgt
+            if not isinstance(tgt, Mapping):
+                raise TypeError("when src is an observation dict, tgt must be one too")
+            depth_src, depth_tgt = src["depth"], tgt["depth"]
+            rgb_src, rgb_tgt = src.get("rgb"), tgt.get("rgb")
+        if int(action) == STOP:
+            return np.zeros(4)
+        with torch.inference_mode():
+            self._fill(self._x1, 0, depth_src, depth_tgt, rgb_src, rgb_tgt)  # type: ignore[arg-type]
+            self._a1[0] = int(action)
+            if self.flip_average:
+                self._x1[1].copy_(torch.flip(self._x1[0], dims=[-1]))
+                self._a1[1] = int(flip_actions(self._a1[0:1])[0])
+            if self._x1_dev is not self._x1:
+                self._x1_dev.copy_(self._x1)
+                self._a1_dev.copy_(self._a1)
+            out = self._run(self._x1_dev, self._a1_dev, self.flip_average)
+            return out[0].double().cpu().numpy()
+
+    def predict_batch(
+        self,
+        depth_src: np.ndarray,
+        depth_tgt: np.ndarray,
+        actions: np.ndarray,
+        rgb_src: np.ndarray | None = None,
+        rgb_tgt: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Egomotion of a batch of steps.
+
+        Args:
+            depth_src: ``(B, 1, H, W)`` normalized depth before the steps.
+            depth_tgt: ``(B, 1, H, W)`` normalized depth after the steps.
+            actions: ``(B,)`` actions (rows with STOP are zero).
+            rgb_src: ``(B, 3, H, W)`` uint8 (RGB-D odometers only).
+            rgb_tgt: ``(B, 3, H, W)`` uint8 (RGB-D odometers only).
+
+        Returns:
+            float64 array ``(B, 4)``.
+        """
+        ds = np.asarray(depth_src, dtype=np.float32)
+        dt = np.asarray(depth_tgt, dtype=np.float32)
+        b = ds.shape[0]
+        ds = ds.reshape(b, 1, self.height, self.width)
+        dt = dt.reshape(b, 1, self.height, self.width)
+        if self.channels == "depth":
+            x = np.concatenate([ds, dt], axis=1)
+        else:
+            if rgb_src is None or rgb_tgt is None:
+                raise ValueError("this odometer takes RGB-D pairs: pass rgb_src and rgb_tgt")
+            rs = np.asarray(rgb_src, dtype=np.float32).reshape(b, 3, self.height, self.width) / 255.0
+            rt = np.asarray(rgb_tgt, dtype=np.float32).reshape(b, 3, self.height, self.width) / 255.0
+            x = np.concatenate([rs, ds, rt, dt], axis=1)
+        return self.predict_inputs(x, actions)
+
+    def predict_inputs(self, x: np.ndarray | torch.Tensor, actions: np.ndarray) -> np.ndarray:
+        """Egomotion ``(B, 4)`` of stacked model inputs ``(B, C, H, W)`` (as the dataset gives)."""
+        acts = np.asarray(actions, dtype=np.int64).reshape(-1)
+        with torch.inference_mode():
+            xt = torch.as_tensor(x, dtype=torch.float32, device=self.device)
+            at = torch.as_tensor(acts, device=self.device)
+            if self.flip_average:
+                xt = torch.cat([xt, torch.flip(xt, dims=[-1])])
+                at = torch.cat([at, flip_actions(at)])
+            out = self._run(xt, at, self.flip_average).double().cpu().numpy()
+        out[acts == STOP] = 0.0
+        return out
+
+    def __repr__(self) -> str:
+        """Short description."""
+        return (
+            f"Odometer(model={self.model_config.get('name')!r}, {self.width}x{self.height} "
+            f"{self.channels}, trained_on={self.trained_on.get('preset')!r}, device={self.device})"
+        )
+
+
+def _resolve_device(device: str | torch.device) -> torch.device:
+    if isinstance(device, torch.device):
+        return device
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        return torch.device(device)
+    except RuntimeError as exc:
+        raise ValueError(f"unknown device {device!r}; use 'cpu', 'cuda' or 'auto'") from exc

@@ -1,0 +1,381 @@
+"""Localization wrappers: where the agent thinks it is, and so where it thinks the goal is.
+
+Every wrapper replaces the env's ``pointgoal`` observation (the GPS+Compass reading) with its
+own estimate, in the same form — float32 ``(distance, angle)`` of the goal in the current agent
+frame — so one policy runs with any of them:
+
+* :class:`GTLocalization` — the GPS+Compass: the true goal (pass-through).
+* :class:`NoLocalization` — the goal is given once at the start, in the start frame, and held
+  fixed (the paper's no-localization baseline).
+* :class:`DeadReckoning` — integrates the nominal motion of each action (forward step along the
+  heading, the preset's turn angle). On a collision or under actuation noise the true motion
+  differs, and dead reckoning never finds out.
+* :class:`EgoLocalization` — integrates an odometer's egomotion estimate each step, as the
+  paper: ``g_t = inv(T_t->t-1) @ g_t-1``. The odometer sees the previous and the current
+  observation and the action, and can be replaced at any time (:meth:`~EgoLocalization.set_odometer`,
+  :func:`sb3_egonav.wrappers.swap_odometer`).
+
+Each wrapper keeps, in ``info`` of every reset and step:
+
+* ``"pose_estimate"``: float64 ``(x, y, yaw)``, the estimated pose in the world frame (the
+  known start pose composed with the integrated egomotion);
+* ``"pointgoal_estimate"``: float64 ``(distance, angle)``, the estimated goal (as observed).
+
+With ``expose_pose=True`` the observation also gets ``"pose_estimate"``: float32 ``(3,)``, the
+estimated pose relative to the episode's start frame (for map-building agents).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from sb3_egonav.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
+from sb3_egonav.geometry import (
+    apply_egomotion_to_goal,
+    cartesian_to_polar,
+    compose,
+    egomotion,
+    polar_to_cartesian,
+)
+
+__all__ = [
+    "LOCALIZATION_KINDS",
+    "LocalizationWrapper",
+    "GTLocalization",
+    "NoLocalization",
+    "DeadReckoning",
+    "EgoLocalization",
+    "make_localization",
+    "resolve_odometer",
+    "nominal_motion",
+]
+
+#: Valid ``kind`` values of :func:`make_localization`.
+LOCALIZATION_KINDS = ("gt", "none", "dead_reckoning", "ego")
+POSE_KEY = "pose_estimate"
+
+
+def nominal_motion(env: gym.Env) -> tuple[float, float]:
+    """``(forward_step [m], turn_angle [deg])`` of an env's configuration (paper values if unknown)."""
+    base = env.unwrapped
+    cfg = getattr(base, "config", None)
+    forward = getattr(cfg, "forward_step", getattr(base, "forward_step", 0.25))
+    turn = getattr(cfg, "turn_angle", getattr(base, "turn_angle", 10.0))
+    return float(forward), float(turn)
+
+
+def resolve_odometer(odometer: Any, env: gym.Env | None = None, device: str = "cpu") -> Any:
+    """Turn an odometer specification into an odometer object.
+
+    Args:
+        odometer: An odometer object (anything with ``predict(src_obs, tgt_obs, action,
+            info=...)``), a checkpoint path, serialized checkpoint bytes, or the strings
+            ``"oracle"`` / ``"dead_reckoning"``.
+        env: The env (for the nominal motion of ``"dead_reckoning"``).
+        device: Device of a loaded checkpoint.
+
+    Raises:
+        ValueError: ``None`` or an unusable specification.
+        FileNotFoundError: A checkpoint path that does not exist.
+    """
+    if odometer is None:
+        raise ValueError(
+            "localization='ego' needs an odometer: a checkpoint path, an Odometer, "
+            "'oracle' or 'dead_reckoning'"
+        )
+    if isinstance(odometer, str) and odometer in ("oracle", "dead_reckoning"):
+        from sb3_egonav.odometry.odometer import DeadReckoningOdometer, OracleOdometer
+
+        if odometer == "oracle":
+            return OracleOdometer()
+        forward, turn = nominal_motion(env) if env is not None else (0.25, 10.0)
+        return DeadReckoningOdometer(forward, turn)
+    if isinstance(odometer, (bytes, bytearray, str, os.PathLike)):
+        from sb3_egonav.odometry.odometer import Odometer
+
+        return Odometer.load(odometer, device=device)
+    if callable(getattr(odometer, "predict", None)):
+        return odometer
+    raise ValueError(
+        f"cannot use {odometer!r} as an odometer: pass an Odometer, a checkpoint path, "
+        "checkpoint bytes, 'oracle' or 'dead_reckoning'"
+    )
+
+
+class LocalizationWrapper(gym.Wrapper):
+    """Base class: integrates a per-step egomotion estimate into a goal and pose estimate.
+
+    Subclasses implement :meth:`estimate_egomotion`.
+
+    Args:
+        env: A PointNav env (or wrapper stack) with a ``Dict`` observation holding
+            ``"pointgoal"``, and ``info["pose"]`` (plus ``info["start_pose"]`` at reset).
+        expose_pose: Add the observation key ``"pose_estimate"`` (pose relative to the start).
+    """
+
+    #: Pass the env's pointgoal through unchanged (ground-truth localization).
+    passthrough_goal = False
+
+    def __init__(self, env: gym.Env, expose_pose: bool = False) -> None:
+        super().__init__(env)
+        space = env.observation_space
+        if not isinstance(space, spaces.Dict) or "pointgoal" not in space.spaces:
+            raise TypeError(
+                f"{type(self).__name__} needs a Dict observation space with a 'pointgoal' key, "
+                f"got {space}"
+            )
+        if expose_pose and POSE_KEY in space.spaces:
+            raise ValueError(f"observation already has a {POSE_KEY!r} key (two localization layers?)")
+        self.expose_pose = bool(expose_pose)
+        if self.expose_pose:
+            self.observation_space = spaces.Dict(
+                {
+                    **space.spaces,
+                    POSE_KEY: spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float32),
+                }
+            )
+        self._start_pose = np.zeros(3)
+        self._rel_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._goal: tuple[float, float] = (0.0, 0.0)
+        self._prev_obs: Any = None
+
+    # -- to implement -------------------------------------------------------------
+    def estimate_egomotion(
+        self, src_obs: Any, tgt_obs: Any, action: int, info: Mapping[str, Any]
+    ) -> np.ndarray:
+        """Estimated egomotion ``(dx, dy, dz, dyaw)`` of the step just taken."""
+        raise NotImplementedError
+
+    def on_reset(self, obs: Any, info: Mapping[str, Any]) -> None:  # noqa: B027
+        """Hook called after every reset."""
+
+    # -- gymnasium API ------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict[str, Any]]:
+        """Reset the env; the estimate starts at the (known) start pose and true goal."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        start = info.get("start_pose", info.get("pose"))
+        if start is None:
+            raise KeyError("localization wrappers need info['start_pose'] or info['pose'] at reset")
+        self._start_pose = np.asarray(start, dtype=np.float64).reshape(3).copy()
+        self._rel_pose = (0.0, 0.0, 0.0)
+        pg = np.asarray(obs["pointgoal"], dtype=np.float64)
+        self._goal = polar_to_cartesian(float(pg[0]), float(pg[1]))
+        self._prev_obs = obs
+        self.on_reset(obs, info)
+        return self._observe(obs, info), info
+
+    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
+        """Step the env and integrate this step's egomotion estimate."""
+        if self._prev_obs is None:
+            raise RuntimeError("call reset() before step()")
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        a = int(np.asarray(action).reshape(()))
+        if self.passthrough_goal:
+            pg = np.asarray(obs["pointgoal"], dtype=np.float64)
+            self._goal = polar_to_cartesian(float(pg[0]), float(pg[1]))
+            d = egomotion(self._start_pose, info["pose"])
+            self._rel_pose = (d[0], d[1], d[3])
+        else:
+            delta = np.asarray(self.estimate_egomotion(self._prev_obs, obs, a, info), dtype=np.float64)
+            if delta.shape != (4,) or not np.all(np.isfinite(delta)):
+                raise ValueError(
+                    f"egomotion estimate must be 4 finite numbers (dx, dy, dz, dyaw), got {delta}"
+                )
+            self._goal = apply_egomotion_to_goal(self._goal, delta)
+            self._rel_pose = compose(self._rel_pose, delta)
+        self._prev_obs = obs
+        return self._observe(obs, info), reward, terminated, truncated, info
+
+    # -- helpers --------------------------------------------------------------------
+    @property
+    def pose_estimate(self) -> np.ndarray:
+        """Estimated world pose ``(x, y, yaw)``."""
+        return np.asarray(compose(self._start_pose, self._rel_pose), dtype=np.float64)
+
+    @property
+    def relative_pose_estimate(self) -> np.ndarray:
+        """Estimated pose ``(x, y, yaw)`` in the episode's start frame."""
+        return np.asarray(self._rel_pose, dtype=np.float64)
+
+    @property
+    def goal_estimate(self) -> np.ndarray:
+        """Estimated goal ``(distance, angle)`` in the current agent frame."""
+        return np.asarray(cartesian_to_polar(*self._goal), dtype=np.float64)
+
+    def _observe(self, obs: Any, info: dict[str, Any]) -> dict[str, Any]:
+        out = dict(obs)
+        goal = self.goal_estimate
+        if not self.passthrough_goal:
+            out["pointgoal"] = goal.astype(np.float32)
+        if self.expose_pose:
+            out[POSE_KEY] = self.relative_pose_estimate.astype(np.float32)
+        info["pose_estimate"] = self.pose_estimate
+        info["pointgoal_estimate"] = (
+            np.asarray(obs["pointgoal"], dtype=np.float64) if self.passthrough_goal else goal
+        )
+        return out
+
+
+class GTLocalization(LocalizationWrapper):
+    """Ground-truth localization (the GPS+Compass): the env's pointgoal, unchanged.
+
+    Adds ``info["pose_estimate"]`` (the true pose) and ``info["pointgoal_estimate"]``.
+    """
+
+    passthrough_goal = True
+
+    def estimate_egomotion(
+        self, src_obs: Any, tgt_obs: Any, action: int, info: Mapping[str, Any]
+    ) -> np.ndarray:
+        """The true egomotion (unused by the goal, which is passed through)."""
+        return np.asarray(info["egomotion"], dtype=np.float64)
+
+
+class NoLocalization(LocalizationWrapper):
+    """No localization: the goal given at the start (in the start frame) is held fixed."""
+
+    def estimate_egomotion(
+        self, src_obs: Any, tgt_obs: Any, action: int, info: Mapping[str, Any]
+    ) -> np.ndarray:
+        """Zero: the agent never updates its belief."""
+        return np.zeros(4)
+
+
+class DeadReckoning(LocalizationWrapper):
+    """Dead reckoning: integrate the nominal motion of each action.
+
+    Args:
+        env: The env.
+        forward_step: MOVE_FORWARD displacement in metres (default: the env's configuration).
+        turn_angle: Turn angle in degrees (default: the env's configuration).
+        expose_pose: Add the observation key ``"pose_estimate"``.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        forward_step: float | None = None,
+        turn_angle: float | None = None,
+        expose_pose: bool = False,
+    ) -> None:
+        super().__init__(env, expose_pose=expose_pose)
+        fwd, turn = nominal_motion(env)
+        self.forward_step = float(fwd if forward_step is None else forward_step)
+        self.turn_angle = float(turn if turn_angle is None else turn_angle)
+        t = math.radians(self.turn_angle)
+        self._table = {
+            STOP: np.zeros(4),
+            MOVE_FORWARD: np.array([self.forward_step, 0.0, 0.0, 0.0]),
+            TURN_LEFT: np.array([0.0, 0.0, 0.0, t]),
+            TURN_RIGHT: np.array([0.0, 0.0, 0.0, -t]),
+        }
+
+    def estimate_egomotion(
+        self, src_obs: Any, tgt_obs: Any, action: int, info: Mapping[str, Any]
+    ) -> np.ndarray:
+        """The nominal motion of ``action``."""
+        try:
+            return self._table[action]
+        except KeyError:
+            raise ValueError(f"unknown action {action!r}; valid actions are 0..3") from None
+
+
+class EgoLocalization(LocalizationWrapper):
+    """Ego-localization: integrate an odometer's egomotion estimate every step (the paper).
+
+    Args:
+        env: The env.
+        odometer: An odometer (see :func:`resolve_odometer` for the accepted forms).
+        expose_pose: Add the observation key ``"pose_estimate"``.
+        device: Device of an odometer loaded from a checkpoint.
+        check: Check the odometer's input contract against ``env.unwrapped.sensor_contract()``.
+
+    Raises:
+        ValueError: No odometer, or one whose checkpoint does not match the env's sensors.
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        odometer: Any,
+        expose_pose: bool = False,
+        device: str = "cpu",
+        check: bool = True,
+    ) -> None:
+        super().__init__(env, expose_pose=expose_pose)
+        self.device = device
+        self.odometer: Any = None
+        self.set_odometer(odometer, check=check)
+
+    def set_odometer(self, odometer: Any, check: bool = True) -> None:
+        """Replace the odometer (the integrated estimate so far is kept).
+
+        Args:
+            odometer: An odometer object, checkpoint path, checkpoint bytes, ``"oracle"`` or
+                ``"dead_reckoning"``.
+            check: Check its input contract against the env's sensors.
+        """
+        odo = resolve_odometer(odometer, self.env, device=self.device)
+        if check and hasattr(odo, "check_compatible"):
+            contract_fn = getattr(self.env.unwrapped, "sensor_contract", None)
+            if callable(contract_fn):
+                odo.check_compatible(contract_fn())
+        self.odometer = odo
+
+    def on_reset(self, obs: Any, info: Mapping[str, Any]) -> None:
+        """Reset the odometer's per-episode state, if it has any."""
+        reset = getattr(self.odometer, "reset", None)
+        if callable(reset):
+            reset()
+
+    def estimate_egomotion(
+        self, src_obs: Any, tgt_obs: Any, action: int, info: Mapping[str, Any]
+    ) -> np.ndarray:
+        """The odometer's estimate for the pair ``(src_obs, tgt_obs)`` and ``action``."""
+        return self.odometer.predict(src_obs, tgt_obs, action, info=info)
+
+
+def make_localization(
+    env: gym.Env,
+    kind: str = "gt",
+    odometer: Any = None,
+    expose_pose: bool = False,
+    **kwargs: Any,
+) -> LocalizationWrapper:
+    """Wrap an env with a localization layer.
+
+    Args:
+        env: A PointNav env.
+        kind: ``"gt"``, ``"none"``, ``"dead_reckoning"`` or ``"ego"``.
+        odometer: For ``"ego"``: an Odometer, a checkpoint path, checkpoint bytes, ``"oracle"``
+            or ``"dead_reckoning"`` (required).
+        expose_pose: Add the observation key ``"pose_estimate"``.
+        **kwargs: Further arguments of the wrapper class (e.g. ``device`` for ``"ego"``,
+            ``forward_step`` / ``turn_angle`` for ``"dead_reckoning"``).
+
+    Raises:
+        ValueError: Unknown ``kind``, ``"ego"`` without an odometer, an odometer for another
+            kind, or an odometer whose checkpoint does not match the env.
+    """
+    if kind not in LOCALIZATION_KINDS:
+        raise ValueError(f"unknown localization {kind!r}; choose one of {LOCALIZATION_KINDS}")
+    if kind == "ego":
+        if odometer is None:
+            raise ValueError(
+                "localization='ego' needs odometer=...: a checkpoint path, an Odometer, "
+                "'oracle' or 'dead_reckoning'"
+            )
+        return EgoLocalization(env, odometer, expose_pose=expose_pose, **kwargs)
+    if odometer is not None:
+        raise ValueError(f"odometer is only used with localization='ego', not {kind!r}")
+    cls = {"gt": GTLocalization, "none": NoLocalization, "dead_reckoning": DeadReckoning}[kind]
+    return cls(env, expose_pose=expose_pose, **kwargs)

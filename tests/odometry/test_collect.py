@@ -1,0 +1,111 @@
+"""Egomotion collection in the real env: content, resume, worker processes."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sb3_egonav
+from sb3_egonav.actions import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+from sb3_egonav.odometry.collect import _RenderSwitch, collect_egomotion, collect_splits
+from sb3_egonav.odometry.dataset import EgomotionDataset
+
+KW = dict(env_split="tiny", pairs_per_scene=6, pairs_per_episode=3, width=16, height=16,
+          progress=False)
+
+
+def test_render_switch_renders_the_same_observations() -> None:
+    env = sb3_egonav.make_env("habitat2019", "tiny", width=16, height=16)
+    obs, info = env.reset(seed=0, options={"episode_index": 1})
+    base = env.unwrapped
+    switch = _RenderSwitch.for_env(base)
+    assert switch is not None
+    actions = [MOVE_FORWARD, TURN_LEFT, MOVE_FORWARD, TURN_RIGHT, MOVE_FORWARD]
+    ref = [(info["pose"], obs["depth"].copy())]
+    for a in actions:
+        obs, _r, _t, _tr, info = env.step(a)
+        ref.append((info["pose"], obs["depth"].copy()))
+    env.reset(seed=0, options={"episode_index": 1})
+    switch.off()
+    poses = [base.pose]
+    for a in actions:
+        _o, _r, _t, _tr, info = env.step(a)
+        poses.append(tuple(info["pose"]))
+    switch.on()
+    for (pose, depth), p in zip(ref, poses):
+        np.testing.assert_allclose(p, pose, atol=1e-12)
+        np.testing.assert_array_equal(switch.observation_at(np.asarray(p))["depth"], depth)
+    env.close()
+
+
+def test_collect_content_and_resume(tmp_path: Path) -> None:
+    split_dir = collect_egomotion(tmp_path, split="train", n_workers=0, seed=3, **KW)
+    ds = EgomotionDataset(tmp_path, "train", verify=True)
+    assert len(ds) == 18 and len(set(ds.scene_ids)) == 3
+    assert set(np.unique(ds.actions)) <= {MOVE_FORWARD, TURN_LEFT, TURN_RIGHT}
+    ok = ~ds.collided
+    turn = math.radians(10.0)
+    for a, e in zip(ds.actions[ok], ds.egomotion[ok]):  # noiseless: exact nominal motion
+        want = {MOVE_FORWARD: [0.25, 0, 0, 0], TURN_LEFT: [0, 0, 0, turn],
+                TURN_RIGHT: [0, 0, 0, -turn]}[int(a)]
+        np.testing.assert_allclose(e, want, atol=1e-5)
+    b = ds.get_batch(np.arange(len(ds)))
+    assert b["x"].shape == (18, 2, 16, 16) and 0.0 <= b["x"].min() and b["x"].max() <= 1.0
+    # the depth frames differ from source to target unless the agent was blocked
+    moved = np.abs(b["x"][:, 0] - b["x"][:, 1]).max(axis=(1, 2)) > 0
+    assert moved[ok].all()
+    man = json.loads((split_dir / "manifest.json").read_text())
+    assert man["complete"] and man["sensor_contract"]["width"] == 16
+    assert man["motion"] == {"forward_step": 0.25, "turn_angle": 10.0}
+
+    # interruption: one shard lost, another written but never entered in the manifest
+    shards = sorted(split_dir.glob("shard-*.npz"))
+    mtimes = {p.name: os.stat(p).st_mtime_ns for p in shards}
+    shards[0].unlink()
+    man["shards"] = [s for s in man["shards"] if s["file"] != shards[1].name]
+    man["complete"] = False
+    (split_dir / "manifest.json").write_text(json.dumps(man))
+    with pytest.raises(ValueError, match="incomplete"):
+        EgomotionDataset(tmp_path, "train")
+    collect_egomotion(tmp_path, split="train", n_workers=0, seed=3, **KW)
+    again = EgomotionDataset(tmp_path, "train", verify=True)
+    assert len(again) == 18
+    assert os.stat(shards[1]).st_mtime_ns == mtimes[shards[1].name]  # adopted, not redone
+    assert os.stat(shards[2]).st_mtime_ns == mtimes[shards[2].name]  # kept
+    np.testing.assert_array_equal(again.egomotion, ds.egomotion)  # same seeds, same pairs
+    with pytest.raises(ValueError, match="other settings"):
+        collect_egomotion(tmp_path, split="train", n_workers=0, seed=4, **KW)
+
+
+def test_collect_splits_with_worker_processes(tmp_path: Path) -> None:
+    collect_splits(tmp_path, preset="noisy", pairs_per_scene=4, val_pairs_per_scene=2,
+                   splits=("train", "val-seen"), n_workers=2, env_split="tiny",
+                   pairs_per_episode=2, width=16, height=16, progress=False)
+    train = EgomotionDataset(tmp_path, "train")
+    val = EgomotionDataset(tmp_path, "val-seen")
+    assert len(train) == 12 and len(val) == 6
+    # train and val-seen use disjoint episodes of the same houses
+    assert set(train.manifest["collection"]["scenes"]) == set(val.manifest["collection"]["scenes"])
+    with np.load(train.split_dir / train.manifest["shards"][0]["file"]) as z:
+        train_eps = set(z["episode_id"].tolist())
+    with np.load(val.split_dir / val.manifest["shards"][0]["file"]) as z:
+        val_eps = set(z["episode_id"].tolist())
+    assert not train_eps & val_eps
+    # noisy actuation: turns are never exactly nominal
+    turns = train.actions == TURN_LEFT
+    if turns.any():
+        assert np.all(np.abs(train.egomotion[turns, 3] - math.radians(10)) > 1e-6)
+
+
+def test_collect_argument_errors(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="unknown split"):
+        collect_egomotion(tmp_path, split="val")
+    with pytest.raises(ValueError, match="exploration"):
+        collect_egomotion(tmp_path, exploration=1.5)
+    with pytest.raises(ValueError, match="not an env override"):
+        collect_egomotion(tmp_path, localization="ego")

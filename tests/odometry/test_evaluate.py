@@ -1,0 +1,48 @@
+"""Per-step evaluation on the val splits and drift along expert episodes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from sb3_egonav.actions import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+from sb3_egonav.odometry.dataset import EgomotionDataset, make_synthetic_dataset
+from sb3_egonav.odometry.evaluate import evaluate_odometer, odometry_drift
+from sb3_egonav.odometry.train import train_odometer
+
+
+def test_evaluate_odometer_reports_and_plots(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    root = make_synthetic_dataset(tmp_path / "ego", {"train": 300, "val-seen": 60, "val-unseen": 60})
+    ckpt = train_odometer(root, tmp_path / "vo.pt", epochs=3, batch_size=32, lr=1e-3, progress=False)
+    res = evaluate_odometer(ckpt, root, plot_path=tmp_path / "hist.png", return_errors=True)
+    assert set(res) == {"val-seen", "val-unseen"}
+    r = res["val-unseen"]
+    assert r["n"] == 60 and r["errors"].shape == (60, 4)
+    # dead reckoning's error, computed independently: nominal 0.25 m forward, 10 deg turns
+    val = EgomotionDataset(root, "val-unseen")
+    nominal = np.zeros((len(val), 4))
+    nominal[val.actions == MOVE_FORWARD, 0] = 0.25
+    nominal[val.actions == TURN_LEFT, 3] = np.radians(10)
+    nominal[val.actions == TURN_RIGHT, 3] = -np.radians(10)
+    dr_abs = np.abs(nominal - val.egomotion)
+    assert r["dead_reckoning"]["mae_x"] == pytest.approx(dr_abs[:, 0].mean(), rel=1e-5)
+    assert r["dead_reckoning"]["mae_yaw"] == pytest.approx(dr_abs[:, 3].mean(), rel=1e-5)
+    assert r["mae_x"] == pytest.approx(np.abs(r["errors"][:, 0]).mean())
+    assert r["collision"]["n"] == 0
+    assert (tmp_path / "hist.png").stat().st_size > 1000
+    with pytest.raises(FileNotFoundError):
+        evaluate_odometer(ckpt, tmp_path / "nowhere")
+
+
+def test_drift_oracle_is_exact_and_dead_reckoning_drifts_under_noise() -> None:
+    res = odometry_drift("oracle", "noisy", "tiny", n_episodes=2, steps=25, width=16, height=16)
+    assert res["ego"]["position_error"] < 1e-6 and res["ego"]["heading_error"] < 1e-6
+    assert res["dead_reckoning"]["position_error"] > 1e-3
+    assert len(res["ego"]["position_curve"]) == 26
+    same = odometry_drift("dead_reckoning", "noisy", "tiny", n_episodes=2, steps=25,
+                          width=16, height=16)
+    assert same["ratio_position"] == pytest.approx(1.0)

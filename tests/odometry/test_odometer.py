@@ -1,0 +1,106 @@
+"""Tests of the Odometer checkpoint contract, the oracle and dead-reckoning odometers."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from sb3_egonav.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
+from sb3_egonav.odometry.models import build_model, default_model_config
+from sb3_egonav.odometry.odometer import DeadReckoningOdometer, Odometer, OracleOdometer
+
+CONTRACT = {"width": 64, "height": 64, "hfov": 90.0, "camera_height": 1.25, "camera_tilt": 0.0,
+            "min_depth": 0.0, "max_depth": 10.0, "channels": "depth", "action_conditioning": True}
+SENSORS = {**{k: v for k, v in CONTRACT.items() if k not in ("channels", "action_conditioning")},
+           "rgb": False, "preset": "habitat2019", "actuation_noise": "none",
+           "noise_multiplier": 1.0, "depth_noise": 0.0}
+
+
+def _odometer(flip_average: bool = False) -> Odometer:
+    torch.manual_seed(0)
+    cfg = default_model_config("paper", 64, 64, action_conditioning=True)
+    return Odometer(build_model(cfg), cfg, CONTRACT, [0.1, 0.01, 1e-4, 0.1],
+                    trained_on={"preset": "habitat2019", "actuation_noise": "none"},
+                    flip_average=flip_average)
+
+
+def test_save_load_round_trip(tmp_path: Path) -> None:
+    odo = _odometer()
+    path = odo.save(tmp_path / "vo.pt")
+    again = Odometer.load(path)
+    rng = np.random.default_rng(0)
+    a, b = rng.random((1, 64, 64), dtype=np.float32), rng.random((1, 64, 64), dtype=np.float32)
+    np.testing.assert_allclose(odo.predict(a, b, MOVE_FORWARD), again.predict(a, b, MOVE_FORWARD))
+    assert again.predict(a, b, STOP).tolist() == [0.0, 0.0, 0.0, 0.0]
+    from_bytes = Odometer.load(odo.to_bytes())
+    np.testing.assert_allclose(from_bytes.predict(a, b, TURN_LEFT), odo.predict(a, b, TURN_LEFT))
+    # observation-dict form (the wrapper-level protocol)
+    np.testing.assert_allclose(odo.predict({"depth": a}, {"depth": b}, TURN_LEFT, info={}),
+                               odo.predict(a, b, TURN_LEFT))
+    batch = odo.predict_batch(np.stack([a, a]), np.stack([b, b]), np.array([TURN_LEFT, STOP]))
+    np.testing.assert_allclose(batch[0], odo.predict(a, b, TURN_LEFT), atol=1e-6)
+    assert batch[1].tolist() == [0.0] * 4
+
+
+def test_flip_averaging_is_mirror_symmetric() -> None:
+    odo = _odometer(flip_average=True)
+    rng = np.random.default_rng(1)
+    a, b = rng.random((1, 64, 64), dtype=np.float32), rng.random((1, 64, 64), dtype=np.float32)
+    p = odo.predict(a, b, TURN_LEFT)
+    q = odo.predict(a[..., ::-1].copy(), b[..., ::-1].copy(), TURN_RIGHT)
+    np.testing.assert_allclose(q, p * np.array([1, -1, 1, -1]), atol=1e-5)
+    pb = odo.predict_batch(a[None], b[None], np.array([TURN_LEFT]))
+    np.testing.assert_allclose(pb[0], p, atol=1e-5)
+
+
+def test_check_compatible_names_each_mismatch() -> None:
+    odo = _odometer()
+    odo.check_compatible(SENSORS)  # matches
+    bad = {**SENSORS, "width": 128, "height": 128, "hfov": 70.0, "max_depth": 5.0}
+    with pytest.raises(ValueError) as exc:
+        odo.check_compatible(bad)
+    msg = str(exc.value)
+    assert "checkpoint expects 64x64 depth, env gives 128x128" in msg
+    assert "hfov 90 deg, env gives 70 deg" in msg
+    assert "max depth 10 m, env gives 5 m" in msg
+    with pytest.warns(UserWarning, match="actuation_noise"):
+        odo.check_compatible({**SENSORS, "actuation_noise": "ilqr"})
+
+
+def test_corrupted_and_foreign_files(tmp_path: Path) -> None:
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"\x00\x01 definitely not a checkpoint")
+    with pytest.raises(ValueError, match="garbage.pt"):
+        Odometer.load(garbage)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(3)}, foreign)
+    with pytest.raises(ValueError, match="foreign.pt is not an sb3_egonav odometer checkpoint"):
+        Odometer.load(foreign)
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(_odometer().to_bytes()[:5000])
+    with pytest.raises(ValueError, match="truncated.pt"):
+        Odometer.load(truncated)
+    broken = _odometer().state()
+    broken["state_dict"].pop("fc.0.weight")
+    torch.save(broken, tmp_path / "broken.pt")
+    with pytest.raises(ValueError, match="broken.pt: corrupted"):
+        Odometer.load(tmp_path / "broken.pt")
+    with pytest.raises(FileNotFoundError, match="missing.pt"):
+        Odometer.load(tmp_path / "missing.pt")
+
+
+def test_oracle_and_dead_reckoning() -> None:
+    info = {"egomotion": np.array([0.2, 0.01, 0.0, 0.05])}
+    assert OracleOdometer().predict({}, {}, MOVE_FORWARD, info=info).tolist() == [0.2, 0.01, 0.0, 0.05]
+    with pytest.raises(ValueError, match="egomotion"):
+        OracleOdometer().predict({}, {}, MOVE_FORWARD, info={})
+    dr = DeadReckoningOdometer(0.25, 30.0)
+    assert dr.predict(None, None, MOVE_FORWARD).tolist() == [0.25, 0.0, 0.0, 0.0]
+    assert dr.predict(None, None, TURN_RIGHT)[3] == pytest.approx(-math.radians(30))
+    assert dr.predict(None, None, STOP).tolist() == [0.0] * 4
+    with pytest.raises(ValueError, match="unknown action"):
+        dr.predict(None, None, 7)

@@ -1,0 +1,71 @@
+"""A short training run on a tiny synthetic dataset, checkpointing and resume."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from sb3_egonav.odometry.dataset import EgomotionDataset, make_synthetic_dataset
+from sb3_egonav.odometry.odometer import Odometer
+from sb3_egonav.odometry.train import normalization_std, train_odometer
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("ego")
+    return make_synthetic_dataset(root, {"train": 600, "val-seen": 100, "val-unseen": 100})
+
+
+def test_training_beats_predicting_the_mean(synthetic: Path, tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    out = train_odometer(
+        synthetic, tmp_path / "vo.pt", epochs=6, batch_size=32, lr=1e-3, progress=False,
+        log_dir=tmp_path / "tb",
+    )
+    odo = Odometer.load(out)
+    history = odo.train_info["history"]
+    assert len(history) == 6
+    for split in ("val-seen", "val-unseen"):
+        last = history[-1][split]
+        assert last["loss"] < 0.5 * last["mean_baseline_loss"], (split, last)
+        assert last["loss"] < history[0][split]["loss"]
+    assert list((tmp_path / "tb").iterdir()), "TensorBoard events were written"
+    # the checkpoint's predictions equal those of the trained network
+    val = EgomotionDataset(synthetic, "val-unseen")
+    b = val.get_batch(np.arange(8))
+    pred = odo.predict_inputs(b["x"], b["action"])
+    single = np.stack([odo.predict(b["x"][i, :1], b["x"][i, 1:], int(b["action"][i])) for i in range(8)])
+    np.testing.assert_allclose(pred, single, atol=1e-5)
+    assert odo.contract["width"] == 40 and odo.contract["channels"] == "depth"
+    assert odo.trained_on["preset"] == "synthetic"
+
+
+def test_resume_continues_from_the_last_epoch(synthetic: Path, tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    kw = dict(epochs=3, batch_size=64, lr=1e-3, progress=False, model="resnet",
+              model_kwargs={"base_width": 8, "blocks": [1, 1]})
+    out = tmp_path / "vo.pt"
+    # an interrupted run: pretend only 2 of the 3 epochs were done by training 2 with the same
+    # schedule length, then resume
+    train_odometer(synthetic, out, **kw)
+    full = Odometer.load(out).train_info["history"]
+    state = torch.load(str(out) + ".train_state", weights_only=False)
+    state["epoch"] = 1
+    state["history"] = state["history"][:2]
+    torch.save(state, str(out) + ".train_state")
+    train_odometer(synthetic, out, **kw)
+    resumed = Odometer.load(out).train_info["history"]
+    assert len(resumed) == 3 and resumed[:2] == full[:2]
+    with pytest.raises(ValueError, match="another configuration"):
+        train_odometer(synthetic, out, **{**kw, "lr": 2e-3})
+
+
+def test_normalization_std() -> None:
+    y = np.array([[0.25, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.17], [0.0, 0.02, 0.0, -0.17]])
+    std = normalization_std(y, flip_augment=True)
+    assert std[2] == pytest.approx(1e-4)  # dz never varies: floor
+    assert std[0] == pytest.approx(np.std(y[:, 0]), rel=1e-6)
+    assert std[3] == pytest.approx(np.std(np.r_[y[:, 3], -y[:, 3]]), rel=1e-6)

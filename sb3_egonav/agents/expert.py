@@ -52,6 +52,9 @@ class ShortestPathExpert:
         self.lookahead = float(lookahead)
         self.stop_margin = float(stop_margin)
         self.rng = np.random.default_rng(seed)
+        self._episode = None
+        self._escape: int | None = None
+        self._escape_steps = 0
 
     def seed(self, seed: int | None = None) -> None:
         """Reseed the exploration random generator."""
@@ -78,8 +81,23 @@ class ShortestPathExpert:
             if d0 - base.field.distance(nx, ny) > 0.2 * cfg.forward_step:
                 break
         err = wrap_angle(heading - yaw)
-        if abs(err) <= half:
-            return MOVE_FORWARD
+        if base.episode is not self._episode:
+            self._episode, self._escape, self._escape_steps = base.episode, None, 0
+        if abs(err) <= half or self._escape is not None:
+            # check the move along the actual heading: a few degrees off the aim can hit a corner
+            (nx, ny, _), _ = move(base.navgrid, (x, y, yaw), (cfg.forward_step, 0.0, 0.0), cfg.sliding)
+            if d0 - base.field.distance(nx, ny) > 0.1 * cfg.forward_step:
+                self._escape, self._escape_steps = None, 0
+                return MOVE_FORWARD
+            # blocked: keep turning one way until a forward move makes progress again; after a
+            # full turn without one, a random action shakes the agent loose
+            if self._escape is None:
+                self._escape = TURN_LEFT if err >= 0 else TURN_RIGHT
+            self._escape_steps += 1
+            if self._escape_steps * math.radians(cfg.turn_angle) > 2 * math.pi:
+                self._escape, self._escape_steps = None, 0
+                return int(self.rng.choice([MOVE_FORWARD, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT]))
+            return self._escape
         return TURN_LEFT if err > 0 else TURN_RIGHT
 
     def predict(self, observation: Any = None, state: Any = None, episode_start: Any = None,

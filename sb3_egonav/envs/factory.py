@@ -25,6 +25,7 @@ def make_env(
     expose_pose: bool = False,
     privileged: str | None = None,
     episodes: Any = None,
+    episodes_per_scene: int = 8,
     **overrides: Any,
 ) -> gym.Env:
     """Build a PointNav environment with a localization source.
@@ -42,6 +43,7 @@ def make_env(
         expose_pose: add the estimated pose (start frame) as observation ``pose_estimate``.
         privileged: ``"goal"`` or ``"ego"`` adds the aux-loss target observation ``privileged``.
         episodes: an episode file or list of episodes replacing the split's.
+        episodes_per_scene: random resets stay in one scene for this many episodes.
         **overrides: any :class:`~sb3_egonav.envs.config.EnvConfig` field.
 
     Raises:
@@ -51,7 +53,10 @@ def make_env(
         raise ValueError(f"unknown localization {localization!r}; choose one of {LOCALIZATION_CHOICES}")
     if localization != "ego" and odometer is not None:
         raise ValueError(f"an odometer is only used with localization='ego', not {localization!r}")
-    env: gym.Env = PointNavEnv(preset, split, episodes=episodes, render_mode=render_mode, **overrides)
+    env: gym.Env = PointNavEnv(
+        preset, split, episodes=episodes, render_mode=render_mode,
+        episodes_per_scene=episodes_per_scene, **overrides,
+    )
     if seed is not None:
         env.np_random, _ = seeding.np_random(int(seed))
         env.action_space.seed(int(seed))
@@ -113,4 +118,5 @@ def make_vec_env(
     return SubprocVecEnv(fns, start_method="forkserver")
 
 
-_MAKE_ENV_KEYS = {"localization", "odometer", "render_mode", "expose_pose", "privileged", "episodes"}
+_MAKE_ENV_KEYS = {"localization", "odometer", "render_mode", "expose_pose", "privileged", "episodes",
+                  "episodes_per_scene"}

@@ -74,6 +74,8 @@ class PointNavEnv(gym.Env):
         episodes: optional path of an episode file or a list of :class:`Episode` replacing the
             split's episodes (their scene ids must resolve with ``sb3_egonav.scenes.get_scene``).
         render_mode: ``None`` or ``"rgb_array"`` (egocentric view beside a top-down map).
+        episodes_per_scene: random resets stay in one scene for this many episodes (scene
+            switches rebuild the world and cost far more than a reset).
         **overrides: any field of :class:`~sb3_egonav.envs.config.EnvConfig`.
 
     Reset options: ``episode_index`` (int) picks an episode of the split in order,
@@ -91,6 +93,7 @@ class PointNavEnv(gym.Env):
         *,
         episodes: str | Sequence[Episode] | None = None,
         render_mode: str | None = None,
+        episodes_per_scene: int = 8,
         **overrides: Any,
     ) -> None:
         super().__init__()
@@ -150,6 +153,12 @@ class PointNavEnv(gym.Env):
         self.observation_space = spaces.Dict(obs)
         self.action_space = spaces.Discrete(4)
 
+        #: Random resets (no ``options``) stay in the current scene for this many episodes.
+        self.episodes_per_scene = int(episodes_per_scene)
+        if self.episodes_per_scene < 1:
+            raise ValueError(f"episodes_per_scene must be >= 1, got {episodes_per_scene}")
+        self._scene_resets = 0
+        self._scene_episodes: dict[str, list[int]] = {}
         #: When False, step() and reset() skip rendering (depth/rgb are zeros); see observation_at().
         self.render_observations = True
         self._blank: dict[str, np.ndarray] | None = None
@@ -270,11 +279,25 @@ class PointNavEnv(gym.Env):
             if not 0 <= i < len(eps):
                 raise ValueError(f"episode_index {i} out of range [0, {len(eps)})")
             return eps[i]
+        # random episodes: stay in a scene for `episodes_per_scene` resets (as Habitat groups
+        # episodes by scene), since switching scenes costs far more than a reset
+        k = self.episodes_per_scene
+        if self.scene is not None and k > 1 and self._scene_resets < k:
+            same = self._scene_episodes.get(self.scene.scene_id)
+            if same is None:
+                same = [i for i, e in enumerate(eps) if e.scene_id == self.scene.scene_id]
+                self._scene_episodes[self.scene.scene_id] = same
+            if same:
+                self._scene_resets += 1
+                return eps[same[int(self.np_random.integers(len(same)))]]
+        self._scene_resets = 1
         return eps[int(self.np_random.integers(len(eps)))]
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start an episode (see the class docstring for ``options``)."""
         super().reset(seed=seed)
+        if seed is not None:  # a seeded reset does not depend on the previous episodes
+            self._scene_resets = self.episodes_per_scene
         ep = self._pick_episode(options)
         self._load_scene(ep.scene_id)
         self.episode = ep

@@ -275,7 +275,7 @@ class NavGrid:
         self.clearance = np.maximum(edt - 0.5 * self.resolution, 0.0)
         self.free = self.clearance >= self.agent_radius
         self.shape = self.free.shape
-        self._clear = self.clearance.astype(np.float64)
+        self._clear = self.clearance  # float64 already; alias used by the hot path
         self._islands: tuple[np.ndarray, np.ndarray] | None = None
 
     @classmethod

@@ -63,7 +63,7 @@ def episode_file_name(split: str, agent_radius: float, agent_height: float, n_ep
     return f"{split}_r{agent_radius:.2f}_h{agent_height:.2f}_n{n}_{scenes_fingerprint(split)}.json.gz"
 
 
-@lru_cache(maxsize=16)
+@lru_cache(maxsize=96)
 def get_navgrid(scene_id: str, agent_radius: float, agent_height: float, resolution: float = 0.05):
     """The (cached) navigation grid of a scene for an agent size."""
     from sb3_egonav.scenes import get_scene

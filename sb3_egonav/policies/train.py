@@ -1,0 +1,362 @@
+"""Train a PointNav navigation policy with recurrent PPO (the paper's agent variants).
+
+:func:`train_policy` builds ``n_envs`` envs in subprocesses (:func:`sb3_egonav.make_vec_env`),
+a :class:`~sb3_egonav.policies.fast_recurrent.FastRecurrentPPO` (or
+:class:`~sb3_egonav.policies.aux_ppo.AuxLossRecurrentPPO` with ``aux``) with the paper's PPO
+hyper-parameters, optionally warm-starts it by behaviour cloning, and trains with a progress bar,
+periodic evaluation on ``val`` episodes (success, SPL, SoftSPL, distance to goal in TensorBoard),
+checkpoints, and resume from the last checkpoint. The command line is
+``python -m sb3_egonav.policies.train --help``.
+
+Files under ``out_dir``: ``config.json``, ``checkpoints/model_<steps>_steps.zip``,
+``best_model.zip`` (best evaluation SPL), ``final_model.zip``, ``tb/`` (TensorBoard),
+``evaluations.jsonl``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from sb3_contrib import RecurrentPPO
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+from stable_baselines3.common.utils import LinearSchedule
+
+from sb3_egonav.policies.aux_ppo import AUX_KINDS, AuxLossRecurrentPPO
+from sb3_egonav.policies.fast_recurrent import FastRecurrentPPO
+from sb3_egonav.policies.policies import EgoNavLstmPolicy
+
+__all__ = [
+    "train_policy",
+    "paper_ppo_kwargs",
+    "NavEvalCallback",
+    "latest_checkpoint",
+    "LOCALIZATIONS",
+    "main",
+]
+
+#: Valid ``localization`` values.
+LOCALIZATIONS = ("gt", "none", "dead_reckoning", "ego")
+_CKPT_RE = re.compile(r"model_(\d+)_steps\.zip$")
+
+
+def paper_ppo_kwargs(n_envs: int = 2, n_steps: int = 128) -> dict[str, Any]:
+    """The paper's PPO hyper-parameters (supplement; as habitat-baselines) for ``RecurrentPPO``.
+
+    gamma 0.99, GAE 0.95, clip 0.2 linearly decayed, Adam 2.5e-4 linearly decayed, gradient
+    norm clip 0.5, ``n_steps`` 128, 4 epochs, 2 minibatches per epoch, entropy 0.01, value 0.5.
+    """
+    return dict(
+        learning_rate=LinearSchedule(2.5e-4, 0.0, 1.0),
+        clip_range=LinearSchedule(0.2, 0.0, 1.0),
+        gamma=0.99,
+        gae_lambda=0.95,
+        max_grad_norm=0.5,
+        n_steps=n_steps,
+        n_epochs=4,
+        batch_size=max(1, n_steps * n_envs // 2),
+        ent_coef=0.01,
+        vf_coef=0.5,
+    )
+
+
+def latest_checkpoint(checkpoint_dir: str | Path) -> Path | None:
+    """The ``model_<steps>_steps.zip`` with the most steps in ``checkpoint_dir`` (or None)."""
+    d = Path(checkpoint_dir)
+    if not d.is_dir():
+        return None
+    found = [(int(m.group(1)), p) for p in d.iterdir() if (m := _CKPT_RE.search(p.name))]
+    return max(found)[1] if found else None
+
+
+class NavEvalCallback(BaseCallback):
+    """Every ``eval_freq`` steps, evaluate on ``val`` episodes and log navigation metrics.
+
+    Logs ``eval/success``, ``eval/spl``, ``eval/softspl``, ``eval/distance_to_goal`` (TensorBoard
+    through the model's logger), appends a line to ``evaluations.jsonl`` and saves
+    ``best_model.zip`` when SPL improves.
+
+    Args:
+        eval_fn: ``eval_fn(model) -> {metric: mean}``.
+        eval_freq: Period in environment steps (all envs together).
+        out_dir: Where ``best_model.zip`` and ``evaluations.jsonl`` go (None: nowhere).
+    """
+
+    METRICS = ("success", "spl", "softspl", "distance_to_goal")
+
+    def __init__(
+        self,
+        eval_fn: Callable[[Any], Mapping[str, float]],
+        eval_freq: int,
+        out_dir: str | Path | None = None,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose)
+        if eval_freq < 1:
+            raise ValueError(f"eval_freq must be >= 1, got {eval_freq}")
+        self.eval_fn = eval_fn
+        self.eval_freq = int(eval_freq)
+        self.out_dir = Path(out_dir) if out_dir is not None else None
+        self.best_spl = -np.inf
+        self.last_result: dict[str, float] = {}
+        self._next = 0
+
+    def _on_training_start(self) -> None:
+        self._next = (self.num_timesteps // self.eval_freq + 1) * self.eval_freq
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self._next:
+            self._next += self.eval_freq
+            self.run_eval()
+        return True
+
+    def run_eval(self) -> dict[str, float]:
+        """Evaluate now, log, and save the best model; returns the metric means."""
+        result = {k: float(v) for k, v in self.eval_fn(self.model).items()}
+        self.last_result = result
+        for k in self.METRICS:
+            if k in result:
+                self.logger.record(f"eval/{k}", result[k])
+        self.logger.dump(self.num_timesteps)
+        if self.verbose:
+            print(f"eval @ {self.num_timesteps}: " + ", ".join(f"{k} {v:.3f}" for k, v in result.items()))
+        if self.out_dir is not None:
+            with open(self.out_dir / "evaluations.jsonl", "a") as f:
+                f.write(json.dumps({"timesteps": int(self.num_timesteps), **result}) + "\n")
+            if result.get("spl", -np.inf) > self.best_spl:
+                self.best_spl = result["spl"]
+                self.model.save(self.out_dir / "best_model.zip")
+        return result
+
+
+def _make_eval_fn(
+    preset: str,
+    localization: str,
+    odometer: Any,
+    n_episodes: int,
+    env_kwargs: Mapping[str, Any],
+    split: str,
+    seed: int,
+) -> Callable[[Any], dict[str, float]]:
+    def eval_fn(model: Any) -> dict[str, float]:
+        from sb3_egonav.evaluation import evaluate
+
+        res = evaluate(
+            model,
+            preset=preset,
+            split=split,
+            localization=localization,
+            odometer=odometer,
+            n_episodes=n_episodes,
+            seed=seed,
+            progress=False,
+            env_kwargs=dict(env_kwargs),
+            record_shortest_path=False,
+            n_boot=1,
+        )
+        return {k: res.mean(k) for k in NavEvalCallback.METRICS if k in res.aggregate}
+
+    return eval_fn
+
+
+def train_policy(
+    localization: str = "gt",
+    preset: str = "habitat2019",
+    total_timesteps: int = 1_000_000,
+    n_envs: int = 2,
+    odometer: str | Path | None = None,
+    aux: str | None = None,
+    warm_start_bc_episodes: int = 0,
+    seed: int = 0,
+    out_dir: str | Path | None = None,
+    eval_freq: int = 50_000,
+    eval_episodes: int = 20,
+    resume: bool = True,
+    progress: bool = True,
+    device: str = "auto",
+    env_kwargs: Mapping[str, Any] | None = None,
+    *,
+    split: str = "train",
+    eval_split: str = "val",
+    checkpoint_freq: int = 100_000,
+    policy: str | type = EgoNavLstmPolicy,
+    policy_kwargs: Mapping[str, Any] | None = None,
+    aux_coef: float = 0.5,
+    bc_kwargs: Mapping[str, Any] | None = None,
+    fast: bool = True,
+    vec_env_cls: str = "subproc",
+    verbose: int = 0,
+    **ppo_kwargs: Any,
+) -> Path:
+    """Train a recurrent PPO navigation policy; returns the path of ``final_model.zip``.
+
+    Args:
+        localization: ``"gt"``, ``"none"``, ``"dead_reckoning"`` or ``"ego"`` (frozen odometer in
+            the env wrapper, as the paper).
+        preset: Env preset (``habitat2019``, ``noisy``, ``challenge2020``, ``challenge2021``).
+        total_timesteps: Environment steps in total (a resumed run trains only the remainder).
+        n_envs: Envs in subprocesses.
+        odometer: For ``"ego"``: a checkpoint path or ``"pretrained:<name>"`` (picklable).
+        aux: ``None``, or ``"goal"``/``"ego"`` for the aux-loss baselines (use with
+            ``localization="none"``).
+        warm_start_bc_episodes: Expert episodes of behaviour cloning before PPO (0: none).
+        seed: Seed of envs, network and BC.
+        out_dir: Output folder (default ``runs/<variant>_<preset>_s<seed>``).
+        eval_freq: Evaluation period in env steps (<= 0: no periodic evaluation).
+        eval_episodes: ``eval_split`` episodes per evaluation.
+        resume: Continue from the latest checkpoint in ``out_dir/checkpoints`` if any.
+        progress: Show a progress bar.
+        device: Torch device (``"auto"``: GPU when available).
+        env_kwargs: Extra :func:`sb3_egonav.make_env` overrides (``width``, ``height``, ...).
+        split: Training episode split.
+        eval_split: Evaluation episode split.
+        checkpoint_freq: Checkpoint period in env steps (<= 0: none).
+        policy: Policy class or registered name.
+        policy_kwargs: Policy keyword arguments.
+        aux_coef: Auxiliary loss weight (with ``aux``).
+        bc_kwargs: Extra :func:`~sb3_egonav.policies.bc.behaviour_cloning` arguments.
+        fast: Use the fast recurrent training path (False: sb3-contrib's ``RecurrentPPO``).
+        vec_env_cls: ``"subproc"`` or ``"dummy"``.
+        verbose: SB3 verbosity.
+        **ppo_kwargs: Overrides of :func:`paper_ppo_kwargs` / other ``RecurrentPPO`` arguments.
+
+    Returns:
+        Path of the saved final model.
+
+    Raises:
+        ValueError: On an unknown localization/aux, bad counts, or ``"ego"`` without odometer.
+    """
+    if localization not in LOCALIZATIONS:
+        raise ValueError(f"unknown localization {localization!r}; valid choices: {', '.join(LOCALIZATIONS)}")
+    if aux is not None and aux not in AUX_KINDS:
+        raise ValueError(f"unknown aux {aux!r}; valid choices: None, {', '.join(AUX_KINDS)}")
+    if localization == "ego" and odometer is None:
+        raise ValueError("localization='ego' needs an odometer (checkpoint path or 'pretrained:<name>')")
+    if total_timesteps < 1 or n_envs < 1 or warm_start_bc_episodes < 0 or eval_episodes < 1:
+        raise ValueError(
+            "total_timesteps, n_envs and eval_episodes must be >= 1 and warm_start_bc_episodes >= 0"
+        )
+    from sb3_egonav.envs.factory import make_env, make_vec_env
+
+    env_kwargs = dict(env_kwargs or {})
+    variant = localization if aux is None else f"aux-{aux}"
+    out = Path(out_dir) if out_dir is not None else Path("runs") / f"{variant}_{preset}_s{seed}"
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_dir = out / "checkpoints"
+    env_args = dict(localization=localization, odometer=odometer, privileged=aux, **env_kwargs)
+    config = dict(
+        localization=localization, preset=preset, total_timesteps=int(total_timesteps),
+        n_envs=n_envs, odometer=None if odometer is None else str(odometer), aux=aux,
+        warm_start_bc_episodes=warm_start_bc_episodes, seed=seed, env_kwargs=env_kwargs,
+        split=split, eval_split=eval_split, fast=fast,
+        ppo_kwargs={k: repr(v) for k, v in ppo_kwargs.items()},
+        policy_kwargs={k: repr(v) for k, v in (policy_kwargs or {}).items()},
+    )
+    (out / "config.json").write_text(json.dumps(config, indent=2))
+
+    vec_env = make_vec_env(n_envs, preset, split, seed=seed, vec_env_cls=vec_env_cls, **env_args)
+    try:
+        algo: type[RecurrentPPO] = FastRecurrentPPO if fast else RecurrentPPO
+        extra: dict[str, Any] = {}
+        if aux is not None:
+            algo, extra = AuxLossRecurrentPPO, {"aux": aux, "aux_coef": aux_coef}
+        last = latest_checkpoint(ckpt_dir) if resume else None
+        if last is not None:
+            model = algo.load(last, env=vec_env, device=device, tensorboard_log=str(out / "tb"))
+            if verbose:
+                print(f"resuming from {last} at {model.num_timesteps} steps")
+        else:
+            kwargs = {**paper_ppo_kwargs(n_envs, ppo_kwargs.get("n_steps", 128)), **ppo_kwargs}
+            model = algo(
+                policy, vec_env, seed=seed, device=device, tensorboard_log=str(out / "tb"),
+                policy_kwargs=dict(policy_kwargs or {}), verbose=verbose, **extra, **kwargs,
+            )
+            if warm_start_bc_episodes > 0:
+                from sb3_egonav.policies.bc import behaviour_cloning
+
+                def env_fn() -> Any:
+                    return make_env(preset, split, seed=seed + 10_000, **env_args)
+
+                result = behaviour_cloning(
+                    model, env_fn, warm_start_bc_episodes, seed=seed, verbose=verbose,
+                    **dict(bc_kwargs or {}),
+                )
+                (out / "bc.json").write_text(json.dumps(result.__dict__, indent=2))
+        callbacks: list[BaseCallback] = []
+        if checkpoint_freq > 0:
+            callbacks.append(
+                CheckpointCallback(max(checkpoint_freq // n_envs, 1), str(ckpt_dir), name_prefix="model")
+            )
+        if eval_freq > 0:
+            eval_fn = _make_eval_fn(preset, localization, odometer, eval_episodes, env_kwargs, eval_split, seed)
+            callbacks.append(NavEvalCallback(eval_fn, eval_freq, out, verbose=verbose))
+        remaining = int(total_timesteps) - int(model.num_timesteps)
+        if remaining > 0:
+            model.learn(
+                remaining,
+                callback=CallbackList(callbacks),
+                reset_num_timesteps=last is None,
+                progress_bar=progress,
+                tb_log_name=variant,
+            )
+        final = out / "final_model.zip"
+        model.save(final)
+    finally:
+        vec_env.close()
+    return final
+
+
+def _parse_kv(items: Sequence[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"expected KEY=VALUE, got {item!r}")
+        key, value = item.split("=", 1)
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> Path:
+    """Command line of :func:`train_policy` (``python -m sb3_egonav.policies.train``)."""
+    p = argparse.ArgumentParser(description="Train a PointNav recurrent PPO policy.")
+    p.add_argument("--localization", default="gt", choices=LOCALIZATIONS)
+    p.add_argument("--preset", default="habitat2019")
+    p.add_argument("--total-timesteps", type=int, default=1_000_000)
+    p.add_argument("--n-envs", type=int, default=2)
+    p.add_argument("--odometer", default=None)
+    p.add_argument("--aux", default=None, choices=AUX_KINDS)
+    p.add_argument("--bc-episodes", type=int, default=0, help="behaviour-cloning warm start episodes")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out-dir", default=None)
+    p.add_argument("--eval-freq", type=int, default=50_000)
+    p.add_argument("--eval-episodes", type=int, default=20)
+    p.add_argument("--no-resume", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
+    p.add_argument("--ppo-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
+    p.add_argument("--threads", type=int, default=1, help="torch threads")
+    a = p.parse_args(argv)
+    th.set_num_threads(a.threads)
+    path = train_policy(
+        localization=a.localization, preset=a.preset, total_timesteps=a.total_timesteps,
+        n_envs=a.n_envs, odometer=a.odometer, aux=a.aux, warm_start_bc_episodes=a.bc_episodes,
+        seed=a.seed, out_dir=a.out_dir, eval_freq=a.eval_freq, eval_episodes=a.eval_episodes,
+        resume=not a.no_resume, progress=not a.no_progress, device=a.device,
+        env_kwargs=_parse_kv(a.env_kwargs), verbose=1, **_parse_kv(a.ppo_kwargs),
+    )
+    print(path)
+    return path
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,131 @@
+"""The fast sequence path gives the same LSTM outputs, losses and gradients as sb3-contrib's."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+from sb3_contrib import RecurrentPPO
+from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_egonav.policies.fast_recurrent import (
+    FastMultiInputLstmPolicy,
+    FastRecurrentPPO,
+    fast_process_sequence,
+)
+from sb3_egonav.policies.policies import EgoNavLstmPolicy
+from tests.policies.fakes import FakePointNavEnv
+
+th.set_num_threads(1)
+
+
+@pytest.mark.parametrize("n_layers", [1, 2])
+def test_fast_process_sequence_matches_stock_loop(n_layers: int) -> None:
+    th.manual_seed(0)
+    n_seq, steps, dim, hidden = 5, 17, 6, 8
+    lstm = th.nn.LSTM(dim, hidden, num_layers=n_layers)
+    feats = th.randn(n_seq * steps, dim, requires_grad=True)
+    starts = (th.rand(n_seq * steps) < 0.15).float()
+    starts[0] = 1.0
+    states = (th.randn(n_layers, n_seq, hidden), th.randn(n_layers, n_seq, hidden))
+    stock_out, stock_states = RecurrentActorCriticPolicy._process_sequence(feats, states, starts, lstm)
+    assert (starts.reshape(n_seq, steps)[:, 1:] > 0).any()  # the slow loop really ran
+    (g_stock,) = th.autograd.grad(stock_out.square().sum(), feats)
+    fast_out, fast_states = fast_process_sequence(feats, states, starts, lstm)
+    (g_fast,) = th.autograd.grad(fast_out.square().sum(), feats)
+    assert fast_out.shape == stock_out.shape == (n_seq * steps, hidden)
+    th.testing.assert_close(fast_out, stock_out, atol=1e-5, rtol=1e-5)
+    th.testing.assert_close(fast_states[0], stock_states[0], atol=1e-5, rtol=1e-5)
+    th.testing.assert_close(g_fast, g_stock, atol=1e-5, rtol=1e-5)
+
+
+def test_no_start_and_single_step_cases() -> None:
+    th.manual_seed(1)
+    lstm = th.nn.LSTM(3, 4)
+    states = (th.randn(1, 2, 4), th.randn(1, 2, 4))
+    feats = th.randn(2 * 6, 3)
+    for starts in (th.zeros(12), th.tensor([1.0] + [0.0] * 11)):
+        a, _ = RecurrentActorCriticPolicy._process_sequence(feats, states, starts, lstm)
+        b, _ = fast_process_sequence(feats, states, starts, lstm)
+        th.testing.assert_close(a, b, atol=1e-6, rtol=1e-6)
+    one = th.randn(2, 3)
+    a, sa = RecurrentActorCriticPolicy._process_sequence(one, states, th.tensor([1.0, 0.0]), lstm)
+    b, sb = fast_process_sequence(one, states, th.tensor([1.0, 0.0]), lstm)
+    th.testing.assert_close(a, b)
+    th.testing.assert_close(sa[1], sb[1])
+
+
+def _ppo_loss(model: RecurrentPPO, data, values, log_prob, entropy) -> th.Tensor:
+    """sb3-contrib's RecurrentPPO loss (clip 0.2, no value clipping)."""
+    mask = data.mask > 1e-8
+    values = values.flatten()
+    adv = data.advantages
+    adv = (adv - adv[mask].mean()) / (adv[mask].std() + 1e-8)
+    ratio = th.exp(log_prob - data.old_log_prob)
+    pg = -th.mean(th.min(adv * ratio, adv * th.clamp(ratio, 0.8, 1.2))[mask])
+    vl = th.mean(((data.returns - values) ** 2)[mask])
+    ent = -th.mean(entropy[mask])
+    return pg + model.ent_coef * ent + model.vf_coef * vl
+
+
+def _filled_model(policy, n_envs: int = 3, n_steps: int = 48, **policy_kwargs) -> RecurrentPPO:
+    env = make_vec_env(lambda: FakePointNavEnv(24, 24, max_steps=9), n_envs=n_envs, seed=0)
+    model = RecurrentPPO(
+        policy, env, n_steps=n_steps, batch_size=64, seed=0, ent_coef=0.01,
+        policy_kwargs=dict(lstm_hidden_size=32, **policy_kwargs),
+    )
+    _, callback = model._setup_learn(n_steps * n_envs, callback=None)
+    model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=n_steps)
+    return model
+
+
+@pytest.mark.parametrize(
+    "policy, kwargs",
+    [(EgoNavLstmPolicy, {}), (FastMultiInputLstmPolicy, {}), (EgoNavLstmPolicy, {"shared_lstm": True, "enable_critic_lstm": False})],
+)
+def test_fast_training_loss_and_gradients_equal_stock(policy, kwargs) -> None:
+    model = _filled_model(policy, **kwargs)
+    np.random.seed(3)
+    batches = list(model.rollout_buffer.get(64))
+    pol = model.policy
+    pol.set_training_mode(True)
+    checked_padding = False
+    for data in batches:
+        actions = data.actions.long().flatten()
+        results = []
+        for fast in (False, True):
+            pol.fast_lstm = fast
+            pol.zero_grad()
+            extra = {"valid_mask": data.mask > 1e-8} if fast else {}
+            values, log_prob, entropy = pol.evaluate_actions(
+                data.observations, actions, data.lstm_states, data.episode_starts, **extra
+            )
+            loss = _ppo_loss(model, data, values, log_prob, entropy)
+            loss.backward()
+            grads = {n: p.grad.detach().clone() for n, p in pol.named_parameters() if p.grad is not None}
+            results.append((loss.detach(), grads))
+        (l_stock, g_stock), (l_fast, g_fast) = results
+        checked_padding |= bool((data.mask < 0.5).any())
+        th.testing.assert_close(l_fast, l_stock, atol=1e-5, rtol=1e-5)
+        assert g_fast.keys() == g_stock.keys() and len(g_stock) > 5
+        for name in g_stock:
+            th.testing.assert_close(g_fast[name], g_stock[name], atol=1e-5, rtol=1e-5, msg=name)
+    assert checked_padding, "the batch had no padding: the masked feature path went untested"
+    # episode starts inside minibatch sequences make the stock code loop step by step
+    assert any(float(d.episode_starts.sum()) > 0 for d in batches)
+
+
+def test_fast_recurrent_ppo_learns_and_reloads(tmp_path) -> None:
+    env = make_vec_env(lambda: FakePointNavEnv(16, 16, max_steps=12), n_envs=2, seed=0)
+    model = FastRecurrentPPO("MultiInputLstmPolicy", env, n_steps=32, batch_size=32, n_epochs=1, seed=0)
+    assert isinstance(model.policy, FastMultiInputLstmPolicy) and model.policy.fast_lstm
+    before = [p.detach().clone() for p in model.policy.parameters()]
+    model.learn(128)
+    assert any(not th.equal(a, b) for a, b in zip(before, model.policy.parameters()))
+    model.save(tmp_path / "m.zip")
+    loaded = FastRecurrentPPO.load(tmp_path / "m.zip")
+    obs = env.reset()
+    a1, _ = model.predict(obs, deterministic=True)
+    a2, _ = loaded.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(a1, a2)

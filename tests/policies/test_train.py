@@ -1,0 +1,54 @@
+"""train_policy: trains, evaluates, checkpoints and resumes (tiny split, tiny images)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch as th
+
+from sb3_egonav.policies.aux_ppo import AuxLossRecurrentPPO
+from sb3_egonav.policies.fast_recurrent import FastRecurrentPPO
+from sb3_egonav.policies.train import latest_checkpoint, paper_ppo_kwargs, train_policy
+
+th.set_num_threads(1)
+TINY = dict(env_kwargs=dict(width=16, height=16), split="tiny", eval_split="tiny", n_envs=2,
+            progress=False, vec_env_cls="dummy", n_steps=32, eval_episodes=1,
+            policy_kwargs=dict(lstm_hidden_size=32))
+
+
+def test_train_checkpoint_resume(tmp_path) -> None:
+    out = tmp_path / "run"
+    path = train_policy("gt", total_timesteps=128, out_dir=out, eval_freq=128, checkpoint_freq=64,
+                        warm_start_bc_episodes=2, bc_kwargs=dict(epochs=1), **TINY)
+    assert path == out / "final_model.zip" and path.exists()
+    assert latest_checkpoint(out / "checkpoints").name == "model_128_steps.zip"
+    evals = [json.loads(x) for x in (out / "evaluations.jsonl").read_text().splitlines()]
+    assert evals and {"success", "spl", "softspl", "distance_to_goal"} <= set(evals[0])
+    assert (out / "best_model.zip").exists() and (out / "bc.json").exists()
+    assert any((out / "tb").rglob("events.out.tfevents*"))
+    model = FastRecurrentPPO.load(path)
+    assert model.num_timesteps == 128 and model.gamma == 0.99 and model.n_epochs == 4
+    assert model.learning_rate(1.0) == pytest.approx(2.5e-4) and model.learning_rate(0.5) == pytest.approx(1.25e-4)
+    # resume continues from the last checkpoint up to the new total
+    train_policy("gt", total_timesteps=192, out_dir=out, eval_freq=0, checkpoint_freq=64, **TINY)
+    assert FastRecurrentPPO.load(path).num_timesteps == 192
+
+
+def test_train_aux_variant(tmp_path) -> None:
+    path = train_policy("none", aux="ego", total_timesteps=64, out_dir=tmp_path, eval_freq=0,
+                        checkpoint_freq=0, **TINY)
+    model = AuxLossRecurrentPPO.load(path)
+    assert model.aux == "ego" and model.policy.aux_dim == 4
+
+
+def test_defaults_and_errors(tmp_path) -> None:
+    kw = paper_ppo_kwargs(n_envs=4)
+    assert kw["batch_size"] == 256 and kw["max_grad_norm"] == 0.5 and kw["gae_lambda"] == 0.95
+    assert kw["clip_range"](0.0) == 0.0 and kw["clip_range"](1.0) == pytest.approx(0.2)
+    with pytest.raises(ValueError, match="gt, none, dead_reckoning, ego"):
+        train_policy("gps", out_dir=tmp_path)
+    with pytest.raises(ValueError, match="odometer"):
+        train_policy("ego", out_dir=tmp_path)
+    with pytest.raises(ValueError, match="goal, ego"):
+        train_policy("none", aux="map", out_dir=tmp_path)

@@ -9,8 +9,10 @@ the triangles it draws.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import sys
 import tempfile
 from collections import defaultdict
 
@@ -25,6 +27,34 @@ RENDERERS = ("tiny", "egl")
 
 # For each face: (axis, sign). Vertices of a face in counter-clockwise order seen from outside.
 _FACES = [(0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1)]
+
+
+def _flush_c_stdout() -> None:
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):
+        pass
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence C-level writes to stdout (file descriptor 1) for the duration."""
+    try:
+        sys.stdout.flush()
+        saved = os.dup(1)
+    except (OSError, ValueError, AttributeError):  # no real fd 1 (some notebook kernels)
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            yield
+            _flush_c_stdout()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def _inside_any(points: np.ndarray, boxes: list[Box], skip: int, regions: np.ndarray | None) -> np.ndarray:
@@ -123,13 +153,15 @@ class BulletWorld:
         self._tmpdir: tempfile.TemporaryDirectory | None = None
         self._egl_plugin = None
         self.client = None
-        import pybullet as p
-        from pybullet_utils import bullet_client
+        with _quiet_stdout():
+            import pybullet as p
+            from pybullet_utils import bullet_client
 
         if renderer not in RENDERERS:
             raise ValueError(f"unknown renderer {renderer!r}; choose one of {RENDERERS}")
         self._p = p
-        self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
+        with _quiet_stdout():  # pybullet prints its build banner on every connect
+            self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
         self.camera = camera
         self.rgb = rgb
         self.renderer_name = renderer

@@ -1,0 +1,255 @@
+"""Reproduce the paper's two results tables (noiseless and noisy actuation) on our houses.
+
+``sb3-egonav reproduce OUT [--size quick|full]`` runs every stage in order and skips the stages
+whose artifacts already exist in ``OUT``, so an interrupted run resumes where it stopped:
+
+1. egomotion datasets (noiseless ``habitat2019`` and ``noisy``) and one odometer for each;
+2. policies (RecurrentPPO with a behaviour-cloning warm start from the shortest-path expert):
+   GT-localization, no-localization, aux-loss-goal and aux-loss-ego in ``habitat2019``;
+   GT-localization, no-localization and ego-localization (with the noisy odometer) re-trained
+   in ``noisy``;
+3. evaluation of every row on the same ``val`` episodes and seeds, written as Markdown and CSV
+   tables, per-episode JSON lines and figures.
+
+How the rows are made (the paper trains most of them for 2.5 billion frames; here the
+learned agents share one recipe, sized by ``--size``):
+
+* noiseless: no-localization, aux-loss-goal, aux-loss-ego (own policies); dead-reckoning and
+  ego-localization (the GT-localization policy with dead reckoning / the noiseless odometer
+  swapped in); classic (mapping + planning localized by the noiseless odometer);
+  GT-localization.
+* noisy: no-localization (old = noiseless policy / re-trained); estimated localization (old
+  policy + old odometer; old policy + re-trained odometer, the hot-swap; re-trained odometer +
+  re-trained policy; dead-reckoning; classic with the re-trained odometer); GT-localization
+  (old / re-trained).
+
+``quick`` finishes in about an hour on 2 CPU cores; ``full`` is the recipe at a size where the
+numbers settle (several days on 2 cores, a few hours on a GPU machine).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+__all__ = ["ReproduceSize", "SIZES", "reproduce", "main"]
+
+
+@dataclass(frozen=True)
+class ReproduceSize:
+    """How much data and training each stage gets."""
+
+    pairs_per_scene: int
+    val_pairs_per_scene: int
+    vo_epochs: int
+    bc_episodes: int
+    dagger_iters: int
+    ppo_timesteps: int
+    eval_episodes: int
+    resolution: int = 64
+    n_envs: int = 2
+
+
+SIZES = {
+    "quick": ReproduceSize(pairs_per_scene=250, val_pairs_per_scene=40, vo_epochs=8, bc_episodes=150,
+                           dagger_iters=1, ppo_timesteps=8_192, eval_episodes=100),
+    "full": ReproduceSize(pairs_per_scene=1000, val_pairs_per_scene=150, vo_epochs=30, bc_episodes=2000,
+                          dagger_iters=3, ppo_timesteps=2_000_000, eval_episodes=994),
+}
+
+# (name, preset, localization, aux, odometer setting used while training)
+_POLICIES = (
+    ("gt", "habitat2019", "gt", None, None),
+    ("none", "habitat2019", "none", None, None),
+    ("aux_goal", "habitat2019", "none", "goal", None),
+    ("aux_ego", "habitat2019", "none", "ego", None),
+    ("gt_noisy", "noisy", "gt", None, None),
+    ("none_noisy", "noisy", "none", None, None),
+    ("ego_noisy", "noisy", "ego", None, "noisy"),
+)
+
+# table -> [(row label, policy or "classic", localization, odometer setting, extra env kwargs)]
+_ROWS = {
+    "noiseless": [
+        ("no-localization", "none", "none", None, {}),
+        ("aux-loss-goal", "aux_goal", "none", None, {"privileged": "goal"}),
+        ("aux-loss-ego", "aux_ego", "none", None, {"privileged": "ego"}),
+        ("dead-reckoning", "gt", "dead_reckoning", None, {}),
+        ("classic (mapping + planning, VO)", "classic", "ego", "noiseless", {"expose_pose": True}),
+        ("ego-localization", "gt", "ego", "noiseless", {}),
+        ("GT-localization", "gt", "gt", None, {}),
+    ],
+    "noisy": [
+        ("no-localization, old policy", "none", "none", None, {}),
+        ("no-localization, re-trained policy", "none_noisy", "none", None, {}),
+        ("estimated, old policy + old odometer", "gt", "ego", "noiseless", {}),
+        ("estimated, old policy + re-trained odometer (hot-swap)", "gt", "ego", "noisy", {}),
+        ("estimated, re-trained odometer + policy", "ego_noisy", "ego", "noisy", {}),
+        ("estimated, dead-reckoning", "gt", "dead_reckoning", None, {}),
+        ("estimated, classic (re-trained odometer)", "classic", "ego", "noisy", {"expose_pose": True}),
+        ("GT-localization, old policy", "gt", "gt", None, {}),
+        ("GT-localization, re-trained policy", "gt_noisy", "gt", None, {}),
+    ],
+}
+_TABLE_PRESET = {"noiseless": "habitat2019", "noisy": "noisy"}
+_ODOMETER_PRESET = {"noiseless": "habitat2019", "noisy": "noisy"}
+
+
+def _log(msg: str) -> None:
+    print(f"[reproduce {time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def _odometer(out: Path, setting: str, size: ReproduceSize, progress: bool) -> Path:
+    from sb3_egonav.odometry.collect import collect_splits
+    from sb3_egonav.odometry.train import train_odometer
+
+    ckpt = out / "odometers" / f"{setting}.pt"
+    if ckpt.exists() and not (ckpt.parent / f"{setting}.pt.train_state").exists():
+        return ckpt
+    data = out / "egomotion" / setting
+    _log(f"egomotion dataset ({setting}) -> {data}")
+    collect_splits(data, preset=_ODOMETER_PRESET[setting], pairs_per_scene=size.pairs_per_scene,
+                   val_pairs_per_scene=size.val_pairs_per_scene, n_workers=2, seed=0,
+                   width=size.resolution, height=size.resolution, progress=progress)
+    _log(f"training the {setting} odometer -> {ckpt}")
+    ckpt.parent.mkdir(parents=True, exist_ok=True)
+    train_odometer(data, ckpt, model="paper", epochs=size.vo_epochs, seed=0, progress=progress,
+                   log_dir=out / "tb" / f"odometer_{setting}")
+    state = ckpt.parent / f"{setting}.pt.train_state"
+    if state.exists():
+        state.unlink()
+    return ckpt
+
+
+def _policy(out: Path, spec: tuple, size: ReproduceSize, odometers: dict[str, Path], progress: bool) -> Path:
+    from sb3_egonav.policies.train import train_policy
+
+    name, preset, localization, aux, odo = spec
+    final = out / "policies" / name / "final_model.zip"
+    if final.exists():
+        return final
+    _log(f"policy {name} ({preset}, localization={localization}, aux={aux})")
+    return train_policy(
+        localization=localization,
+        preset=preset,
+        total_timesteps=size.ppo_timesteps,
+        n_envs=size.n_envs,
+        odometer=str(odometers[odo]) if odo else None,
+        aux=aux,
+        warm_start_bc_episodes=size.bc_episodes,
+        bc_kwargs={"dagger_iters": size.dagger_iters},
+        seed=0,
+        out_dir=out / "policies" / name,
+        eval_freq=10**12,
+        progress=progress,
+        env_kwargs={"width": size.resolution, "height": size.resolution},
+    )
+
+
+def reproduce(
+    out_dir: str | Path = "egonav_reproduce",
+    size: str = "quick",
+    eval_episodes: int | None = None,
+    n_workers: int = 2,
+    tables: Sequence[str] = ("noiseless", "noisy"),
+    progress: bool = True,
+) -> dict[str, str]:
+    """Run (or resume) the whole reproduction and return the Markdown tables.
+
+    Args:
+        out_dir: working folder; existing artifacts in it are reused.
+        size: ``"quick"`` or ``"full"`` (see :data:`SIZES`).
+        eval_episodes: override the number of ``val`` episodes per row.
+        n_workers: evaluation processes.
+        tables: which tables to make.
+        progress: progress bars.
+    """
+    from sb3_egonav.agents.classic import ClassicAgent
+    from sb3_egonav.evaluation.evaluate import evaluate
+    from sb3_egonav.evaluation.records import format_table, write_records
+
+    if size not in SIZES:
+        raise ValueError(f"unknown size {size!r}; choose one of {sorted(SIZES)}")
+    unknown = set(tables) - set(_ROWS)
+    if unknown:
+        raise ValueError(f"unknown table(s) {sorted(unknown)}; choose from {sorted(_ROWS)}")
+    sz = SIZES[size]
+    n_eval = sz.eval_episodes if eval_episodes is None else int(eval_episodes)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps({"size": size, **asdict(sz), "eval_episodes": n_eval}, indent=2))
+    t0 = time.time()
+    odometers = {s: _odometer(out, s, sz, progress) for s in ("noiseless", "noisy")}
+    needed = {row[1] for t in tables for row in _ROWS[t]} - {"classic"}
+    policies = {spec[0]: _policy(out, spec, sz, odometers, progress) for spec in _POLICIES if spec[0] in needed}
+    results: dict[str, str] = {}
+    for table in tables:
+        preset = _TABLE_PRESET[table]
+        rows: dict[str, Any] = {}
+        cache = out / "eval" / table
+        cache.mkdir(parents=True, exist_ok=True)
+        for label, agent_key, loc, odo, extra in _ROWS[table]:
+            slug = "".join(c if c.isalnum() else "_" for c in label).strip("_")
+            agg_path = cache / f"{slug}.json"
+            if agg_path.exists():
+                rows[label] = json.loads(agg_path.read_text())
+                continue
+            _log(f"evaluating [{table}] {label}")
+            agent = ClassicAgent.from_env if agent_key == "classic" else str(policies[agent_key])
+            res = evaluate(agent, preset=preset, split="val", localization=loc,
+                           odometer=str(odometers[odo]) if odo else None, n_episodes=n_eval, seed=0,
+                           n_workers=n_workers, agent_name=label, progress=progress,
+                           env_kwargs={"width": sz.resolution, "height": sz.resolution, **extra})
+            write_records(cache / f"{slug}.jsonl", res.records)
+            agg_path.write_text(json.dumps(res.aggregate))
+            rows[label] = res.aggregate
+        md = format_table(rows, fmt="markdown")
+        (out / f"table_{table}.md").write_text(md + "\n")
+        (out / f"table_{table}.csv").write_text(format_table(rows, fmt="csv"))
+        results[table] = md
+        _log(f"{table} table:\n{md}")
+    _figures(out, odometers, policies, sz)
+    _log(f"done in {(time.time() - t0) / 60:.1f} min; tables and figures in {out}")
+    return results
+
+
+def _figures(out: Path, odometers: dict[str, Path], policies: dict[str, Path], sz: ReproduceSize) -> None:
+    """Trajectory figures (GT vs estimated path) and VO error histograms."""
+    from sb3_egonav.evaluation.plots import plot_trajectory
+    from sb3_egonav.evaluation.records import read_records
+    from sb3_egonav.odometry.evaluate import evaluate_odometer
+    from sb3_egonav.tasks.splits import get_navgrid
+
+    figs = out / "figures"
+    figs.mkdir(exist_ok=True)
+    for table, slug in (("noiseless", "ego_localization"),
+                        ("noisy", "estimated__old_policy___re_trained_odometer__hot_swap")):
+        path = out / "eval" / table / f"{slug}.jsonl"
+        if path.exists():
+            for rec in read_records(path)[:3]:
+                grid = get_navgrid(rec.scene_id, 0.1, 1.5, 0.05)
+                plot_trajectory(rec, grid, figs / f"trajectory_{table}_{rec.episode_id}.png")
+    for setting, ckpt in odometers.items():
+        data = out / "egomotion" / setting
+        if data.exists():
+            evaluate_odometer(ckpt, data, plot_path=figs / f"vo_errors_{setting}.png")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line entry point."""
+    p = argparse.ArgumentParser(description="Reproduce the paper's results tables on our houses.")
+    p.add_argument("out_dir", nargs="?", default="egonav_reproduce")
+    p.add_argument("--size", choices=sorted(SIZES), default="quick",
+                   help="quick: about an hour on 2 CPU cores; full: days on 2 cores")
+    p.add_argument("--eval-episodes", type=int, default=None)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--tables", nargs="+", choices=sorted(_ROWS), default=["noiseless", "noisy"])
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args(argv)
+    reproduce(args.out_dir, args.size, args.eval_episodes, args.workers, args.tables, not args.no_progress)
+    return 0

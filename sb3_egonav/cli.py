@@ -79,7 +79,7 @@ def _demo_agent(args: argparse.Namespace):
         from sb3_egonav.pretrained import available, pretrained_path
     except ImportError:
         available = None
-    if available is not None and "ego_policy" in available() and "odometer_noiseless" in available():
+    if available is not None and "ego_policy" in available() and "noiseless" in available():
         return (str(pretrained_path("ego_policy")), "ego", "pretrained:noiseless",
                 "ego-localization policy (bundled)")
     if args.agent == "ego":

@@ -19,7 +19,7 @@ sb3_egonav/PointNav-v0: &defaults
   env_kwargs:
     localization: ego
     # a frozen visual odometer (checkpoint path or pretrained:<name>); "oracle" = true egomotion
-    odometer: pretrained:habitat2019
+    odometer: pretrained:noiseless
 sb3_egonav/PointNavNoisy-v0:
   <<: *defaults
   env_kwargs:

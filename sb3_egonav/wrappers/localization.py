@@ -77,7 +77,7 @@ def resolve_odometer(odometer: Any, env: gym.Env | None = None, device: str = "c
     Args:
         odometer: An odometer object (anything with ``predict(src_obs, tgt_obs, action,
             info=...)``), a checkpoint path, serialized checkpoint bytes, or the strings
-            ``"oracle"`` / ``"dead_reckoning"``.
+            ``"oracle"`` / ``"dead_reckoning"``, or ``"pretrained:<name>"`` (a bundled odometer).
         env: The env (for the nominal motion of ``"dead_reckoning"``).
         device: Device of a loaded checkpoint.
 
@@ -90,6 +90,10 @@ def resolve_odometer(odometer: Any, env: gym.Env | None = None, device: str = "c
             "localization='ego' needs an odometer: a checkpoint path, an Odometer, "
             "'oracle' or 'dead_reckoning'"
         )
+    if isinstance(odometer, str) and odometer.startswith("pretrained:"):
+        from sb3_egonav.pretrained import pretrained_path
+
+        odometer = str(pretrained_path(odometer.split(":", 1)[1]))
     if isinstance(odometer, str) and odometer in ("oracle", "dead_reckoning"):
         from sb3_egonav.odometry.odometer import DeadReckoningOdometer, OracleOdometer
 

@@ -1,0 +1,62 @@
+"""Bundled pretrained models: registry, loading, contracts, and that they still work."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import sb3_egonav
+from sb3_egonav.actions import STOP
+from sb3_egonav.agents import ShortestPathExpert
+from sb3_egonav.pretrained import available, load_pretrained, model_info, pretrained_path
+
+
+def test_registry_lists_bundled_files_with_provenance():
+    names = available()
+    assert "noiseless" in names
+    for name in names:
+        info = model_info(name)
+        assert info["kind"] in ("odometer", "policy")
+        assert info["commands"] and "seed" in info and info["metrics"]
+        assert pretrained_path(name).stat().st_size > 0
+
+
+def test_unknown_name_is_a_clear_error():
+    with pytest.raises(ValueError, match="unknown pretrained model 'nope'.*available"):
+        load_pretrained("nope")
+    with pytest.raises(ValueError, match="unknown pretrained model"):
+        sb3_egonav.make_env(split="tiny", localization="ego", odometer="pretrained:nope")
+
+
+def test_bundled_noiseless_odometer_matches_its_env_and_rejects_others():
+    odo = load_pretrained("noiseless")
+    env = sb3_egonav.make_env("habitat2019", "tiny")
+    odo.check_compatible(env.unwrapped.sensor_contract())
+    env.close()
+    with pytest.raises(ValueError, match="64x64|width|height"):
+        sb3_egonav.make_env("habitat2019", "tiny", localization="ego", odometer="pretrained:noiseless",
+                            width=32, height=32)
+
+
+def test_bundled_noiseless_odometer_is_accurate_on_unseen_houses():
+    """Per-step error on fresh pairs from the val houses stays near the measured figures."""
+    odo = load_pretrained("noiseless")
+    env = sb3_egonav.make_env("habitat2019", "val", seed=3)
+    expert = ShortestPathExpert(env, exploration=0.1, seed=3)  # the data's action mix
+    errors = []
+    obs, _ = env.reset(seed=3, options={"episode_index": 7})
+    for _ in range(150):
+        a = expert.act()
+        if a == STOP:
+            obs, _ = env.reset()
+            continue
+        new, _, term, trunc, info = env.step(a)
+        est = odo.predict(obs["depth"], new["depth"], a)
+        errors.append(np.abs(np.asarray(est)[[0, 1, 3]] - info["egomotion"][[0, 1, 3]]))
+        obs = new
+        if term or trunc:
+            obs, _ = env.reset()
+    env.close()
+    err = np.mean(errors, axis=0)
+    assert err[0] < 0.02 and err[1] < 0.02, err  # metres (measured: 0.5 cm / 0.2 cm)
+    assert err[2] < np.radians(1.0), err  # measured: 0.06 degrees

@@ -53,11 +53,18 @@ class ReproduceSize:
     eval_episodes: int
     resolution: int = 64
     n_envs: int = 2
+    vo_scenes: int | None = None  # houses per split for the VO data (None: all)
+    train_split: str = "train"
+    eval_split: str = "val"
 
 
 SIZES = {
     "quick": ReproduceSize(pairs_per_scene=250, val_pairs_per_scene=40, vo_epochs=8, bc_episodes=150,
                            dagger_iters=1, ppo_timesteps=8_192, eval_episodes=100),
+    # a few minutes: checks that every stage runs (numbers meaningless)
+    "smoke": ReproduceSize(pairs_per_scene=24, val_pairs_per_scene=8, vo_epochs=1, bc_episodes=3,
+                           dagger_iters=0, ppo_timesteps=256, eval_episodes=2, resolution=40,
+                           vo_scenes=2, train_split="tiny", eval_split="tiny"),
     "full": ReproduceSize(pairs_per_scene=1000, val_pairs_per_scene=150, vo_epochs=30, bc_episodes=2000,
                           dagger_iters=3, ppo_timesteps=2_000_000, eval_episodes=994),
 }
@@ -113,9 +120,10 @@ def _odometer(out: Path, setting: str, size: ReproduceSize, progress: bool) -> P
         return ckpt
     data = out / "egomotion" / setting
     _log(f"egomotion dataset ({setting}) -> {data}")
+    extra = {} if size.vo_scenes is None else {"scenes": size.vo_scenes}
     collect_splits(data, preset=_ODOMETER_PRESET[setting], pairs_per_scene=size.pairs_per_scene,
                    val_pairs_per_scene=size.val_pairs_per_scene, n_workers=2, seed=0,
-                   width=size.resolution, height=size.resolution, progress=progress)
+                   width=size.resolution, height=size.resolution, progress=progress, **extra)
     _log(f"training the {setting} odometer -> {ckpt}")
     ckpt.parent.mkdir(parents=True, exist_ok=True)
     train_odometer(data, ckpt, model="paper", epochs=size.vo_epochs, seed=0, progress=progress,
@@ -148,6 +156,8 @@ def _policy(out: Path, spec: tuple, size: ReproduceSize, odometers: dict[str, Pa
         eval_freq=10**12,
         progress=progress,
         env_kwargs={"width": size.resolution, "height": size.resolution},
+        split=size.train_split,
+        eval_split=size.eval_split,
     )
 
 
@@ -201,7 +211,7 @@ def reproduce(
                 continue
             _log(f"evaluating [{table}] {label}")
             agent = ClassicAgent.from_env if agent_key == "classic" else str(policies[agent_key])
-            res = evaluate(agent, preset=preset, split="val", localization=loc,
+            res = evaluate(agent, preset=preset, split=sz.eval_split, localization=loc,
                            odometer=str(odometers[odo]) if odo else None, n_episodes=n_eval, seed=0,
                            n_workers=n_workers, agent_name=label, progress=progress,
                            env_kwargs={"width": sz.resolution, "height": sz.resolution, **extra})
@@ -232,7 +242,7 @@ def _figures(out: Path, odometers: dict[str, Path], policies: dict[str, Path], s
         path = out / "eval" / table / f"{slug}.jsonl"
         if path.exists():
             for rec in read_records(path)[:3]:
-                grid = get_navgrid(rec.scene_id, 0.1, 1.5, 0.05)
+                grid = get_navgrid(rec.scene_id, 0.1, 1.5, 0.05)  # the 2019 and noisy agent
                 plot_trajectory(rec, grid, figs / f"trajectory_{table}_{rec.episode_id}.png")
     for setting, ckpt in odometers.items():
         data = out / "egomotion" / setting
@@ -245,7 +255,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description="Reproduce the paper's results tables on our houses.")
     p.add_argument("out_dir", nargs="?", default="egonav_reproduce")
     p.add_argument("--size", choices=sorted(SIZES), default="quick",
-                   help="quick: about an hour on 2 CPU cores; full: days on 2 cores")
+                   help="quick: about an hour on 2 CPU cores; full: days on 2 cores; smoke: minutes, "
+                   "checks the pipeline only")
     p.add_argument("--eval-episodes", type=int, default=None)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--tables", nargs="+", choices=sorted(_ROWS), default=["noiseless", "noisy"])

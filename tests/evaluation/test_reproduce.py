@@ -1,0 +1,40 @@
+"""The reproduction pipeline: sizes, argument errors, and an end-to-end smoke run (slow)."""
+
+from __future__ import annotations
+
+import pytest
+
+from sb3_egonav.evaluation.reproduce import _POLICIES, _ROWS, SIZES, reproduce
+
+
+def test_sizes_and_rows_are_consistent():
+    assert {"smoke", "quick", "full"} <= set(SIZES)
+    policies = {p[0] for p in _POLICIES}
+    for rows in _ROWS.values():
+        for _, agent, loc, odo, _ in rows:
+            assert agent == "classic" or agent in policies
+            assert loc in ("gt", "none", "dead_reckoning", "ego")
+            assert (odo is None) == (loc != "ego")
+    # the paper's rows
+    assert len(_ROWS["noiseless"]) == 7 and len(_ROWS["noisy"]) == 9
+
+
+def test_bad_arguments(tmp_path):
+    with pytest.raises(ValueError, match="unknown size"):
+        reproduce(tmp_path, size="huge")
+    with pytest.raises(ValueError, match="unknown table"):
+        reproduce(tmp_path, size="smoke", tables=["nope"])
+
+
+@pytest.mark.slow
+def test_smoke_run_writes_both_tables_and_resumes(tmp_path):
+    out = tmp_path / "repro"
+    tables = reproduce(out, size="smoke", n_workers=1, progress=False)
+    assert set(tables) == {"noiseless", "noisy"}
+    for name in ("noiseless", "noisy"):
+        md = (out / f"table_{name}.md").read_text()
+        assert "GT-localization" in md and "SoftSPL" in md
+        assert (out / f"table_{name}.csv").exists()
+    # a second call reuses every artifact and gives the same tables
+    again = reproduce(out, size="smoke", n_workers=1, progress=False)
+    assert again == tables

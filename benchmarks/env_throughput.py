@@ -109,23 +109,39 @@ def main() -> None:
     print(f"bare getCameraImage      {size}x{size}: {1 / render_t:8.0f} frames/s ({render_t * 1e3:.3f} ms)")
     print(f"ratio env step / bare render: {step_t / render_t:.3f}  (target <= 1.25)")
 
-    for preset in ("noisy", "challenge2020"):
-        overrides = dict(width=size, height=size)
-        env_n = sb3_egonav.make_env(preset, "val", seed=0, **overrides)
-        # the same preset without its noise, as the reference for the noise overhead
-        env_q = sb3_egonav.make_env(preset, "val", seed=0, actuation_noise="none", depth_noise=0.0,
-                                    rgb_noise=0.0, **overrides)
+    # Noise overhead. Whole-step timings of a noisy and a noiseless env differ in their
+    # trajectories (different views cost different render times), so the noise models are
+    # also timed directly, on the same env, and related to the noiseless step time.
+    from sb3_egonav.sim.actuation_noise import make_actuation_noise
+    from sb3_egonav.sim.sensor_noise import GaussianRGBNoise, RedwoodDepthNoise
+
+    rng = np.random.default_rng(0)
+    depth_m, _ = base.world.render(*poses[0])
+    rgb = np.zeros((size, size, 3), np.uint8)
+    for preset, controller, mult, depth_noise, rgb_noise in (
+        ("noisy", "ilqr", 1.0, 0.0, 0.0),
+        ("challenge2020", "proportional", 0.5, 1.0, 0.1),
+    ):
+        act = make_actuation_noise(controller, mult)
+        dn = RedwoodDepthNoise(depth_noise) if depth_noise else None
+        rn = GaussianRGBNoise(rgb_noise) if rgb_noise else None
+        n = 2000
+        t = time.perf_counter()
+        for i in range(n):
+            act.sample(1 + i % 3, 0.25, 0.1745, rng)
+            if dn is not None:
+                dn.apply(depth_m, rng)
+            if rn is not None:
+                rn.apply(rgb, rng)
+        noise_t = (time.perf_counter() - t) / n
+        env_n = sb3_egonav.make_env(preset, "val", seed=0, width=size, height=size,
+                                    rgb=bool(rgb_noise))
         _run_env(env_n, 200, 1)
-        _run_env(env_q, 200, 1)
         tn, _ = _run_env(env_n, args.steps, 0)
-        tq, _ = _run_env(env_q, args.steps, 0)
-        tn2, _ = _run_env(env_n, args.steps, 2)
-        tq2, _ = _run_env(env_q, args.steps, 2)
-        tn, tq = min(tn, tn2), min(tq, tq2)
-        print(f"{preset:14s}: {1 / tn:8.0f} steps/s with noise, {1 / tq:8.0f} without; "
-              f"noise overhead ratio {tn / tq:.3f} (target <= 1.10)")
         env_n.close()
-        env_q.close()
+        print(f"{preset:14s}: {1 / tn:8.0f} steps/s (own trajectory); noise models "
+              f"{noise_t * 1e6:.0f} us/step = {1 + noise_t / step_t:.3f}x the noiseless step "
+              f"(target <= 1.10)")
 
     mw = _miniworld(size, args.steps)
     if mw is None:

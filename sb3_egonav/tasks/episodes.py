@@ -8,15 +8,16 @@ pair when the geodesic distance lies in a range and the geodesic/euclidean ratio
 from __future__ import annotations
 
 import gzip
+import io
 import json
 import math
 import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
+from sb3_egonav.fileio import atomic_write_bytes
 from sb3_egonav.sim.navgrid import NavGrid
 
 __all__ = [
@@ -155,17 +156,10 @@ def save_episodes(path: str | os.PathLike, episodes: list[Episode], **meta) -> P
     path.parent.mkdir(parents=True, exist_ok=True)
     doc = {"format": EPISODE_FORMAT, "version": _VERSION, **meta,
            "episodes": [asdict(e) for e in episodes]}
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as fh:
-            fh.write(json.dumps(doc, separators=(",", ":")).encode())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    raw = io.BytesIO()
+    with gzip.GzipFile(fileobj=raw, mode="wb", mtime=0) as fh:
+        fh.write(json.dumps(doc, separators=(",", ":")).encode())
+    return atomic_write_bytes(path, raw.getvalue())
 
 
 def load_episodes(path: str | os.PathLike) -> tuple[list[Episode], dict]:

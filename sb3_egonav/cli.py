@@ -79,9 +79,13 @@ def _demo_agent(args: argparse.Namespace):
         from sb3_egonav.pretrained import available, pretrained_path
     except ImportError:
         available = None
-    if available is not None and "ego_policy" in available() and "noiseless" in available():
-        return (str(pretrained_path("ego_policy")), "ego", "pretrained:noiseless",
-                "ego-localization policy (bundled)")
+    if available is not None and "noiseless" in available():
+        names = available()
+        for policy, label in (("ego_policy", "ego-localization policy"),
+                              ("gt_policy", "GT-trained policy + learned odometer")):
+            if policy in names:
+                # no GPS+Compass: the policy's goal comes from integrating the bundled odometer
+                return str(pretrained_path(policy)), "ego", "pretrained:noiseless", f"{label} (bundled)"
     if args.agent == "ego":
         raise SystemExit("error: no bundled ego-localization policy in this installation; use --agent expert")
     print("note: no bundled learned agent in this installation: running the shortest-path expert")

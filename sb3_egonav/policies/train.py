@@ -288,6 +288,7 @@ def train_policy(
                     **dict(bc_kwargs or {}),
                 )
                 (out / "bc.json").write_text(json.dumps(result.__dict__, indent=2))
+                model.save(out / "bc_model.zip")  # the warm start alone, kept for comparison
         callbacks: list[BaseCallback] = []
         if checkpoint_freq > 0:
             callbacks.append(

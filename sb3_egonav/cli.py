@@ -31,6 +31,9 @@ def _demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     agent, localization, odometer, name = _demo_agent(args)
+    env_kwargs = dict(width=args.size, height=args.size)
+    if not isinstance(agent, str):  # the classic agent reads the estimated pose
+        env_kwargs["expose_pose"] = True
     res = evaluate(
         agent,
         preset=args.preset,
@@ -42,7 +45,7 @@ def _demo(args: argparse.Namespace) -> int:
         n_workers=args.workers,
         records_path=out / "records.jsonl",
         agent_name=name,
-        env_kwargs=dict(width=args.size, height=args.size),
+        env_kwargs=env_kwargs,
         progress=not args.quiet,
     )
     print(f"\n{name} on {args.split} ({args.preset}, localization={localization}), "
@@ -63,8 +66,8 @@ def _demo(args: argparse.Namespace) -> int:
         from sb3_egonav.evaluation.video import record_episode_video
 
         env = make_env(args.preset, args.split, localization=localization, odometer=odometer,
-                       render_mode="rgb_array", width=args.size, height=args.size)
-        video_agent = agent if not isinstance(agent, str) else agent
+                       render_mode="rgb_array", **env_kwargs)
+        video_agent = agent(env) if callable(agent) and not isinstance(agent, str) else agent
         path = record_episode_video(env, video_agent, out / "episode.mp4", seed=args.seed, episode_index=0)
         env.close()
         print(f"video: {path}")
@@ -86,6 +89,11 @@ def _demo_agent(args: argparse.Namespace):
             if policy in names:
                 # no GPS+Compass: the policy's goal comes from integrating the bundled odometer
                 return str(pretrained_path(policy)), "ego", "pretrained:noiseless", f"{label} (bundled)"
+        if args.agent != "ego":
+            from sb3_egonav.agents.classic import ClassicAgent
+
+            return (ClassicAgent.from_env, "ego", "pretrained:noiseless",
+                    "classic mapping + planning, localized by the bundled odometer")
     if args.agent == "ego":
         raise SystemExit("error: no bundled ego-localization policy in this installation; use --agent expert")
     print("note: no bundled learned agent in this installation: running the shortest-path expert")

@@ -238,9 +238,16 @@ def train_policy(
         raise ValueError(f"unknown aux {aux!r}; valid choices: None, {', '.join(AUX_KINDS)}")
     if localization == "ego" and odometer is None:
         raise ValueError("localization='ego' needs an odometer (checkpoint path or 'pretrained:<name>')")
-    if total_timesteps < 1 or n_envs < 1 or warm_start_bc_episodes < 0 or eval_episodes < 1:
+    if (
+        total_timesteps < 0
+        or (total_timesteps == 0 and warm_start_bc_episodes == 0)
+        or n_envs < 1
+        or warm_start_bc_episodes < 0
+        or eval_episodes < 1
+    ):
         raise ValueError(
-            "total_timesteps, n_envs and eval_episodes must be >= 1 and warm_start_bc_episodes >= 0"
+            "n_envs and eval_episodes must be >= 1, warm_start_bc_episodes >= 0, and "
+            "total_timesteps >= 1 (or 0 for a behaviour-cloning-only policy)"
         )
     from sb3_egonav.envs.factory import make_env, make_vec_env
 

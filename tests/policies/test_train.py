@@ -52,3 +52,13 @@ def test_defaults_and_errors(tmp_path) -> None:
         train_policy("ego", out_dir=tmp_path)
     with pytest.raises(ValueError, match="goal, ego"):
         train_policy("none", aux="map", out_dir=tmp_path)
+
+
+def test_behaviour_cloning_only(tmp_path) -> None:
+    """total_timesteps=0 with a BC warm start: the cloned policy is saved, no PPO update."""
+    path = train_policy("gt", total_timesteps=0, out_dir=tmp_path, eval_freq=0, checkpoint_freq=0,
+                        warm_start_bc_episodes=2, bc_kwargs=dict(epochs=1), **TINY)
+    assert path.exists() and (tmp_path / "bc_model.zip").exists()
+    assert FastRecurrentPPO.load(path).num_timesteps == 0
+    with pytest.raises(ValueError, match="behaviour-cloning-only"):
+        train_policy("gt", total_timesteps=0, out_dir=tmp_path / "x", **TINY)

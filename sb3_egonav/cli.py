@@ -84,8 +84,9 @@ def _demo_agent(args: argparse.Namespace):
         available = None
     if available is not None and "noiseless" in available():
         names = available()
-        for policy, label in (("ego_policy", "ego-localization policy"),
-                              ("gt_policy", "GT-trained policy + learned odometer")):
+        # the bundled GT-trained (behaviour-cloned) policy is weaker with the odometer than the
+        # classic agent (see pretrained/MODELS.json), so only an ego-trained policy is preferred
+        for policy, label in (("ego_policy", "ego-localization policy"),):
             if policy in names:
                 # no GPS+Compass: the policy's goal comes from integrating the bundled odometer
                 return str(pretrained_path(policy)), "ego", "pretrained:noiseless", f"{label} (bundled)"

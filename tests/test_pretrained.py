@@ -60,3 +60,20 @@ def test_bundled_noiseless_odometer_is_accurate_on_unseen_houses():
     err = np.mean(errors, axis=0)
     assert err[0] < 0.02 and err[1] < 0.02, err  # metres (measured: 0.5 cm / 0.2 cm)
     assert err[2] < np.radians(1.0), err  # measured: 0.06 degrees
+
+
+def test_bundled_policy_loads_and_acts_with_any_localization():
+    """The bundled policy stores no odometer: it runs with GT and with a swapped-in odometer."""
+    model = load_pretrained("gt_policy")
+    for loc, odo in (("gt", None), ("ego", "pretrained:noiseless")):
+        env = sb3_egonav.make_env("habitat2019", "tiny", localization=loc, odometer=odo, seed=0)
+        obs, _ = env.reset(seed=0)
+        state, start = None, np.ones((1,), dtype=bool)
+        for _ in range(5):
+            action, state = model.predict(obs, state=state, episode_start=start, deterministic=True)
+            start = np.zeros((1,), dtype=bool)
+            assert int(action) in (0, 1, 2, 3)
+            obs, _, term, trunc, _ = env.step(int(action))
+            if term or trunc:
+                break
+        env.close()

@@ -258,30 +258,27 @@ class BulletWorld:
             )
         self._bodies.append(cl.createMultiBody(baseMass=0, baseVisualShapeIndex=vs))
 
-    def _write_obj(self, verts: list, idx: list, nrm: list) -> str:
+    def _write_obj(self, verts, idx, nrm=None) -> str:
+        """Write triangles (and optional per-vertex normals) as an OBJ file in the world's temp folder."""
         if self._tmpdir is None:
             self._tmpdir = tempfile.TemporaryDirectory(prefix="sb3_egonav_mesh_")
         self._mesh_files += 1
-        path = os.path.join(self._tmpdir.name, f"group_{self._mesh_files}.obj")
+        path = os.path.join(self._tmpdir.name, f"mesh_{self._mesh_files}.obj")
         tri = np.asarray(idx, dtype=np.int64).reshape(-1, 3) + 1
         with open(path, "w") as fh:
-            np.savetxt(fh, np.asarray(verts), fmt="v %.5f %.5f %.5f")
-            np.savetxt(fh, np.asarray(nrm), fmt="vn %.5f %.5f %.5f")
-            np.savetxt(fh, np.repeat(tri, 2, axis=1), fmt="f %d//%d %d//%d %d//%d")
+            np.savetxt(fh, np.asarray(verts, dtype=np.float64), fmt="v %.5f %.5f %.5f")
+            if nrm is None:
+                np.savetxt(fh, tri, fmt="f %d %d %d")
+            else:
+                np.savetxt(fh, np.asarray(nrm), fmt="vn %.5f %.5f %.5f")
+                np.savetxt(fh, np.repeat(tri, 2, axis=1), fmt="f %d//%d %d//%d %d//%d")
         return path
 
     def _load_mesh(self, spec: SceneSpec) -> None:
         from sb3_egonav.scenes.mesh import load_mesh
 
         mesh = load_mesh(spec.mesh_path, scale=spec.mesh_scale, z_up=spec.mesh_z_up)
-        if self._tmpdir is None:
-            self._tmpdir = tempfile.TemporaryDirectory(prefix="sb3_egonav_mesh_")
-        path = os.path.join(self._tmpdir.name, f"{abs(hash(spec.mesh_path))}.obj")
-        v = np.asarray(mesh.vertices, dtype=np.float64)
-        f = np.asarray(mesh.faces, dtype=np.int64) + 1
-        with open(path, "w") as fh:
-            np.savetxt(fh, v, fmt="v %.5f %.5f %.5f")
-            np.savetxt(fh, f, fmt="f %d %d %d")
+        path = self._write_obj(mesh.vertices, mesh.faces)
         cl = self.client
         vs = cl.createVisualShape(self._p.GEOM_MESH, fileName=path, rgbaColor=[0.75, 0.72, 0.68, 1])
         if vs < 0:

@@ -115,16 +115,13 @@ def _presets(args: argparse.Namespace) -> int:
 
 def _generate_episodes(args: argparse.Namespace) -> int:
     from sb3_egonav.envs.config import resolve_config
-    from sb3_egonav.tasks.episodes import save_episodes
-    from sb3_egonav.tasks.splits import EPISODE_SEEDS, generate_split_episodes, scenes_fingerprint
+    from sb3_egonav.tasks.splits import EPISODE_SEEDS, generate_split_episodes, save_split_episodes
 
     cfg = resolve_config(args.preset)
     seed = EPISODE_SEEDS[args.split] if args.seed is None else args.seed
     eps = generate_split_episodes(args.split, round(cfg.agent_radius, 2), round(cfg.agent_height, 2),
                                   n_episodes=args.episodes, seed=seed, progress=True)
-    path = save_episodes(args.out, eps, split=args.split, agent_radius=cfg.agent_radius,
-                         agent_height=cfg.agent_height, seed=seed,
-                         scenes_fingerprint=scenes_fingerprint(args.split))
+    path = save_split_episodes(args.out, eps, args.split, cfg.agent_radius, cfg.agent_height, seed)
     print(f"wrote {len(eps)} episodes to {path}")
     return 0
 

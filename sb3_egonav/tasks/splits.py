@@ -23,6 +23,7 @@ __all__ = [
     "EPISODE_SEEDS",
     "episode_file_name",
     "generate_split_episodes",
+    "save_split_episodes",
     "split_episodes",
     "get_navgrid",
     "cache_dir",
@@ -108,6 +109,26 @@ def generate_split_episodes(
     return out
 
 
+def save_split_episodes(
+    path: str | os.PathLike,
+    episodes: list[Episode],
+    split: str,
+    agent_radius: float,
+    agent_height: float,
+    seed: int | None = None,
+) -> Path:
+    """Write a split's episodes with the metadata that identifies them (agent, seed, scenes)."""
+    return save_episodes(
+        path,
+        episodes,
+        split=split,
+        agent_radius=agent_radius,
+        agent_height=agent_height,
+        seed=EPISODE_SEEDS[split] if seed is None else int(seed),
+        scenes_fingerprint=scenes_fingerprint(split),
+    )
+
+
 @lru_cache(maxsize=8)
 def split_episodes(
     split: str, agent_radius: float = 0.1, agent_height: float = 1.5, n_episodes: int | None = None
@@ -122,15 +143,7 @@ def split_episodes(
             return tuple(load_episodes(path)[0])
     eps = generate_split_episodes(split, agent_radius, agent_height, n_episodes)
     try:
-        save_episodes(
-            cache_dir() / "episodes" / name,
-            eps,
-            split=split,
-            agent_radius=agent_radius,
-            agent_height=agent_height,
-            seed=EPISODE_SEEDS[split],
-            scenes_fingerprint=scenes_fingerprint(split),
-        )
+        save_split_episodes(cache_dir() / "episodes" / name, eps, split, agent_radius, agent_height)
     except OSError:  # read-only home: keep the episodes in memory only
         pass
     return tuple(eps)

@@ -13,6 +13,9 @@ Afterwards train the model as usual (``model.learn``) to fine-tune with PPO.
 from __future__ import annotations
 
 import inspect
+import multiprocessing as mp
+import os
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -26,7 +29,7 @@ from stable_baselines3.common.preprocessing import preprocess_obs
 
 from sb3_egonav.policies.fast_recurrent import fast_process_sequence
 
-__all__ = ["behaviour_cloning", "BCResult", "collect_expert_episodes"]
+__all__ = ["behaviour_cloning", "BCResult", "collect_expert_episodes", "collect_parallel"]
 
 #: Hard bound on the steps of one collected episode when the env reports no step limit.
 _MAX_EPISODE_STEPS = 10_000
@@ -50,6 +53,8 @@ class BCResult:
         accuracy: Share of dataset steps where the policy's most likely action is the expert's,
             after training.
         expert_success: Success rate of the episodes of round 0 (pure expert).
+        mixed_success: Success rate of every DAgger round's episodes (learner acting with
+            probability ``beta``), in order: how the cloned policy improves.
     """
 
     n_episodes: int
@@ -57,6 +62,7 @@ class BCResult:
     losses: list[float] = field(default_factory=list)
     accuracy: float = 0.0
     expert_success: float = 0.0
+    mixed_success: list[float] = field(default_factory=list)
 
 
 def _default_expert(env: gym.Env) -> Any:
@@ -90,8 +96,12 @@ def collect_expert_episodes(
     beta: float = 0.0,
     gamma: float = 0.99,
     seed: int = 0,
-) -> tuple[list[_Episode], float]:
+    first_index: int = 0,
+) -> tuple[list[_Episode], list[float]]:
     """Roll out ``n_episodes`` episodes labelled by ``expert.act()``.
+
+    Image observations (float arrays of rank 3 per step, such as ``depth``) are stored as
+    float16 to halve the dataset's memory; :func:`behaviour_cloning` casts them back.
 
     Args:
         env: A single (not vectorized) env the expert is bound to.
@@ -100,10 +110,12 @@ def collect_expert_episodes(
         policy: The learner, acting with probability ``beta`` (needed when ``beta > 0``).
         beta: Probability of executing the learner's (sampled) action instead of the expert's.
         gamma: Discount of the stored returns.
-        seed: Seed of the first episode (episode ``i`` uses ``seed + i``) and of the mixing.
+        seed: Base seed: episode ``i`` is reset with ``seed + i``; also seeds the mixing.
+        first_index: Index ``i`` of the first episode (workers of a parallel collection take
+            disjoint index ranges, so the episodes do not depend on the number of workers).
 
     Returns:
-        The episodes and the success rate of those that ended with ``is_success`` in ``info``.
+        The episodes and the ``is_success`` flag of every episode that reported one.
 
     Raises:
         ValueError: On ``n_episodes < 1``, ``beta`` outside [0, 1] or ``beta > 0`` with no policy.
@@ -114,11 +126,11 @@ def collect_expert_episodes(
         raise ValueError(f"beta must be in [0, 1], got {beta}")
     if beta > 0 and policy is None:
         raise ValueError("beta > 0 needs the learner policy")
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng([seed, first_index])
     limit = _step_limit(env)
     episodes: list[_Episode] = []
     successes: list[float] = []
-    for i in range(n_episodes):
+    for i in range(first_index, first_index + n_episodes):
         obs, _ = env.reset(seed=seed + i)
         _reset_agent(expert, seed + i)
         state = None
@@ -147,9 +159,91 @@ def collect_expert_episodes(
         for t in range(len(rewards) - 1, -1, -1):
             acc = rewards[t] + gamma * acc
             returns[t] = acc
-        stacked = {k: np.stack([s[k] for s in steps]) for k in steps[0]}
+        stacked = {k: _compact(np.stack([s[k] for s in steps])) for k in steps[0]}
         episodes.append(_Episode(stacked, np.asarray(labels, dtype=np.int64), returns))
-    return episodes, float(np.mean(successes)) if successes else float("nan")
+    return episodes, successes
+
+
+def _compact(arr: np.ndarray) -> np.ndarray:
+    """Float images ``(T, C, H, W)`` as float16; everything else unchanged."""
+    if arr.ndim == 4 and arr.dtype == np.float32:
+        return arr.astype(np.float16)
+    return arr
+
+
+def _collect_worker(
+    env_fn: Callable[[], gym.Env],
+    expert_fn: Callable[[gym.Env], Any] | None,
+    n_episodes: int,
+    first_index: int,
+    policy_path: str | None,
+    policy_cls: type | None,
+    beta: float,
+    gamma: float,
+    seed: int,
+) -> tuple[list[_Episode], list[float]]:
+    """One worker process of :func:`collect_parallel` (one env, one thread)."""
+    th.set_num_threads(1)
+    policy = None
+    if policy_path is not None and policy_cls is not None:
+        policy = policy_cls.load(policy_path, device="cpu")
+        policy.set_training_mode(False)
+    env = env_fn()
+    try:
+        expert = (expert_fn or _default_expert)(env)
+        return collect_expert_episodes(
+            env, expert, n_episodes, policy=policy, beta=beta, gamma=gamma, seed=seed,
+            first_index=first_index,
+        )
+    finally:
+        env.close()
+
+
+def collect_parallel(
+    env_fn: Callable[[], gym.Env],
+    n_episodes: int,
+    n_workers: int,
+    expert_fn: Callable[[gym.Env], Any] | None = None,
+    policy: RecurrentActorCriticPolicy | None = None,
+    beta: float = 0.0,
+    gamma: float = 0.99,
+    seed: int = 0,
+    first_index: int = 0,
+) -> tuple[list[_Episode], list[float]]:
+    """:func:`collect_expert_episodes` split over ``n_workers`` processes (spawned).
+
+    ``env_fn`` and ``expert_fn`` must be picklable (module-level functions or
+    ``functools.partial`` of them); the learner ``policy`` travels as a saved file. The
+    episodes are the same as one process would collect with the same ``seed`` and indices.
+
+    Raises:
+        ValueError: On ``n_workers < 1`` or the arguments :func:`collect_expert_episodes` rejects.
+    """
+    if n_workers < 1:
+        raise ValueError(f"n_workers must be >= 1, got {n_workers}")
+    if n_episodes < 1:
+        raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+    n_workers = min(n_workers, n_episodes)
+    bounds = np.linspace(0, n_episodes, n_workers + 1).round().astype(int)
+    with tempfile.TemporaryDirectory(prefix="sb3_egonav_bc_") as tmp:
+        policy_path = None
+        if policy is not None and beta > 0:
+            policy_path = os.path.join(tmp, "policy.pt")
+            policy.save(policy_path)
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(n_workers) as pool:
+            jobs = [
+                pool.apply_async(
+                    _collect_worker,
+                    (env_fn, expert_fn, int(hi - lo), first_index + int(lo), policy_path,
+                     type(policy) if policy_path else None, beta, gamma, seed),
+                )
+                for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)
+            ]
+            results = [job.get() for job in jobs]
+    episodes = [ep for eps, _ in results for ep in eps]
+    successes = [s for _, succ in results for s in succ]
+    return episodes, successes
 
 
 def _sequence_outputs(
@@ -164,10 +258,10 @@ def _sequence_outputs(
         valid[j, :n] = True
     valid = valid.reshape(-1).to(device)
     idx = th.nonzero(valid).flatten()
-    obs = {
-        k: th.as_tensor(np.concatenate([ep.obs[k] for ep in batch]), device=device)
-        for k in batch[0].obs
-    }
+    obs = {}
+    for k in batch[0].obs:
+        arr = np.concatenate([ep.obs[k] for ep in batch])
+        obs[k] = th.as_tensor(arr.astype(np.float32) if arr.dtype == np.float16 else arr, device=device)
     obs = preprocess_obs(obs, policy.observation_space, normalize_images=policy.normalize_images)
     feats = policy.features_extractor(obs) if policy.share_features_extractor else None
     if feats is None:
@@ -257,15 +351,17 @@ def behaviour_cloning(
     expert_fn: Callable[[gym.Env], Any] | None = None,
     seed: int = 0,
     verbose: int = 0,
+    n_workers: int = 1,
+    dagger_epochs: int | None = None,
 ) -> BCResult:
     """Warm-start ``model.policy`` by behaviour cloning (plus optional DAgger rounds).
 
     Args:
         model: A ``RecurrentPPO`` (or subclass) model; its policy is trained in place.
         env_fn: Builds one single env (same observation space as the model's), e.g.
-            ``lambda: sb3_egonav.make_env(split="train", seed=0)``.
+            ``functools.partial(sb3_egonav.make_env, split="train", seed=0)``.
         n_episodes: Expert episodes of round 0.
-        epochs: Passes over the aggregated dataset per round.
+        epochs: Passes over the dataset in round 0.
         dagger_iters: DAgger rounds after round 0.
         beta: Probability that the learner acts in a DAgger round.
         dagger_episodes: Episodes per DAgger round (default ``n_episodes``).
@@ -276,6 +372,9 @@ def behaviour_cloning(
         expert_fn: ``expert_fn(env) -> expert`` (default :class:`sb3_egonav.agents.ShortestPathExpert`).
         seed: Seed of episodes, shuffling and mixing.
         verbose: 1 prints one line per round.
+        n_workers: Processes that collect episodes (``> 1`` needs a picklable ``env_fn`` and
+            ``expert_fn``, e.g. ``functools.partial`` of module-level functions).
+        dagger_epochs: Passes over the aggregated dataset per DAgger round (default ``epochs``).
 
     Returns:
         A :class:`BCResult`.
@@ -284,11 +383,13 @@ def behaviour_cloning(
         ValueError: On a bad count, an env whose observation space differs from the model's,
             or a model that is not recurrent.
     """
-    if n_episodes < 1 or epochs < 1 or batch_episodes < 1 or dagger_iters < 0:
+    if n_episodes < 1 or epochs < 1 or batch_episodes < 1 or dagger_iters < 0 or n_workers < 1:
         raise ValueError(
-            "n_episodes, epochs and batch_episodes must be >= 1 and dagger_iters >= 0, got "
-            f"{n_episodes}, {epochs}, {batch_episodes}, {dagger_iters}"
+            "n_episodes, epochs, batch_episodes and n_workers must be >= 1 and dagger_iters >= 0, "
+            f"got {n_episodes}, {epochs}, {batch_episodes}, {n_workers}, {dagger_iters}"
         )
+    if dagger_epochs is not None and dagger_epochs < 1:
+        raise ValueError(f"dagger_epochs must be >= 1, got {dagger_epochs}")
     policy = model.policy
     if not isinstance(policy, RecurrentActorCriticPolicy):
         raise ValueError("behaviour_cloning needs a recurrent (RecurrentPPO) policy")
@@ -299,27 +400,39 @@ def behaviour_cloning(
                 "env_fn's observation space differs from the model's: "
                 f"{env.observation_space} vs {policy.observation_space}"
             )
-        expert = (expert_fn or _default_expert)(env)
+
+        def collect(count: int, round_seed: int, learner: Any, mix: float) -> tuple[list[_Episode], list[float]]:
+            if n_workers > 1:
+                return collect_parallel(
+                    env_fn, count, n_workers, expert_fn=expert_fn, policy=learner, beta=mix,
+                    gamma=model.gamma, seed=round_seed,
+                )
+            expert = (expert_fn or _default_expert)(env)
+            return collect_expert_episodes(
+                env, expert, count, policy=learner, beta=mix, gamma=model.gamma, seed=round_seed
+            )
+
         rng = np.random.default_rng(seed)
         optimizer = th.optim.Adam(policy.parameters(), lr=learning_rate)
-        data, expert_success = collect_expert_episodes(
-            env, expert, n_episodes, gamma=model.gamma, seed=seed
-        )
+        data, succ = collect(n_episodes, seed, None, 0.0)
+        expert_success = float(np.mean(succ)) if succ else float("nan")
         losses = _train(policy, data, epochs, batch_episodes, optimizer, value_coef, max_grad_norm, rng)
         if verbose:
-            print(f"BC round 0: {len(data)} episodes, loss {losses[-1]:.3f}")
+            print(f"BC round 0: {len(data)} episodes, expert success {expert_success:.3f}, "
+                  f"loss {losses[-1]:.3f}", flush=True)
         per_round = dagger_episodes or n_episodes
+        mixed_success: list[float] = []
         for it in range(1, dagger_iters + 1):
-            new, _ = collect_expert_episodes(
-                env, expert, per_round, policy=policy, beta=beta, gamma=model.gamma,
-                seed=seed + 100_003 * it,
-            )
+            new, succ = collect(per_round, seed + 100_003 * it, policy, beta)
+            mixed_success.append(float(np.mean(succ)) if succ else float("nan"))
             data += new
             losses += _train(
-                policy, data, epochs, batch_episodes, optimizer, value_coef, max_grad_norm, rng
+                policy, data, dagger_epochs or epochs, batch_episodes, optimizer, value_coef,
+                max_grad_norm, rng,
             )
             if verbose:
-                print(f"DAgger round {it}: {len(data)} episodes, loss {losses[-1]:.3f}")
+                print(f"DAgger round {it}: {len(data)} episodes, success while mixing "
+                      f"{mixed_success[-1]:.3f}, loss {losses[-1]:.3f}", flush=True)
         accuracy = _accuracy(policy, data, batch_episodes)
     finally:
         env.close()
@@ -329,4 +442,5 @@ def behaviour_cloning(
         losses=losses,
         accuracy=accuracy,
         expert_success=expert_success,
+        mixed_success=mixed_success,
     )

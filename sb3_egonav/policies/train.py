@@ -16,6 +16,7 @@ Files under ``out_dir``: ``config.json``, ``checkpoints/model_<steps>_steps.zip`
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import re
 from collections.abc import Callable, Mapping, Sequence
@@ -287,8 +288,8 @@ def train_policy(
             if warm_start_bc_episodes > 0:
                 from sb3_egonav.policies.bc import behaviour_cloning
 
-                def env_fn() -> Any:
-                    return make_env(preset, split, seed=seed + 10_000, **env_args)
+                # a partial of a module-level function: picklable for parallel collection
+                env_fn = functools.partial(make_env, preset, split, seed=seed + 10_000, **env_args)
 
                 result = behaviour_cloning(
                     model, env_fn, warm_start_bc_episodes, seed=seed, verbose=verbose,

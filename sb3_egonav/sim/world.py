@@ -57,18 +57,32 @@ def _quiet_stdout():
         os.close(saved)
 
 
-def _inside_any(points: np.ndarray, boxes: list[Box], skip: int, regions: np.ndarray | None) -> np.ndarray:
+class _BoxArrays:
+    """Boxes as arrays (centres, yaw cosines and sines, half extents) for vectorised tests."""
+
+    def __init__(self, boxes: list[Box]) -> None:
+        self.centers = np.asarray([b.center for b in boxes], dtype=np.float64).reshape(-1, 3)
+        yaw = np.asarray([b.yaw for b in boxes], dtype=np.float64)
+        self.cos, self.sin = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        self.half = np.asarray([b.half_extents for b in boxes], dtype=np.float64).reshape(-1, 3)
+
+
+def _inside_any(
+    points: np.ndarray, boxes: list[Box] | _BoxArrays, skip: int, regions: np.ndarray | None
+) -> np.ndarray:
     """Which of ``points`` (N, 3) lie inside a box other than ``skip`` or outside every region."""
-    covered = np.zeros(len(points), dtype=bool)
-    for k, b in enumerate(boxes):
-        if k == skip:
-            continue
-        c, s = math.cos(b.yaw), math.sin(b.yaw)
-        d = points - np.asarray(b.center)
-        lx = c * d[:, 0] + s * d[:, 1]
-        ly = -s * d[:, 0] + c * d[:, 1]
-        hx, hy, hz = b.half_extents
-        covered |= (np.abs(lx) <= hx) & (np.abs(ly) <= hy) & (np.abs(d[:, 2]) <= hz)
+    arr = boxes if isinstance(boxes, _BoxArrays) else _BoxArrays(boxes)
+    d = points[None, :, :] - arr.centers[:, None, :]  # (B, N, 3)
+    lx = arr.cos * d[..., 0] + arr.sin * d[..., 1]
+    ly = -arr.sin * d[..., 0] + arr.cos * d[..., 1]
+    inside = (
+        (np.abs(lx) <= arr.half[:, 0:1])
+        & (np.abs(ly) <= arr.half[:, 1:2])
+        & (np.abs(d[..., 2]) <= arr.half[:, 2:3])
+    )
+    if 0 <= skip < len(inside):
+        inside[skip] = False
+    covered = inside.any(axis=0)
     if regions is not None and len(regions):
         x, y = points[:, 0:1], points[:, 1:2]
         inside = ((x >= regions[:, 0]) & (x <= regions[:, 2]) & (y >= regions[:, 1]) & (y <= regions[:, 3])).any(axis=1)
@@ -79,7 +93,7 @@ def _inside_any(points: np.ndarray, boxes: list[Box], skip: int, regions: np.nda
 def box_triangles(
     box: Box,
     ceiling: float,
-    others: list[Box] | None = None,
+    others: list[Box] | _BoxArrays | None = None,
     index: int = -1,
     regions: np.ndarray | None = None,
 ) -> tuple[list, list, list]:
@@ -230,9 +244,10 @@ class BulletWorld:
         boxes = list(spec.boxes)
         regions = np.asarray(spec.floor_regions, dtype=np.float64).reshape(-1, 4)
         order = sorted(range(len(boxes)), key=lambda k: boxes[k].kind != "wall")
+        arrays = _BoxArrays(boxes)
         for k in order:
             box = boxes[k]
-            add(box.color, box_triangles(box, spec.wall_height, boxes, k, regions if len(regions) else None))
+            add(box.color, box_triangles(box, spec.wall_height, arrays, k, regions if len(regions) else None))
         for x0, y0, x1, y1 in spec.floor_regions:
             add(spec.floor_color, _quad(x0, y0, x1, y1, 0.0, True))
             add(spec.ceiling_color, _quad(x0, y0, x1, y1, spec.wall_height, False))

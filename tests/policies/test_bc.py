@@ -37,7 +37,7 @@ class _GreedyExpert:
 def test_collect_labels_and_dagger_mixing() -> None:
     env = FakePointNavEnv(8, 8, max_steps=30)
     eps, success = collect_expert_episodes(env, _GreedyExpert(env), 4)
-    assert len(eps) == 4 and success == 1.0
+    assert len(eps) == 4 and success == [1.0] * 4
     assert all(ep.labels[-1] == STOP and len(ep.labels) == len(ep.returns) for ep in eps)
     assert eps[0].obs["depth"].shape == (len(eps[0].labels), 1, 8, 8)
     with pytest.raises(ValueError, match="learner"):

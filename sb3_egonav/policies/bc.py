@@ -7,7 +7,9 @@ on the episodes' discounted returns, so PPO fine-tuning starts from a matching c
 wrecking the cloned policy with random advantages). With ``dagger_iters > 0`` it then runs
 DAgger-style rounds: the learner acts with probability ``beta`` (the expert otherwise), every
 visited state is labelled by the expert, the data is aggregated and the policy retrained.
-Afterwards train the model as usual (``model.learn``) to fine-tune with PPO.
+A policy with an auxiliary head (the aux-loss baselines) also trains that head on the
+``privileged`` targets during cloning. ``n_workers > 1`` collects the episodes in that many
+spawned processes. Afterwards train the model as usual (``model.learn``) to fine-tune with PPO.
 """
 
 from __future__ import annotations
@@ -248,8 +250,13 @@ def collect_parallel(
 
 def _sequence_outputs(
     policy: RecurrentActorCriticPolicy, batch: list[_Episode]
-) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor]:
-    """Logits, values, labels and returns of a batch of whole episodes (valid steps only)."""
+) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor, th.Tensor | None]:
+    """Logits, values, labels, returns and auxiliary loss of a batch of whole episodes.
+
+    All over valid steps only; the auxiliary loss (``None`` without an auxiliary head) is the
+    policy's own ``compute_aux_loss`` on the actor LSTM outputs, so the aux-loss baselines'
+    heads learn during cloning too.
+    """
     device = policy.device
     lengths = [len(ep.labels) for ep in batch]
     n_seq, max_len = len(batch), max(lengths)
@@ -285,13 +292,17 @@ def _sequence_outputs(
         latent_vf = latent_pi.detach()
     else:
         latent_vf = policy.critic(padded(vf_f))
-    latent_pi = policy.mlp_extractor.forward_actor(latent_pi[idx])
+    lstm_pi = latent_pi[idx]
+    aux = None
+    if getattr(policy, "aux_dim", 0) and isinstance(obs, dict):
+        aux = policy.compute_aux_loss(obs, lstm_pi)
+    latent_pi = policy.mlp_extractor.forward_actor(lstm_pi)
     latent_vf = policy.mlp_extractor.forward_critic(latent_vf[idx])
     logits = policy.action_net(latent_pi)
     values = policy.value_net(latent_vf).flatten()
     labels = th.as_tensor(np.concatenate([ep.labels for ep in batch]), device=device)
     returns = th.as_tensor(np.concatenate([ep.returns for ep in batch]), device=device)
-    return logits, values, labels, returns
+    return logits, values, labels, returns, aux
 
 
 def _train(
@@ -311,9 +322,11 @@ def _train(
         epoch_losses = []
         for b in range(0, len(order), batch_episodes):
             batch = [data[k] for k in order[b : b + batch_episodes]]
-            logits, values, labels, returns = _sequence_outputs(policy, batch)
+            logits, values, labels, returns, aux = _sequence_outputs(policy, batch)
             ce = th.nn.functional.cross_entropy(logits, labels)
             loss = ce
+            if aux is not None:
+                loss = loss + policy.aux_coef * aux
             if value_coef > 0:
                 loss = loss + value_coef * th.nn.functional.mse_loss(values, returns)
             optimizer.zero_grad()
@@ -330,7 +343,7 @@ def _accuracy(policy: RecurrentActorCriticPolicy, data: list[_Episode], batch_ep
     correct = total = 0
     with th.no_grad():
         for b in range(0, len(data), batch_episodes):
-            logits, _, labels, _ = _sequence_outputs(policy, data[b : b + batch_episodes])
+            logits, _, labels, _, _ = _sequence_outputs(policy, data[b : b + batch_episodes])
             correct += int((logits.argmax(dim=1) == labels).sum())
             total += int(labels.numel())
     return correct / max(total, 1)

@@ -78,3 +78,50 @@ def test_bc_policy_beats_random_on_tiny_house() -> None:
     rand = evaluate("random", **kw).mean("softspl")
     assert agent > rand + 0.2, (agent, rand)
     env.close()
+
+
+def test_parallel_collection_matches_one_process() -> None:
+    """Two spawned workers collect exactly the episodes one process collects (same seeds)."""
+    import functools
+
+    import numpy as np
+
+    from sb3_egonav.agents import ShortestPathExpert
+    from sb3_egonav.envs.factory import make_env
+    from sb3_egonav.policies.bc import collect_parallel
+
+    env_fn = functools.partial(make_env, "habitat2019", "tiny", seed=0, **EK)
+    par, par_succ = collect_parallel(env_fn, 3, n_workers=2, seed=5)
+    env = env_fn()
+    ser, ser_succ = collect_expert_episodes(env, ShortestPathExpert(env), 3, seed=5)
+    env.close()
+    assert len(par) == 3 and par_succ == ser_succ
+    for a, b in zip(par, ser):
+        np.testing.assert_array_equal(a.labels, b.labels)
+        np.testing.assert_array_equal(a.obs["depth"], b.obs["depth"])
+        assert a.obs["depth"].dtype == np.float16
+    with pytest.raises(ValueError, match="n_workers"):
+        collect_parallel(env_fn, 3, n_workers=0)
+
+
+def test_bc_trains_the_aux_head() -> None:
+    """An aux-loss policy's auxiliary head learns the privileged targets during cloning."""
+    from sb3_egonav.policies import AuxLossRecurrentPPO
+    from sb3_egonav.policies.bc import _sequence_outputs
+    from sb3_egonav.wrappers.privileged import PrivilegedTargets
+
+    def env_fn():
+        return PrivilegedTargets(FakePointNavEnv(16, 16, max_steps=30), kind="goal")
+
+    model = AuxLossRecurrentPPO("EgoNavLstmPolicy", DummyVecEnv([env_fn]), aux="goal", seed=0,
+                                policy_kwargs=dict(lstm_hidden_size=64))
+    env = env_fn()
+    data, _ = collect_expert_episodes(env, _GreedyExpert(env), 12)
+    with th.no_grad():
+        before = float(_sequence_outputs(model.policy, data)[4])
+    head = [p.detach().clone() for p in model.policy.aux_head.parameters()]
+    behaviour_cloning(model, env_fn, n_episodes=12, epochs=15, expert_fn=_GreedyExpert)
+    with th.no_grad():
+        after = float(_sequence_outputs(model.policy, data)[4])
+    assert any(not th.equal(a, b) for a, b in zip(head, model.policy.aux_head.parameters()))
+    assert after < 0.5 * before, (before, after)

@@ -4,22 +4,22 @@
 whose artifacts already exist in ``OUT``, so an interrupted run resumes where it stopped:
 
 1. egomotion datasets (noiseless ``habitat2019`` and ``noisy``) and one odometer for each;
-2. policies (RecurrentPPO with a behaviour-cloning warm start from the shortest-path expert):
-   GT-localization, no-localization, aux-loss-goal and aux-loss-ego in ``habitat2019``;
-   GT-localization, no-localization and ego-localization (with the noisy odometer) re-trained
-   in ``noisy``;
+2. policies (recurrent policies cloned from the shortest-path expert with DAgger rounds, then,
+   at the ``full`` size, fine-tuned with PPO): GT-localization, ego-localization (the noiseless
+   odometer in the loop while training), no-localization, aux-loss-goal and aux-loss-ego in
+   ``habitat2019``; GT-localization, no-localization and ego-localization (with the noisy
+   odometer) re-trained in ``noisy``;
 3. evaluation of every row on the same ``val`` episodes and seeds, written as Markdown and CSV
    tables, per-episode JSON lines and figures.
 
 How the rows are made (the paper trains most of them for 2.5 billion frames; here the
 learned agents share one recipe, sized by ``--size``):
 
-* noiseless: no-localization, aux-loss-goal, aux-loss-ego (own policies); dead-reckoning and
-  ego-localization (the GT-localization policy with dead reckoning / the noiseless odometer
-  swapped in); classic (mapping + planning localized by the noiseless odometer);
-  GT-localization.
+* noiseless: no-localization, aux-loss-goal, aux-loss-ego, ego-localization and
+  GT-localization (own policies); dead-reckoning (the GT-localization policy with dead
+  reckoning swapped in); classic (mapping + planning localized by the noiseless odometer).
 * noisy: no-localization (old = noiseless policy / re-trained); estimated localization (old
-  policy + old odometer; old policy + re-trained odometer, the hot-swap; re-trained odometer +
+  = the noiseless ego-localization policy, + old odometer; old policy + re-trained odometer, the hot-swap; re-trained odometer +
   re-trained policy; dead-reckoning; classic with the re-trained odometer); GT-localization
   (old / re-trained).
 
@@ -51,6 +51,10 @@ class ReproduceSize:
     dagger_iters: int
     ppo_timesteps: int
     eval_episodes: int
+    bc_epochs: int = 6
+    dagger_episodes: int | None = None  # per DAgger round (None: bc_episodes)
+    dagger_epochs: int = 2
+    dagger_beta: float = 0.8
     resolution: int = 64
     n_envs: int = 2
     vo_scenes: int | None = None  # houses per split for the VO data (None: all)
@@ -59,19 +63,22 @@ class ReproduceSize:
 
 
 SIZES = {
-    "quick": ReproduceSize(pairs_per_scene=250, val_pairs_per_scene=40, vo_epochs=8, bc_episodes=150,
-                           dagger_iters=1, ppo_timesteps=8_192, eval_episodes=100),
+    # behaviour cloning + DAgger only (no PPO): the most navigation per CPU minute
+    "quick": ReproduceSize(pairs_per_scene=250, val_pairs_per_scene=40, vo_epochs=8, bc_episodes=500,
+                           dagger_iters=2, dagger_episodes=250, ppo_timesteps=0, eval_episodes=100),
     # a few minutes: checks that every stage runs (numbers meaningless)
     "smoke": ReproduceSize(pairs_per_scene=24, val_pairs_per_scene=8, vo_epochs=1, bc_episodes=3,
-                           dagger_iters=0, ppo_timesteps=256, eval_episodes=2, resolution=40,
-                           vo_scenes=2, train_split="tiny", eval_split="tiny"),
+                           dagger_iters=1, dagger_episodes=2, ppo_timesteps=256, eval_episodes=2,
+                           resolution=40, vo_scenes=2, train_split="tiny", eval_split="tiny",
+                           bc_epochs=1, dagger_epochs=1),
     "full": ReproduceSize(pairs_per_scene=1000, val_pairs_per_scene=150, vo_epochs=30, bc_episodes=2000,
-                          dagger_iters=3, ppo_timesteps=2_000_000, eval_episodes=994),
+                          dagger_iters=4, dagger_episodes=800, ppo_timesteps=2_000_000, eval_episodes=994),
 }
 
 # (name, preset, localization, aux, odometer setting used while training)
 _POLICIES = (
     ("gt", "habitat2019", "gt", None, None),
+    ("ego", "habitat2019", "ego", None, "noiseless"),
     ("none", "habitat2019", "none", None, None),
     ("aux_goal", "habitat2019", "none", "goal", None),
     ("aux_ego", "habitat2019", "none", "ego", None),
@@ -88,14 +95,14 @@ _ROWS = {
         ("aux-loss-ego", "aux_ego", "none", None, {"privileged": "ego"}),
         ("dead-reckoning", "gt", "dead_reckoning", None, {}),
         ("classic (mapping + planning, VO)", "classic", "ego", "noiseless", {"expose_pose": True}),
-        ("ego-localization", "gt", "ego", "noiseless", {}),
+        ("ego-localization", "ego", "ego", "noiseless", {}),
         ("GT-localization", "gt", "gt", None, {}),
     ],
     "noisy": [
         ("no-localization, old policy", "none", "none", None, {}),
         ("no-localization, re-trained policy", "none_noisy", "none", None, {}),
-        ("estimated, old policy + old odometer", "gt", "ego", "noiseless", {}),
-        ("estimated, old policy + re-trained odometer (hot-swap)", "gt", "ego", "noisy", {}),
+        ("estimated, old policy + old odometer", "ego", "ego", "noiseless", {}),
+        ("estimated, old policy + re-trained odometer (hot-swap)", "ego", "ego", "noisy", {}),
         ("estimated, re-trained odometer + policy", "ego_noisy", "ego", "noisy", {}),
         ("estimated, dead-reckoning", "gt", "dead_reckoning", None, {}),
         ("estimated, classic (re-trained odometer)", "classic", "ego", "noisy", {"expose_pose": True}),
@@ -150,7 +157,9 @@ def _policy(out: Path, spec: tuple, size: ReproduceSize, odometers: dict[str, Pa
         odometer=str(odometers[odo]) if odo else None,
         aux=aux,
         warm_start_bc_episodes=size.bc_episodes,
-        bc_kwargs={"dagger_iters": size.dagger_iters},
+        bc_kwargs={"epochs": size.bc_epochs, "dagger_iters": size.dagger_iters,
+                   "dagger_episodes": size.dagger_episodes, "dagger_epochs": size.dagger_epochs,
+                   "beta": size.dagger_beta, "batch_episodes": 16, "n_workers": size.n_envs},
         seed=0,
         out_dir=out / "policies" / name,
         eval_freq=10**12,
@@ -194,9 +203,24 @@ def reproduce(
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps({"size": size, **asdict(sz), "eval_episodes": n_eval}, indent=2))
     t0 = time.time()
-    odometers = {s: _odometer(out, s, sz, progress) for s in ("noiseless", "noisy")}
+    timings_path = out / "timings.json"
+    timings: dict[str, float] = json.loads(timings_path.read_text()) if timings_path.exists() else {}
+
+    def timed(key: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
+        start = time.time()
+        result = fn(*args, **kwargs)
+        if key not in timings or time.time() - start > 1.0:  # keep the time of the real work
+            timings[key] = round(time.time() - start, 1)
+            timings_path.write_text(json.dumps(timings, indent=2))
+        return result
+
+    odometers = {s: timed(f"odometer {s}", _odometer, out, s, sz, progress) for s in ("noiseless", "noisy")}
     needed = {row[1] for t in tables for row in _ROWS[t]} - {"classic"}
-    policies = {spec[0]: _policy(out, spec, sz, odometers, progress) for spec in _POLICIES if spec[0] in needed}
+    policies = {
+        spec[0]: timed(f"policy {spec[0]}", _policy, out, spec, sz, odometers, progress)
+        for spec in _POLICIES
+        if spec[0] in needed
+    }
     results: dict[str, str] = {}
     for table in tables:
         preset = _TABLE_PRESET[table]
@@ -211,10 +235,12 @@ def reproduce(
                 continue
             _log(f"evaluating [{table}] {label}")
             agent = ClassicAgent.from_env if agent_key == "classic" else str(policies[agent_key])
-            res = evaluate(agent, preset=preset, split=sz.eval_split, localization=loc,
-                           odometer=str(odometers[odo]) if odo else None, n_episodes=n_eval, seed=0,
-                           n_workers=n_workers, agent_name=label, progress=progress,
-                           env_kwargs={"width": sz.resolution, "height": sz.resolution, **extra})
+            res = timed(
+                f"eval {table}: {label}", evaluate, agent, preset=preset, split=sz.eval_split,
+                localization=loc, odometer=str(odometers[odo]) if odo else None,
+                n_episodes=n_eval, seed=0, n_workers=n_workers, agent_name=label,
+                progress=progress, env_kwargs={"width": sz.resolution, "height": sz.resolution, **extra},
+            )
             write_records(cache / f"{slug}.jsonl", res.records)
             agg_path.write_text(json.dumps(res.aggregate))
             rows[label] = res.aggregate

@@ -158,12 +158,20 @@ class BulletWorld:
         renderer: ``"tiny"`` (TinyRenderer, CPU, default) or ``"egl"`` (hardware OpenGL through
             pybullet's EGL plugin; raises ``RuntimeError`` where EGL is unavailable).
         rgb: whether RGB images are wanted (depth is always rendered).
+        analytic_planes: for depth-only TinyRenderer cameras in procedural houses, leave the
+            floor and ceiling out of the rasterised geometry and fill the pixels that hit
+            nothing with the exact depth of the floor plane (rays going down) or the ceiling
+            plane (rays going up). The house is closed by walls and every box stands between
+            the two planes, so a ray that misses every box meets one of them first; the depth
+            image equals the full rendering (tested) at a much lower rasterisation cost.
     """
 
     # pybullet refuses meshes with more vertices than this in one shape
     _MAX_VERTS = 8000
 
-    def __init__(self, camera: CameraSpec, renderer: str = "tiny", rgb: bool = False) -> None:
+    def __init__(
+        self, camera: CameraSpec, renderer: str = "tiny", rgb: bool = False, analytic_planes: bool = True
+    ) -> None:
         self._tmpdir: tempfile.TemporaryDirectory | None = None
         self._egl_plugin = None
         self.client = None
@@ -178,6 +186,8 @@ class BulletWorld:
             self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
         self.camera = camera
         self.rgb = rgb
+        self.analytic_planes = bool(analytic_planes)
+        self._plane_depth: np.ndarray | None = None
         self.renderer_name = renderer
         self._renderer = p.ER_TINY_RENDERER
         if renderer == "egl":
@@ -218,6 +228,31 @@ class BulletWorld:
         self._tilt = math.radians(camera.tilt)
         n, f = camera.near, camera.far
         self._zn, self._zf = n, f
+        if self._plane_depth is not None and self.scene is not None:
+            self._plane_depth = self._planes_depth_map(self.scene.wall_height)
+
+    def _planes_enabled(self, spec: SceneSpec) -> bool:
+        return (
+            self.analytic_planes
+            and not self.rgb
+            and self._egl_plugin is None
+            and spec.mesh_path is None
+            and len(spec.floor_regions) > 0
+        )
+
+    def _planes_depth_map(self, ceiling: float) -> np.ndarray:
+        """Depth along the optical axis at which every pixel's ray meets the floor or ceiling."""
+        cam = self.camera
+        fx, fy, cx, cy = cam.intrinsics()
+        v = np.arange(cam.height, dtype=np.float64)[:, None]
+        # world z component of the ray ((u - cx)/fx, (v - cy)/fy, 1): forward axis rises by
+        # sin(tilt), the image's down axis sinks by cos(tilt); independent of u and of the yaw
+        rz = np.sin(self._tilt) - (v - cy) / fy * np.cos(self._tilt)
+        h = cam.camera_height
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(rz < 0, h / -rz, np.where(rz > 0, (ceiling - h) / rz, np.inf))
+        t = np.minimum(t, self._zf)
+        return np.broadcast_to(t, (cam.height, cam.width)).astype(np.float32)
 
     # ------------------------------------------------------------------ scene
     def load_scene(self, spec: SceneSpec) -> None:
@@ -248,7 +283,9 @@ class BulletWorld:
         for k in order:
             box = boxes[k]
             add(box.color, box_triangles(box, spec.wall_height, arrays, k, regions if len(regions) else None))
-        for x0, y0, x1, y1 in spec.floor_regions:
+        planes = self._planes_enabled(spec)
+        self._plane_depth = self._planes_depth_map(spec.wall_height) if planes else None
+        for x0, y0, x1, y1 in spec.floor_regions if not planes else ():
             add(spec.floor_color, _quad(x0, y0, x1, y1, 0.0, True))
             add(spec.ceiling_color, _quad(x0, y0, x1, y1, spec.wall_height, False))
         for key, data in list(groups.items()):
@@ -335,6 +372,8 @@ class BulletWorld:
         zbuf = np.asarray(zbuf, dtype=np.float32).reshape(cam.height, cam.width)
         zn, zf = self._zn, self._zf
         depth = (zf * zn) / (zf - (zf - zn) * zbuf)
+        if self._plane_depth is not None:
+            depth = np.where(zbuf >= 1.0, self._plane_depth, depth)
         rgb = None
         if self.rgb:
             rgb = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)[:, :, :3]

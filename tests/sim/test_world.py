@@ -129,7 +129,7 @@ def test_scene_switching_does_not_leak():
         world.load_scene(spec)
         world.render(1.0, 1.0, 0.0)
         counts[spec.scene_id] = world.num_bodies
-    assert all(n >= 1 for n in counts.values())
+    assert all(counts[h.scene_id] >= 1 for h in houses)
     rss0 = _rss_mb()
     for spec in scenes:
         world.load_scene(spec)
@@ -195,3 +195,33 @@ def test_egl_renderer_works_or_raises_clearly():
     )
     assert proc.returncode == 0, f"rc={proc.returncode}\n{proc.stderr[-2000:]}"
     assert "EGL-OK" in proc.stdout or "EGL-UNAVAILABLE" in proc.stdout
+
+
+@pytest.mark.parametrize("height,tilt", [(1.5, 0.0), (0.88, -20.0)])
+def test_analytic_floor_and_ceiling_equal_the_full_rendering(height, tilt):
+    """Depth-only worlds fill the floor and ceiling analytically: same depth as rasterising them."""
+    from sb3_egonav.scenes import scene_ids
+    from sb3_egonav.tasks.splits import get_navgrid
+
+    cam = CameraSpec(width=48, height=40, hfov=70.0, camera_height=height, tilt=tilt)
+    fast, full = BulletWorld(cam, analytic_planes=True), BulletWorld(cam, analytic_planes=False)
+    rgb = BulletWorld(cam, rgb=True)
+    try:
+        spec = get_scene(scene_ids("tiny")[0])
+        for w in (fast, full, rgb):
+            w.load_scene(spec)
+        assert fast._plane_depth is not None and full._plane_depth is None
+        assert rgb._plane_depth is None  # RGB needs the shaded floor and ceiling
+        assert fast.num_bodies < full.num_bodies
+        grid = get_navgrid(spec.scene_id, 0.1, 1.5, 0.05)
+        free = np.argwhere(grid.free)
+        rng = np.random.default_rng(0)
+        for _ in range(40):
+            x, y = grid.cell_center(*free[rng.integers(len(free))])
+            yaw = float(rng.uniform(-math.pi, math.pi))
+            a, _ = fast.render(x, y, yaw)
+            b, _ = full.render(x, y, yaw)
+            np.testing.assert_allclose(a, b, atol=5e-3)
+    finally:
+        for w in (fast, full, rgb):
+            w.close()

@@ -3,7 +3,9 @@
 Prints, at the same resolution (default 64x64 depth):
 
 * PointNavEnv steps/s with random actions on a ``val`` house, per preset;
-* bare pybullet ``getCameraImage`` frames/s on the same scene, resolution and poses;
+* bare pybullet ``getCameraImage`` frames/s on the same scene, resolution and poses, and the
+  same with the floor and ceiling rasterised (what the analytic planes of depth-only cameras
+  save);
 * MiniWorld steps/s where the ``miniworld`` package is installed (headless pyglet);
 * reset time, and RSS growth over repeated scene switches.
 
@@ -109,6 +111,15 @@ def main() -> None:
     print(f"PointNavEnv habitat2019 {size}x{size}: {1 / step_t:8.0f} steps/s ({step_t * 1e3:.3f} ms)")
     print(f"bare getCameraImage      {size}x{size}: {1 / render_t:8.0f} frames/s ({render_t * 1e3:.3f} ms)")
     print(f"ratio env step / bare render: {step_t / render_t:.3f}  (target <= 1.25)")
+    from sb3_egonav.sim.world import BulletWorld
+
+    full = BulletWorld(base.world.camera, analytic_planes=False)
+    full.load_scene(base.scene)
+    full_t = min(_bare_render(full, poses[:1000]) for _ in range(2))
+    planes_t = min(_bare_render(base.world, poses[:1000]) for _ in range(2))
+    full.close()
+    print(f"floor and ceiling rasterised: {full_t * 1e3:.3f} ms per frame; analytic planes "
+          f"{planes_t * 1e3:.3f} ms = {planes_t / full_t:.2f}x")
 
     # Noise overhead. Whole-step timings of a noisy and a noiseless env differ in their
     # trajectories (different views cost different render times), so the noise models are

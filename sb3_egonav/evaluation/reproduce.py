@@ -55,6 +55,7 @@ class ReproduceSize:
     dagger_episodes: int | None = None  # per DAgger round (None: bc_episodes)
     dagger_epochs: int = 2
     dagger_beta: float = 0.8
+    dagger_max_steps: int | None = None
     resolution: int = 64
     n_envs: int = 2
     vo_scenes: int | None = None  # houses per split for the VO data (None: all)
@@ -64,15 +65,17 @@ class ReproduceSize:
 
 SIZES = {
     # behaviour cloning + DAgger only (no PPO): the most navigation per CPU minute
-    "quick": ReproduceSize(pairs_per_scene=250, val_pairs_per_scene=40, vo_epochs=8, bc_episodes=500,
-                           dagger_iters=2, dagger_episodes=250, ppo_timesteps=0, eval_episodes=100),
+    "quick": ReproduceSize(pairs_per_scene=250, val_pairs_per_scene=40, vo_epochs=8, bc_episodes=400,
+                           dagger_iters=2, dagger_episodes=200, ppo_timesteps=0, eval_episodes=100,
+                           bc_epochs=5, dagger_max_steps=300),
     # a few minutes: checks that every stage runs (numbers meaningless)
     "smoke": ReproduceSize(pairs_per_scene=24, val_pairs_per_scene=8, vo_epochs=1, bc_episodes=3,
                            dagger_iters=1, dagger_episodes=2, ppo_timesteps=256, eval_episodes=2,
                            resolution=40, vo_scenes=2, train_split="tiny", eval_split="tiny",
                            bc_epochs=1, dagger_epochs=1),
     "full": ReproduceSize(pairs_per_scene=1000, val_pairs_per_scene=150, vo_epochs=30, bc_episodes=2000,
-                          dagger_iters=4, dagger_episodes=800, ppo_timesteps=2_000_000, eval_episodes=994),
+                          dagger_iters=4, dagger_episodes=800, ppo_timesteps=2_000_000, eval_episodes=994,
+                          dagger_max_steps=300),
 }
 
 # (name, preset, localization, aux, odometer setting used while training)
@@ -159,7 +162,8 @@ def _policy(out: Path, spec: tuple, size: ReproduceSize, odometers: dict[str, Pa
         warm_start_bc_episodes=size.bc_episodes,
         bc_kwargs={"epochs": size.bc_epochs, "dagger_iters": size.dagger_iters,
                    "dagger_episodes": size.dagger_episodes, "dagger_epochs": size.dagger_epochs,
-                   "beta": size.dagger_beta, "batch_episodes": 16, "n_workers": size.n_envs},
+                   "beta": size.dagger_beta, "dagger_max_steps": size.dagger_max_steps,
+                   "batch_episodes": 16, "n_workers": size.n_envs},
         seed=0,
         out_dir=out / "policies" / name,
         eval_freq=10**12,

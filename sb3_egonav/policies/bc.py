@@ -99,6 +99,7 @@ def collect_expert_episodes(
     gamma: float = 0.99,
     seed: int = 0,
     first_index: int = 0,
+    max_steps: int | None = None,
 ) -> tuple[list[_Episode], list[float]]:
     """Roll out ``n_episodes`` episodes labelled by ``expert.act()``.
 
@@ -115,6 +116,8 @@ def collect_expert_episodes(
         seed: Base seed: episode ``i`` is reset with ``seed + i``; also seeds the mixing.
         first_index: Index ``i`` of the first episode (workers of a parallel collection take
             disjoint index ranges, so the episodes do not depend on the number of workers).
+        max_steps: Cut every episode after this many steps (default: the env's step limit). A
+            cut episode keeps its labels; it only reports no success.
 
     Returns:
         The episodes and the ``is_success`` flag of every episode that reported one.
@@ -128,8 +131,10 @@ def collect_expert_episodes(
         raise ValueError(f"beta must be in [0, 1], got {beta}")
     if beta > 0 and policy is None:
         raise ValueError("beta > 0 needs the learner policy")
+    if max_steps is not None and max_steps < 1:
+        raise ValueError(f"max_steps must be >= 1, got {max_steps}")
     rng = np.random.default_rng([seed, first_index])
-    limit = _step_limit(env)
+    limit = _step_limit(env) if max_steps is None else min(_step_limit(env), int(max_steps))
     episodes: list[_Episode] = []
     successes: list[float] = []
     for i in range(first_index, first_index + n_episodes):
@@ -183,6 +188,7 @@ def _collect_worker(
     beta: float,
     gamma: float,
     seed: int,
+    max_steps: int | None,
 ) -> tuple[list[_Episode], list[float]]:
     """One worker process of :func:`collect_parallel` (one env, one thread)."""
     th.set_num_threads(1)
@@ -195,7 +201,7 @@ def _collect_worker(
         expert = (expert_fn or _default_expert)(env)
         return collect_expert_episodes(
             env, expert, n_episodes, policy=policy, beta=beta, gamma=gamma, seed=seed,
-            first_index=first_index,
+            first_index=first_index, max_steps=max_steps,
         )
     finally:
         env.close()
@@ -211,6 +217,7 @@ def collect_parallel(
     gamma: float = 0.99,
     seed: int = 0,
     first_index: int = 0,
+    max_steps: int | None = None,
 ) -> tuple[list[_Episode], list[float]]:
     """:func:`collect_expert_episodes` split over ``n_workers`` processes (spawned).
 
@@ -238,7 +245,7 @@ def collect_parallel(
                 pool.apply_async(
                     _collect_worker,
                     (env_fn, expert_fn, int(hi - lo), first_index + int(lo), policy_path,
-                     type(policy) if policy_path else None, beta, gamma, seed),
+                     type(policy) if policy_path else None, beta, gamma, seed, max_steps),
                 )
                 for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)
             ]
@@ -366,6 +373,8 @@ def behaviour_cloning(
     verbose: int = 0,
     n_workers: int = 1,
     dagger_epochs: int | None = None,
+    dagger_max_steps: int | None = None,
+    checkpoint_path: str | os.PathLike | None = None,
 ) -> BCResult:
     """Warm-start ``model.policy`` by behaviour cloning (plus optional DAgger rounds).
 
@@ -388,6 +397,10 @@ def behaviour_cloning(
         n_workers: Processes that collect episodes (``> 1`` needs a picklable ``env_fn`` and
             ``expert_fn``, e.g. ``functools.partial`` of module-level functions).
         dagger_epochs: Passes over the aggregated dataset per DAgger round (default ``epochs``).
+        dagger_max_steps: Cut DAgger episodes after this many steps (default: the env's limit):
+            a lost learner's long wandering adds many similar states for little gain.
+        checkpoint_path: Save the model there (``model.save``) after every round, so a long
+            cloning run that is interrupted keeps its last finished round.
 
     Returns:
         A :class:`BCResult`.
@@ -403,6 +416,8 @@ def behaviour_cloning(
         )
     if dagger_epochs is not None and dagger_epochs < 1:
         raise ValueError(f"dagger_epochs must be >= 1, got {dagger_epochs}")
+    if dagger_max_steps is not None and dagger_max_steps < 1:
+        raise ValueError(f"dagger_max_steps must be >= 1, got {dagger_max_steps}")
     policy = model.policy
     if not isinstance(policy, RecurrentActorCriticPolicy):
         raise ValueError("behaviour_cloning needs a recurrent (RecurrentPPO) policy")
@@ -415,14 +430,16 @@ def behaviour_cloning(
             )
 
         def collect(count: int, round_seed: int, learner: Any, mix: float) -> tuple[list[_Episode], list[float]]:
+            cap = dagger_max_steps if learner is not None else None
             if n_workers > 1:
                 return collect_parallel(
                     env_fn, count, n_workers, expert_fn=expert_fn, policy=learner, beta=mix,
-                    gamma=model.gamma, seed=round_seed,
+                    gamma=model.gamma, seed=round_seed, max_steps=cap,
                 )
             expert = (expert_fn or _default_expert)(env)
             return collect_expert_episodes(
-                env, expert, count, policy=learner, beta=mix, gamma=model.gamma, seed=round_seed
+                env, expert, count, policy=learner, beta=mix, gamma=model.gamma, seed=round_seed,
+                max_steps=cap,
             )
 
         rng = np.random.default_rng(seed)
@@ -430,6 +447,8 @@ def behaviour_cloning(
         data, succ = collect(n_episodes, seed, None, 0.0)
         expert_success = float(np.mean(succ)) if succ else float("nan")
         losses = _train(policy, data, epochs, batch_episodes, optimizer, value_coef, max_grad_norm, rng)
+        if checkpoint_path is not None:
+            model.save(checkpoint_path)
         if verbose:
             print(f"BC round 0: {len(data)} episodes, expert success {expert_success:.3f}, "
                   f"loss {losses[-1]:.3f}", flush=True)
@@ -443,6 +462,8 @@ def behaviour_cloning(
                 policy, data, dagger_epochs or epochs, batch_episodes, optimizer, value_coef,
                 max_grad_norm, rng,
             )
+            if checkpoint_path is not None:
+                model.save(checkpoint_path)
             if verbose:
                 print(f"DAgger round {it}: {len(data)} episodes, success while mixing "
                       f"{mixed_success[-1]:.3f}, loss {losses[-1]:.3f}", flush=True)

@@ -193,6 +193,7 @@ def train_policy(
     fast: bool = True,
     vec_env_cls: str = "subproc",
     verbose: int = 0,
+    init_from: str | Path | None = None,
     **ppo_kwargs: Any,
 ) -> Path:
     """Train a recurrent PPO navigation policy; returns the path of ``final_model.zip``.
@@ -225,6 +226,9 @@ def train_policy(
         fast: Use the fast recurrent training path (False: sb3-contrib's ``RecurrentPPO``).
         vec_env_cls: ``"subproc"`` or ``"dummy"``.
         verbose: SB3 verbosity.
+        init_from: A saved model (``.zip``) or ``"pretrained:<name>"`` whose policy weights
+            initialise the new policy (same observation and action spaces and architecture),
+            e.g. a GT-localization policy to adapt to ego-localization with a few DAgger rounds.
         **ppo_kwargs: Overrides of :func:`paper_ppo_kwargs` / other ``RecurrentPPO`` arguments.
 
     Returns:
@@ -263,6 +267,7 @@ def train_policy(
         n_envs=n_envs, odometer=None if odometer is None else str(odometer), aux=aux,
         warm_start_bc_episodes=warm_start_bc_episodes, seed=seed, env_kwargs=env_kwargs,
         split=split, eval_split=eval_split, fast=fast,
+        init_from=None if init_from is None else str(init_from),
         ppo_kwargs={k: repr(v) for k, v in ppo_kwargs.items()},
         policy_kwargs={k: repr(v) for k, v in (policy_kwargs or {}).items()},
     )
@@ -285,15 +290,19 @@ def train_policy(
                 policy, vec_env, seed=seed, device=device, tensorboard_log=str(out / "tb"),
                 policy_kwargs=dict(policy_kwargs or {}), verbose=verbose, **extra, **kwargs,
             )
+            if init_from is not None:
+                _init_policy(model, init_from)
+                if verbose:
+                    print(f"policy initialised from {init_from}")
             if warm_start_bc_episodes > 0:
                 from sb3_egonav.policies.bc import behaviour_cloning
 
                 # a partial of a module-level function: picklable for parallel collection
                 env_fn = functools.partial(make_env, preset, split, seed=seed + 10_000, **env_args)
 
+                bc_args = {"checkpoint_path": out / "bc_model.zip", **dict(bc_kwargs or {})}
                 result = behaviour_cloning(
-                    model, env_fn, warm_start_bc_episodes, seed=seed, verbose=verbose,
-                    **dict(bc_kwargs or {}),
+                    model, env_fn, warm_start_bc_episodes, seed=seed, verbose=verbose, **bc_args
                 )
                 (out / "bc.json").write_text(json.dumps(result.__dict__, indent=2))
                 model.save(out / "bc_model.zip")  # the warm start alone, kept for comparison
@@ -334,6 +343,36 @@ def _parse_kv(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
+def _init_policy(model: RecurrentPPO, source: str | Path) -> None:
+    """Copy the policy weights of a saved model into ``model`` (clear errors on a mismatch)."""
+    src = str(source)
+    if src.startswith("pretrained:"):
+        from sb3_egonav.pretrained import pretrained_path
+
+        src = str(pretrained_path(src.split(":", 1)[1]))
+    path = Path(src)
+    if not path.is_file():
+        raise FileNotFoundError(f"init_from: no saved model at {path}")
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    try:
+        data, params, _ = load_from_zip_file(path, device=model.device)
+    except Exception as exc:  # a corrupted or foreign file
+        raise ValueError(f"init_from: {path} is not a readable SB3 model ({exc})") from exc
+    if data is not None:
+        for key in ("observation_space", "action_space"):
+            theirs, ours = data.get(key), getattr(model, key)
+            if theirs is not None and theirs != ours:
+                raise ValueError(f"init_from: {path} has {key} {theirs}, the new model {ours}")
+    state = (params or {}).get("policy")
+    if state is None:
+        raise ValueError(f"init_from: {path} holds no policy weights")
+    try:
+        model.policy.load_state_dict(state)
+    except RuntimeError as exc:
+        raise ValueError(f"init_from: {path} has another policy architecture ({exc})") from exc
+
+
 def main(argv: Sequence[str] | None = None) -> Path:
     """Command line of :func:`train_policy` (``python -m sb3_egonav.policies.train``)."""
     p = argparse.ArgumentParser(description="Train a PointNav recurrent PPO policy.")
@@ -353,6 +392,10 @@ def main(argv: Sequence[str] | None = None) -> Path:
     p.add_argument("--device", default="auto")
     p.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
     p.add_argument("--ppo-kwargs", nargs="*", default=[], metavar="KEY=VALUE")
+    p.add_argument("--bc-kwargs", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="behaviour_cloning arguments, e.g. epochs=6 dagger_iters=3 n_workers=2")
+    p.add_argument("--init-from", default=None, help="saved model (or pretrained:<name>) to start from")
+    p.add_argument("--vec-env", default="subproc", choices=("subproc", "dummy"))
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     a = p.parse_args(argv)
     th.set_num_threads(a.threads)
@@ -361,7 +404,8 @@ def main(argv: Sequence[str] | None = None) -> Path:
         n_envs=a.n_envs, odometer=a.odometer, aux=a.aux, warm_start_bc_episodes=a.bc_episodes,
         seed=a.seed, out_dir=a.out_dir, eval_freq=a.eval_freq, eval_episodes=a.eval_episodes,
         resume=not a.no_resume, progress=not a.no_progress, device=a.device,
-        env_kwargs=_parse_kv(a.env_kwargs), verbose=1, **_parse_kv(a.ppo_kwargs),
+        env_kwargs=_parse_kv(a.env_kwargs), verbose=1, bc_kwargs=_parse_kv(a.bc_kwargs),
+        init_from=a.init_from, vec_env_cls=a.vec_env, **_parse_kv(a.ppo_kwargs),
     )
     print(path)
     return path

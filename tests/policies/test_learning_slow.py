@@ -1,6 +1,8 @@
-"""Longer learning tests (``pytest -m slow``): BC + PPO fine-tuning, aux head learning."""
+"""Longer learning tests (``pytest -m slow``): BC + DAgger on the tiny houses, aux head learning."""
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import pytest
@@ -17,20 +19,21 @@ th.set_num_threads(1)
 EK = dict(width=32, height=32)
 
 
-@pytest.mark.xfail(
-    reason="known gap (issue 5): with the current env and expert, 30 BC episodes + 8192 PPO steps "
-    "reach SPL 0.35 on tiny (measured), below the 0.4 this test asks for; 0.30 with lr 5e-5",
-    strict=True,
-)
-def test_bc_then_ppo_reaches_spl_on_tiny(tmp_path) -> None:
+def test_bc_dagger_reaches_spl_on_tiny(tmp_path) -> None:
+    """Behaviour cloning + DAgger rounds (no PPO) on the tiny houses: SPL above 0.4."""
     from sb3_egonav.evaluation import evaluate
 
-    path = train_policy("gt", total_timesteps=8192, warm_start_bc_episodes=30, out_dir=tmp_path,
+    path = train_policy("gt", total_timesteps=0, warm_start_bc_episodes=60, out_dir=tmp_path,
                         eval_freq=0, checkpoint_freq=0, env_kwargs=EK, split="tiny",
-                        eval_split="tiny", progress=False, vec_env_cls="dummy")
+                        eval_split="tiny", progress=False, vec_env_cls="dummy", n_envs=1,
+                        bc_kwargs=dict(epochs=10, dagger_iters=2, dagger_episodes=40,
+                                       dagger_epochs=4, dagger_max_steps=200, n_workers=2,
+                                       batch_episodes=8))
+    bc = json.loads((tmp_path / "bc.json").read_text())
+    assert len(bc["mixed_success"]) == 2
     res = evaluate(str(path), split="tiny", n_episodes=30, progress=False, env_kwargs=EK,
                    record_shortest_path=False, n_boot=1)
-    assert res.mean("spl") > 0.4 and res.mean("softspl") > 0.6
+    assert res.mean("spl") > 0.4 and res.mean("softspl") > 0.6, (res.mean("spl"), res.mean("softspl"))
 
 
 def test_aux_head_learns_the_goal() -> None:

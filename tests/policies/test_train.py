@@ -62,3 +62,39 @@ def test_behaviour_cloning_only(tmp_path) -> None:
     assert FastRecurrentPPO.load(path).num_timesteps == 0
     with pytest.raises(ValueError, match="behaviour-cloning-only"):
         train_policy("gt", total_timesteps=0, out_dir=tmp_path / "x", **TINY)
+
+
+def test_init_from_copies_weights_and_rejects_bad_sources(tmp_path) -> None:
+    """init_from starts a new run from a saved policy; a missing, corrupted or mismatched file
+    is a clear error."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from sb3_egonav.envs.factory import make_env
+    from sb3_egonav.policies.train import _init_policy
+
+    src = train_policy("gt", total_timesteps=0, out_dir=tmp_path / "a", warm_start_bc_episodes=1,
+                       bc_kwargs=dict(epochs=1), **TINY)
+
+    def fresh(size: int) -> FastRecurrentPPO:
+        env = DummyVecEnv([lambda: make_env(split="tiny", width=size, height=size)])
+        return FastRecurrentPPO("EgoNavLstmPolicy", env, seed=1, n_steps=32,
+                                policy_kwargs=dict(lstm_hidden_size=32))
+
+    model = fresh(16)
+    _init_policy(model, src)
+    ref = FastRecurrentPPO.load(src).policy.state_dict()
+    for k, v in model.policy.state_dict().items():
+        assert th.equal(v.cpu(), ref[k].cpu()), k
+    with pytest.raises(FileNotFoundError, match="no saved model"):
+        _init_policy(model, tmp_path / "missing.zip")
+    bad = tmp_path / "bad.zip"
+    bad.write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match="not a readable SB3 model"):
+        _init_policy(model, bad)
+    with pytest.raises(ValueError, match="observation_space"):
+        _init_policy(fresh(24), src)
+    # through train_policy: the run records where it started from
+    out = tmp_path / "b"
+    train_policy("gt", total_timesteps=0, out_dir=out, warm_start_bc_episodes=1, init_from=src,
+                 bc_kwargs=dict(epochs=1), **TINY)
+    assert json.loads((out / "config.json").read_text())["init_from"] == str(src)

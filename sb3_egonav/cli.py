@@ -143,7 +143,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     res = evaluate(agent, preset=args.preset, split=args.split, localization=args.localization,
                    odometer=args.odometer, n_episodes=args.episodes, seed=args.seed,
                    n_workers=args.workers, records_path=args.records, env_kwargs=env_kwargs,
-                   agent_name=args.name)
+                   agent_name=args.name, deterministic=args.deterministic)
     print(res.table())
     return 0
 
@@ -212,6 +212,8 @@ def _build_parser() -> argparse.ArgumentParser:
     e.add_argument("--workers", type=int, default=1)
     e.add_argument("--records", default=None, help="write per-episode JSON lines here")
     e.add_argument("--name", default=None)
+    e.add_argument("--deterministic", action="store_true",
+                   help="argmax actions for a policy (default: sampled, seeded per episode, as habitat)")
     e.set_defaults(func=_evaluate)
 
     r = sub.add_parser("render", help="render an episode frame (egocentric view + top-down map) to PNG")

@@ -583,7 +583,7 @@ def evaluate(
     n_workers: int = 1,
     records_path: str | os.PathLike[str] | None = None,
     progress: bool = True,
-    deterministic: bool = True,
+    deterministic: bool = False,
     agent_name: str | None = None,
     env_kwargs: Mapping[str, Any] | None = None,
     *,
@@ -607,7 +607,11 @@ def evaluate(
             picklable.
         records_path: if given, the records are written there as JSON lines (atomically).
         progress: show a tqdm progress bar.
-        deterministic: deterministic actions for predict-style agents.
+        deterministic: argmax actions for predict-style agents (SB3 models). The default samples
+            from the policy, as habitat-baselines evaluates its agents: a cloned or trained
+            recurrent policy acting greedily can lock into turning left and right forever
+            (measured: 0.27 vs 0.45 success on the first 100 ``val`` episodes for the bundled GT
+            policy). Sampling is seeded per episode, so results are reproducible.
         agent_name: row label (default: derived from the agent).
         env_kwargs: extra :func:`sb3_egonav.make_env` overrides (e.g. ``width``, ``height``).
         record_shortest_path: store the geodesic shortest path in each record.

@@ -31,6 +31,9 @@ def _demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     agent, localization, odometer, name = _demo_agent(args)
+    if isinstance(agent, str) and agent.endswith(".zip") and args.size != 64:
+        raise SystemExit(f"error: the bundled policy sees 64x64 depth; --size {args.size} cannot be used with it "
+                         "(use --size 64, or --agent classic / expert)")
     env_kwargs = dict(width=args.size, height=args.size)
     if not isinstance(agent, str):  # the classic agent reads the estimated pose
         env_kwargs["expose_pose"] = True
@@ -78,23 +81,22 @@ def _demo_agent(args: argparse.Namespace):
     """The demo's agent: the bundled ego-localization policy when shipped, else the expert."""
     if args.agent == "expert":
         return "expert", "gt", None, "shortest-path expert"
+    classic_label = "classic mapping + planning, localized by the bundled odometer"
     try:
         from sb3_egonav.pretrained import available, pretrained_path
     except ImportError:
         available = None
     if available is not None and "noiseless" in available():
-        names = available()
-        # the bundled GT-trained (behaviour-cloned) policy is weaker with the odometer than the
-        # classic agent (see pretrained/MODELS.json), so only an ego-trained policy is preferred
-        for policy, label in (("ego_policy", "ego-localization policy"),):
-            if policy in names:
-                # no GPS+Compass: the policy's goal comes from integrating the bundled odometer
-                return str(pretrained_path(policy)), "ego", "pretrained:noiseless", f"{label} (bundled)"
-        if args.agent != "ego":
-            from sb3_egonav.agents.classic import ClassicAgent
+        from sb3_egonav.agents.classic import ClassicAgent
 
-            return (ClassicAgent.from_env, "ego", "pretrained:noiseless",
-                    "classic mapping + planning, localized by the bundled odometer")
+        if args.agent == "classic":
+            return ClassicAgent.from_env, "ego", "pretrained:noiseless", classic_label
+        if "ego_policy" in available():
+            # no GPS+Compass: the policy's goal comes from integrating the bundled odometer
+            return (str(pretrained_path("ego_policy")), "ego", "pretrained:noiseless",
+                    "ego-localization policy (bundled)")
+        if args.agent != "ego":
+            return ClassicAgent.from_env, "ego", "pretrained:noiseless", classic_label
     if args.agent == "ego":
         raise SystemExit("error: no bundled ego-localization policy in this installation; use --agent expert")
     print("note: no bundled learned agent in this installation: running the shortest-path expert")
@@ -176,13 +178,15 @@ def _build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     d = sub.add_parser("demo", help="evaluate the bundled agent on the val houses (metrics, figure, video)")
-    d.add_argument("--agent", choices=("auto", "ego", "expert"), default="auto")
+    d.add_argument("--agent", choices=("auto", "ego", "classic", "expert"), default="auto",
+                   help="auto: the bundled ego-localization policy (the classic agent where none is "
+                   "bundled); classic: mapping + planning with the bundled odometer")
     d.add_argument("--preset", default="habitat2019")
     d.add_argument("--split", default="val")
     d.add_argument("--episodes", type=int, default=50, help="number of val episodes (default 50)")
     d.add_argument("--size", type=int, default=64, help="camera resolution (square)")
     d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--workers", type=int, default=1)
+    d.add_argument("--workers", type=int, default=2)
     d.add_argument("--out", default="egonav_demo", help="output folder")
     d.add_argument("--no-video", action="store_true")
     d.add_argument("--quiet", action="store_true")

@@ -1,0 +1,36 @@
+"""The ``sb3-egonav`` command line: the README's demo and argument errors."""
+
+from __future__ import annotations
+
+import pytest
+
+from sb3_egonav.cli import main
+
+
+def test_demo_runs_the_bundled_agent(tmp_path, capsys) -> None:
+    """The README's main job, on one episode: metrics table, records and trajectory figure."""
+    from sb3_egonav.pretrained import available
+
+    out = tmp_path / "demo"
+    assert main(["demo", "--episodes", "1", "--workers", "1", "--no-video", "--quiet",
+                 "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    expected = "ego-localization policy" if "ego_policy" in available() else "classic"
+    assert expected in text and "SPL" in text and "localization=ego" in text
+    assert (out / "records.jsonl").stat().st_size > 0 and (out / "trajectory.png").exists()
+
+
+def test_demo_expert_and_bad_arguments(tmp_path, capsys) -> None:
+    out = tmp_path / "expert"
+    assert main(["demo", "--agent", "expert", "--episodes", "1", "--workers", "1", "--no-video",
+                 "--quiet", "--size", "32", "--out", str(out)]) == 0
+    assert "shortest-path expert" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["demo", "--agent", "nobody"])
+    from sb3_egonav.pretrained import available
+
+    if "ego_policy" in available():
+        with pytest.raises(SystemExit, match="64x64"):
+            main(["demo", "--size", "32", "--episodes", "1", "--out", str(tmp_path / "x")])
+    with pytest.raises(SystemExit, match="neither"):
+        main(["evaluate", str(tmp_path / "missing.zip"), "--episodes", "1"])

@@ -124,6 +124,14 @@ def test_sb3_model_path(tmp_path) -> None:
     assert [r.actions for r in res_model.records] == [r.actions for r in res.records]
     runner = make_runner(path, sb3_egonav.make_env(split="tiny", **SMALL), device="cpu")
     assert type(runner.model).__name__ == "RecurrentPPO"
+    # sampled actions (the default) are seeded per episode: the same with 2 workers; argmax
+    # actions are another, equally reproducible, run
+    res_workers = _eval(str(path), n_episodes=2, device="cpu", env_kwargs=short, n_workers=2)
+    assert [r.actions for r in res_workers.records] == [r.actions for r in res.records]
+    greedy = [_eval(str(path), n_episodes=2, device="cpu", env_kwargs=short, deterministic=True)
+              for _ in range(2)]
+    assert [r.actions for r in greedy[0].records] == [r.actions for r in greedy[1].records]
+    assert [r.actions for r in greedy[0].records] != [r.actions for r in res.records]
 
 
 def test_package_import_is_light() -> None:

@@ -348,7 +348,7 @@ class PointNavEnv(gym.Env):
             ego = geometry.egomotion(old, self.pose)
         self._steps += 1
         prev_d = self._distance
-        self._distance = self.field.distance(self.pose[0], self.pose[1])
+        self._distance = self.field.distance_via_nearest(self.pose[0], self.pose[1])
         self._tracker.step(self.pose, collided)
         self._trajectory.append(self.pose)
         self._prev_action = a

@@ -145,6 +145,43 @@ class GeodesicField:
                     best = min(best, v + math.hypot(cx - x, cy - y))
         return best
 
+    def distance_via_nearest(self, x: float, y: float) -> float:
+        """:meth:`distance`, but finite off the goal's island: there, the distance of the nearest
+        reachable cell plus the straight line to it.
+
+        The agent's distance to goal: noisy actuation can squeeze a disk agent through a gap
+        narrower than the grid's free cells, onto an island the goal is not on; its episode
+        still needs a finite distance for its metrics. ``inf`` only when no cell reaches the goal.
+        """
+        d = self.distance(x, y)
+        if d < math.inf:
+            return d
+        nearest = self._nearest_reachable()
+        if nearest is None:
+            return math.inf
+        g, vals = self.grid, self.values
+        ny, nx = vals.shape
+        j0 = int(round((y - g.origin[1]) / g.resolution - 0.5))
+        i0 = int(round((x - g.origin[0]) / g.resolution - 0.5))
+        j = min(max(j0, 0), ny - 1)
+        i = min(max(i0, 0), nx - 1)
+        nj, ni = int(nearest[0][j, i]), int(nearest[1][j, i])
+        cx, cy = g.cell_center(nj, ni)
+        return float(vals[nj, ni]) + math.hypot(cx - x, cy - y)
+
+    def _nearest_reachable(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Per cell, the (row, column) of the nearest reachable cell (computed once, lazily)."""
+        cached = self.__dict__.get("_nearest")
+        if cached is None:
+            reachable = np.isfinite(self.values)
+            if not reachable.any():
+                cached = False
+            else:
+                _, idx = ndimage.distance_transform_edt(~reachable, return_indices=True)
+                cached = (idx[0], idx[1])
+            self.__dict__["_nearest"] = cached
+        return cached or None
+
     def path(self, start_xy: Sequence[float], step: float | None = None, max_points: int = 20000) -> np.ndarray:
         """Shortest path from ``start_xy`` to the goal by descending the field, ``(N, 2)`` points.
 

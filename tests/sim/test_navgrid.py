@@ -223,3 +223,18 @@ def test_bad_grid_arguments(l_corridor):
     outside = SceneSpec("off", bounds=(0, 0, 1, 1), floor_regions=((5, 5, 6, 6),))
     with pytest.raises(ValueError, match="no floor"):
         NavGrid.from_scene(outside, 0.1, 1.5, 0.05)
+
+
+def test_distance_via_nearest_is_finite_off_the_goal_island(two_rooms):
+    """The env's distance to goal: off the goal's island, nearest reachable cell + straight line."""
+    grid = NavGrid.from_scene(two_rooms, 0.1, 1.5, 0.05)
+    field = grid.geodesic_field((5.5, 1.5))
+    assert field.distance(0.5, 0.5) == math.inf
+    d = field.distance_via_nearest(0.5, 0.5)
+    reachable = np.argwhere(np.isfinite(field.values))
+    best = min(field.values[j, i] + math.hypot(*(np.subtract(grid.cell_center(j, i), (0.5, 0.5))))
+               for j, i in reachable[:: max(len(reachable) // 4000, 1)])
+    assert math.isfinite(d) and d <= best + 0.5  # the nearest cell, not the best detour
+    assert d >= math.hypot(5.0, 1.0) - 0.05  # never shorter than the straight line to the goal
+    # on the goal's island it is the plain geodesic distance
+    assert field.distance_via_nearest(5.0, 1.5) == field.distance(5.0, 1.5)

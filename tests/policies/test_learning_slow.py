@@ -23,14 +23,14 @@ def test_bc_dagger_reaches_spl_on_tiny(tmp_path) -> None:
     """Behaviour cloning + DAgger rounds (no PPO) on the tiny houses: SPL above 0.4."""
     from sb3_egonav.evaluation import evaluate
 
-    path = train_policy("gt", total_timesteps=0, warm_start_bc_episodes=60, out_dir=tmp_path,
+    path = train_policy("gt", total_timesteps=0, warm_start_bc_episodes=120, out_dir=tmp_path,
                         eval_freq=0, checkpoint_freq=0, env_kwargs=EK, split="tiny",
                         eval_split="tiny", progress=False, vec_env_cls="dummy", n_envs=1,
-                        bc_kwargs=dict(epochs=10, dagger_iters=2, dagger_episodes=40,
+                        bc_kwargs=dict(epochs=10, dagger_iters=3, dagger_episodes=60,
                                        dagger_epochs=4, dagger_max_steps=200, n_workers=2,
                                        batch_episodes=8))
     bc = json.loads((tmp_path / "bc.json").read_text())
-    assert len(bc["mixed_success"]) == 2
+    assert len(bc["mixed_success"]) == 3
     res = evaluate(str(path), split="tiny", n_episodes=30, progress=False, env_kwargs=EK,
                    record_shortest_path=False, n_boot=1)
     assert res.mean("spl") > 0.4 and res.mean("softspl") > 0.6, (res.mean("spl"), res.mean("softspl"))

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import ndimage
@@ -99,6 +99,7 @@ class GeodesicField:
     goal: tuple[float, float]
     values: np.ndarray  # float64 (ny, nx), +inf where unreachable or not navigable
     seed_radius: float = 0.0  # within this distance of the goal the exact euclidean distance applies
+    _nearest: tuple | None = field(default=None, init=False, repr=False, compare=False)  # lazy, see below
 
     def distance(self, x: float, y: float) -> float:
         """Geodesic distance from world point ``(x, y)`` to the goal (``inf`` if unreachable).
@@ -160,27 +161,21 @@ class GeodesicField:
         if nearest is None:
             return math.inf
         g, vals = self.grid, self.values
-        ny, nx = vals.shape
-        j0 = int(round((y - g.origin[1]) / g.resolution - 0.5))
-        i0 = int(round((x - g.origin[0]) / g.resolution - 0.5))
-        j = min(max(j0, 0), ny - 1)
-        i = min(max(i0, 0), nx - 1)
+        j, i = g.world_to_cell(x, y)
         nj, ni = int(nearest[0][j, i]), int(nearest[1][j, i])
         cx, cy = g.cell_center(nj, ni)
         return float(vals[nj, ni]) + math.hypot(cx - x, cy - y)
 
     def _nearest_reachable(self) -> tuple[np.ndarray, np.ndarray] | None:
         """Per cell, the (row, column) of the nearest reachable cell (computed once, lazily)."""
-        cached = self.__dict__.get("_nearest")
-        if cached is None:
+        if self._nearest is None:
             reachable = np.isfinite(self.values)
-            if not reachable.any():
-                cached = False
-            else:
+            if reachable.any():
                 _, idx = ndimage.distance_transform_edt(~reachable, return_indices=True)
-                cached = (idx[0], idx[1])
-            self.__dict__["_nearest"] = cached
-        return cached or None
+                self._nearest = (idx[0], idx[1])
+            else:
+                self._nearest = ()
+        return self._nearest or None
 
     def path(self, start_xy: Sequence[float], step: float | None = None, max_points: int = 20000) -> np.ndarray:
         """Shortest path from ``start_xy`` to the goal by descending the field, ``(N, 2)`` points.

@@ -19,9 +19,11 @@ learned agents share one recipe, sized by ``--size``):
   GT-localization (own policies); dead-reckoning (the GT-localization policy with dead
   reckoning swapped in); classic (mapping + planning localized by the noiseless odometer).
 * noisy: no-localization (old = noiseless policy / re-trained); estimated localization (old
-  = the noiseless ego-localization policy, + old odometer; old policy + re-trained odometer, the hot-swap; re-trained odometer +
-  re-trained policy; dead-reckoning; classic with the re-trained odometer); GT-localization
-  (old / re-trained).
+  = the noiseless ego-localization policy, + old odometer; old policy + re-trained odometer, the
+  hot-swap; re-trained odometer + re-trained policy; dead-reckoning; classic with the re-trained
+  odometer); GT-localization (old / re-trained).
+* beyond the paper, in both tables: the ego-localization policy with its odometer's estimate
+  refined by registering the two depth frames (GICP, odometer ``"<checkpoint>+gicp"``).
 
 ``quick`` finishes in about an hour on 2 CPU cores; ``full`` is the recipe at a size where the
 numbers settle (several days on 2 cores, a few hours on a GPU machine).
@@ -99,6 +101,8 @@ _ROWS = {
         ("dead-reckoning", "gt", "dead_reckoning", None, {}),
         ("classic (mapping + planning, VO)", "classic", "ego", "noiseless", {"expose_pose": True}),
         ("ego-localization", "ego", "ego", "noiseless", {}),
+        ("ego-localization, odometer refined by depth registration (beyond the paper)", "ego", "ego",
+         "noiseless+gicp", {}),
         ("GT-localization", "gt", "gt", None, {}),
     ],
     "noisy": [
@@ -107,6 +111,8 @@ _ROWS = {
         ("estimated, old policy + old odometer", "ego", "ego", "noiseless", {}),
         ("estimated, old policy + re-trained odometer (hot-swap)", "ego", "ego", "noisy", {}),
         ("estimated, re-trained odometer + policy", "ego_noisy", "ego", "noisy", {}),
+        ("estimated, old policy + re-trained odometer refined by depth registration (beyond the paper)",
+         "ego", "ego", "noisy+gicp", {}),
         ("estimated, dead-reckoning", "gt", "dead_reckoning", None, {}),
         ("estimated, classic (re-trained odometer)", "classic", "ego", "noisy", {"expose_pose": True}),
         ("GT-localization, old policy", "gt", "gt", None, {}),
@@ -142,6 +148,14 @@ def _odometer(out: Path, setting: str, size: ReproduceSize, progress: bool) -> P
     if state.exists():
         state.unlink()
     return ckpt
+
+
+def _odometer_spec(odometers: dict[str, Path], setting: str | None) -> str | None:
+    """The ``odometer`` argument of a row: a checkpoint path, optionally ``+gicp`` refined."""
+    if setting is None:
+        return None
+    name, plus, refine = setting.partition("+")
+    return str(odometers[name]) + (plus + refine if plus else "")
 
 
 def _policy(out: Path, spec: tuple, size: ReproduceSize, odometers: dict[str, Path], progress: bool) -> Path:
@@ -241,7 +255,7 @@ def reproduce(
             agent = ClassicAgent.from_env if agent_key == "classic" else str(policies[agent_key])
             res = timed(
                 f"eval {table}: {label}", evaluate, agent, preset=preset, split=sz.eval_split,
-                localization=loc, odometer=str(odometers[odo]) if odo else None,
+                localization=loc, odometer=_odometer_spec(odometers, odo),
                 n_episodes=n_eval, seed=0, n_workers=n_workers, agent_name=label,
                 progress=progress, env_kwargs={"width": sz.resolution, "height": sz.resolution, **extra},
             )

@@ -100,6 +100,7 @@ def collect_expert_episodes(
     seed: int = 0,
     first_index: int = 0,
     max_steps: int | None = None,
+    learner_deterministic: bool = False,
 ) -> tuple[list[_Episode], list[float]]:
     """Roll out ``n_episodes`` episodes labelled by ``expert.act()``.
 
@@ -118,6 +119,9 @@ def collect_expert_episodes(
             disjoint index ranges, so the episodes do not depend on the number of workers).
         max_steps: Cut every episode after this many steps (default: the env's step limit). A
             cut episode keeps its labels; it only reports no success.
+        learner_deterministic: The learner acts by its most likely action instead of a sampled
+            one, so the states where a greedy policy gets stuck (e.g. turning left and right
+            in place) are visited and relabelled.
 
     Returns:
         The episodes and the ``is_success`` flag of every episode that reported one.
@@ -149,7 +153,7 @@ def collect_expert_episodes(
             label = int(np.asarray(expert.act()).reshape(-1)[0])
             action = label
             if policy is not None and beta > 0:
-                learner, state = policy.predict(obs, state, start, deterministic=False)
+                learner, state = policy.predict(obs, state, start, deterministic=learner_deterministic)
                 if rng.random() < beta:
                     action = int(np.asarray(learner).reshape(-1)[0])
             start = np.zeros((1,), dtype=bool)
@@ -189,6 +193,7 @@ def _collect_worker(
     gamma: float,
     seed: int,
     max_steps: int | None,
+    learner_deterministic: bool = False,
 ) -> tuple[list[_Episode], list[float]]:
     """One worker process of :func:`collect_parallel` (one env, one thread)."""
     th.set_num_threads(1)
@@ -201,7 +206,7 @@ def _collect_worker(
         expert = (expert_fn or _default_expert)(env)
         return collect_expert_episodes(
             env, expert, n_episodes, policy=policy, beta=beta, gamma=gamma, seed=seed,
-            first_index=first_index, max_steps=max_steps,
+            first_index=first_index, max_steps=max_steps, learner_deterministic=learner_deterministic,
         )
     finally:
         env.close()
@@ -218,6 +223,7 @@ def collect_parallel(
     seed: int = 0,
     first_index: int = 0,
     max_steps: int | None = None,
+    learner_deterministic: bool = False,
 ) -> tuple[list[_Episode], list[float]]:
     """:func:`collect_expert_episodes` split over ``n_workers`` processes (spawned).
 
@@ -245,7 +251,8 @@ def collect_parallel(
                 pool.apply_async(
                     _collect_worker,
                     (env_fn, expert_fn, int(hi - lo), first_index + int(lo), policy_path,
-                     type(policy) if policy_path else None, beta, gamma, seed, max_steps),
+                     type(policy) if policy_path else None, beta, gamma, seed, max_steps,
+                     learner_deterministic),
                 )
                 for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)
             ]
@@ -375,6 +382,7 @@ def behaviour_cloning(
     dagger_epochs: int | None = None,
     dagger_max_steps: int | None = None,
     checkpoint_path: str | os.PathLike | None = None,
+    dagger_deterministic: bool = False,
 ) -> BCResult:
     """Warm-start ``model.policy`` by behaviour cloning (plus optional DAgger rounds).
 
@@ -401,6 +409,9 @@ def behaviour_cloning(
             a lost learner's long wandering adds many similar states for little gain.
         checkpoint_path: Save the model there (``model.save``) after every round, so a long
             cloning run that is interrupted keeps its last finished round.
+        dagger_deterministic: In DAgger rounds the learner acts by its most likely action
+            (default: sampled). A greedy policy's own failure modes (e.g. turning left and
+            right in place), which sampling hides, then get expert labels.
 
     Returns:
         A :class:`BCResult`.
@@ -435,11 +446,12 @@ def behaviour_cloning(
                 return collect_parallel(
                     env_fn, count, n_workers, expert_fn=expert_fn, policy=learner, beta=mix,
                     gamma=model.gamma, seed=round_seed, max_steps=cap,
+                    learner_deterministic=dagger_deterministic,
                 )
             expert = (expert_fn or _default_expert)(env)
             return collect_expert_episodes(
                 env, expert, count, policy=learner, beta=mix, gamma=model.gamma, seed=round_seed,
-                max_steps=cap,
+                max_steps=cap, learner_deterministic=dagger_deterministic,
             )
 
         rng = np.random.default_rng(seed)

@@ -77,8 +77,12 @@ def resolve_odometer(odometer: Any, env: gym.Env | None = None, device: str = "c
     Args:
         odometer: An odometer object (anything with ``predict(src_obs, tgt_obs, action,
             info=...)``), a checkpoint path, serialized checkpoint bytes, or the strings
-            ``"oracle"`` / ``"dead_reckoning"``, or ``"pretrained:<name>"`` (a bundled odometer).
-        env: The env (for the nominal motion of ``"dead_reckoning"``).
+            ``"oracle"`` / ``"dead_reckoning"``, or ``"pretrained:<name>"`` (a bundled odometer);
+            ``"gicp"`` is depth-registration odometry from the nominal motion and
+            ``"<any of these>+gicp"`` (e.g. ``"pretrained:noisy+gicp"``) refines that
+            odometer's estimate by registering the depth frames
+            (:class:`~sb3_egonav.agents.classic.geometric_odometry.GeometricOdometer`).
+        env: The env (for the nominal motion of ``"dead_reckoning"``; the camera for ``gicp``).
         device: Device of a loaded checkpoint.
 
     Raises:
@@ -90,6 +94,14 @@ def resolve_odometer(odometer: Any, env: gym.Env | None = None, device: str = "c
             "localization='ego' needs an odometer: a checkpoint path, an Odometer, "
             "'oracle' or 'dead_reckoning'"
         )
+    if isinstance(odometer, str) and (odometer == "gicp" or odometer.endswith("+gicp")):
+        if env is None:
+            raise ValueError(f"odometer {odometer!r} needs the env (its camera) to be built")
+        from sb3_egonav.agents.classic.geometric_odometry import GeometricOdometer
+
+        inner = odometer[: -len("+gicp")] if odometer != "gicp" else ""
+        initial = resolve_odometer(inner, env, device=device) if inner else None
+        return GeometricOdometer.from_env(env, initial=initial)
     if isinstance(odometer, str) and odometer.startswith("pretrained:"):
         from sb3_egonav.pretrained import pretrained_path
 
@@ -109,7 +121,7 @@ def resolve_odometer(odometer: Any, env: gym.Env | None = None, device: str = "c
         return odometer
     raise ValueError(
         f"cannot use {odometer!r} as an odometer: pass an Odometer, a checkpoint path, "
-        "checkpoint bytes, 'oracle' or 'dead_reckoning'"
+        "checkpoint bytes, 'oracle', 'dead_reckoning', 'gicp' or '<odometer>+gicp'"
     )
 
 

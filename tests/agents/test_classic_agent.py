@@ -266,3 +266,44 @@ def test_runs_batched_in_a_vec_env():
         starts = dones
     assert agent.env_state(0).steps > 0 and agent.env_state(1).steps > 0
     venv.close()
+
+
+class _OffsetOdometer:
+    """An initial odometer that is a few centimetres and degrees off the true motion."""
+
+    def __init__(self, motion):
+        self.motion = motion
+        self.resets = 0
+        self.calls = 0
+
+    def predict(self, src_obs, tgt_obs, action, info=None):
+        self.calls += 1
+        dx, dy, dyaw = self.motion
+        return np.array([dx + 0.04, dy - 0.03, 0.0, dyaw + math.radians(3.0)])
+
+    def reset(self):
+        self.resets += 1
+
+
+def test_geometric_odometer_refines_an_initial_odometer():
+    pytest.importorskip("small_gicp")
+    from sb3_egonav.agents.classic import GeometricOdometer
+    from sb3_egonav.geometry import compose
+
+    motion = (0.2, 0.03, math.radians(4.0))
+    initial = _OffsetOdometer(motion)
+    odo = GeometricOdometer(CONTRACT, _intrinsics(), initial=initial)
+    src = (-1.8, -0.9, 0.3)
+    est = odo.predict({"depth": render(src)}, {"depth": render(compose(src, motion))}, MOVE_FORWARD)
+    assert initial.calls == 1
+    assert math.hypot(est[0] - motion[0], est[1] - motion[1]) < 0.02
+    assert abs(est[3] - motion[2]) < math.radians(1.0)
+    odo.reset()
+    assert initial.resets == 1
+    # no geometry: the initial odometer's estimate is the fallback, not the nominal motion
+    empty = {"depth": np.ones((1, H, W), np.float32)}
+    fallback = odo.predict(empty, empty, MOVE_FORWARD)
+    assert np.allclose(fallback, initial.predict(None, None, MOVE_FORWARD))
+    assert "initial=" in repr(odo)
+    with pytest.raises(TypeError, match="initial"):
+        GeometricOdometer(CONTRACT, _intrinsics(), initial=3)

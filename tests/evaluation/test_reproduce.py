@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from sb3_egonav.evaluation.reproduce import _POLICIES, _ROWS, SIZES, reproduce
+from sb3_egonav.evaluation.reproduce import _POLICIES, _ROWS, SIZES, _odometer_spec, reproduce
 
 
 def test_sizes_and_rows_are_consistent():
@@ -15,8 +15,18 @@ def test_sizes_and_rows_are_consistent():
             assert agent == "classic" or agent in policies
             assert loc in ("gt", "none", "dead_reckoning", "ego")
             assert (odo is None) == (loc != "ego")
-    # the paper's rows
-    assert len(_ROWS["noiseless"]) == 7 and len(_ROWS["noisy"]) == 9
+            assert odo is None or odo.partition("+")[0] in ("noiseless", "noisy")
+    # the paper's rows, plus the ones marked as going beyond it
+    paper = {t: [r for r in rows if "beyond the paper" not in r[0]] for t, rows in _ROWS.items()}
+    assert len(paper["noiseless"]) == 7 and len(paper["noisy"]) == 9
+    assert all(r[3].endswith("+gicp") for rows in _ROWS.values() for r in rows if "beyond" in r[0])
+
+
+def test_odometer_spec_of_a_row(tmp_path):
+    odos = {"noisy": tmp_path / "noisy.pt"}
+    assert _odometer_spec(odos, None) is None
+    assert _odometer_spec(odos, "noisy") == str(tmp_path / "noisy.pt")
+    assert _odometer_spec(odos, "noisy+gicp") == str(tmp_path / "noisy.pt") + "+gicp"
 
 
 def test_bad_arguments(tmp_path):

@@ -46,3 +46,10 @@ def test_drift_oracle_is_exact_and_dead_reckoning_drifts_under_noise() -> None:
     same = odometry_drift("dead_reckoning", "noisy", "tiny", n_episodes=2, steps=25,
                           width=16, height=16)
     assert same["ratio_position"] == pytest.approx(1.0)
+
+
+def test_depth_registration_drifts_far_less_than_dead_reckoning_under_noise() -> None:
+    pytest.importorskip("small_gicp")
+    res = odometry_drift("gicp", "noisy", "tiny", n_episodes=3, steps=40, width=32, height=32)
+    assert res["dead_reckoning"]["position_error"] > 0.05
+    assert res["ratio_position"] > 3.0, res["ratio_position"]

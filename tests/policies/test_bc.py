@@ -125,3 +125,37 @@ def test_bc_trains_the_aux_head() -> None:
         after = float(_sequence_outputs(model.policy, data)[4])
     assert any(not th.equal(a, b) for a, b in zip(head, model.policy.aux_head.parameters()))
     assert after < 0.5 * before, (before, after)
+
+
+def test_dagger_learner_can_act_greedily() -> None:
+    """With ``learner_deterministic`` the executed actions are the learner's argmax actions."""
+    import numpy as np
+
+    env = FakePointNavEnv(8, 8, max_steps=25)
+    model = FastRecurrentPPO("EgoNavLstmPolicy", DummyVecEnv([lambda: FakePointNavEnv(8, 8, max_steps=25)]),
+                             seed=0, policy_kwargs=dict(lstm_hidden_size=16))
+    policy = model.policy
+
+    def replay(i: int, deterministic: bool) -> np.ndarray:
+        obs, _ = env.reset(seed=3 + i)
+        state, start, seen = None, np.ones((1,), dtype=bool), []
+        for _ in range(25):
+            seen.append(np.array(obs["pointgoal"], copy=True))
+            action, state = policy.predict(obs, state, start, deterministic=deterministic)
+            start = np.zeros((1,), dtype=bool)
+            obs, _, term, trunc, _ = env.step(int(np.asarray(action).reshape(-1)[0]))
+            if term or trunc:
+                break
+        return np.stack(seen)
+
+    th.manual_seed(0)
+    greedy, _ = collect_expert_episodes(env, _GreedyExpert(env), 2, policy=policy, beta=1.0, seed=3,
+                                        learner_deterministic=True)
+    sampled, _ = collect_expert_episodes(env, _GreedyExpert(env), 2, policy=policy, beta=1.0, seed=3)
+    for i in range(2):
+        np.testing.assert_allclose(greedy[i].obs["pointgoal"], replay(i, True))
+        assert greedy[i].labels.shape == (len(greedy[i].obs["pointgoal"]),)
+    assert any(
+        len(s.labels) != len(g.labels) or not np.allclose(s.obs["pointgoal"], g.obs["pointgoal"])
+        for s, g in zip(sampled, greedy)
+    )

@@ -165,3 +165,28 @@ def test_ego_checks_the_checkpoint_contract(tmp_path) -> None:
     obs, *_ = env.step(MOVE_FORWARD)
     assert np.all(np.isfinite(obs["pointgoal"]))
     env.close()
+
+
+def test_gicp_odometer_specs() -> None:
+    pytest.importorskip("small_gicp")
+    from sb3_egonav.agents.classic import GeometricOdometer
+    from sb3_egonav.odometry.odometer import DeadReckoningOdometer
+    from sb3_egonav.wrappers.localization import resolve_odometer
+
+    env = sb3_egonav.make_env("noisy", "tiny", width=32, height=32)
+    try:
+        plain = resolve_odometer("gicp", env)
+        assert isinstance(plain, GeometricOdometer) and plain.initial is None
+        refined = resolve_odometer("dead_reckoning+gicp", env)
+        assert isinstance(refined.initial, DeadReckoningOdometer)
+        with pytest.raises(ValueError, match="needs the env"):
+            resolve_odometer("gicp")
+        with pytest.raises(FileNotFoundError):
+            resolve_odometer("/nonexistent/vo.pt+gicp", env)
+        ego = make_localization(env, "ego", odometer="gicp")
+        ego.reset(seed=0, options={"episode_index": 0})
+        for _ in range(5):
+            ego.step(MOVE_FORWARD)
+        assert ego.odometer.stats["registered"] >= 1
+    finally:
+        env.close()

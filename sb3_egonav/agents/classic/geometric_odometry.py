@@ -3,14 +3,18 @@
 A classic localizer standing in for the paper's ORB-SLAM2: both depth frames become point
 clouds in their agent frames, and `small_gicp <https://github.com/koide3/small_gicp>`_'s
 GICP registration estimates the target frame's pose in the source frame, starting from the
-nominal motion of the action. It is an optional dependency
+nominal motion of the action, or from another odometer's estimate (``initial``, e.g. a learned
+visual odometer: the registration then refines the network's estimate). It is an optional dependency
 (``pip install sb3_egonav[classic]``, or ``pip install small_gicp``).
 
 :class:`GeometricOdometer` has the odometers' call
 ``predict(src_obs, tgt_obs, action, info) -> (dx, dy, dz, dyaw)``, so the localization wrappers
 use it like the learned one. When the registration fails (too few points, no convergence, or
-a result implausibly far from the nominal motion) it returns the nominal motion, i.e. it falls
-back to dead reckoning for that step.
+a result implausibly far from the initial guess) it returns the initial guess, i.e. it falls
+back to dead reckoning (or to the ``initial`` odometer) for that step.
+
+``resolve_odometer`` builds it from the strings ``"gicp"`` (from the nominal motion) and
+``"<odometer>+gicp"`` (e.g. ``"pretrained:noisy+gicp"``: the bundled noisy VO, refined).
 """
 
 from __future__ import annotations
@@ -57,6 +61,8 @@ class GeometricOdometer:
             motion falls back to the nominal motion.
         planar: Project the estimate onto the floor plane (``dz = 0``).
         registration_type: small_gicp registration: ``"GICP"``, ``"ICP"`` or ``"PLANE_ICP"``.
+        initial: An odometer (``predict(src_obs, tgt_obs, action, info=...)``) whose estimate
+            is the initial guess and the fallback, instead of the nominal motion.
     """
 
     _TYPES = ("GICP", "ICP", "PLANE_ICP")
@@ -75,8 +81,11 @@ class GeometricOdometer:
         max_deviation: tuple[float, float] = (0.3, 20.0),
         planar: bool = True,
         registration_type: str = "GICP",
+        initial: Any = None,
     ) -> None:
         require_small_gicp()
+        if initial is not None and not callable(getattr(initial, "predict", None)):
+            raise TypeError(f"initial must be an odometer with a predict() method, got {initial!r}")
         missing = [k for k in ("width", "height", "camera_height", "camera_tilt", "min_depth", "max_depth")
                    if k not in sensor_contract]  # fmt: skip
         if missing:
@@ -106,6 +115,7 @@ class GeometricOdometer:
         self.max_deviation = (float(max_deviation[0]), math.radians(float(max_deviation[1])))
         self.planar = bool(planar)
         self.registration_type = registration_type
+        self.initial = initial
         #: Counts of ``"registered"`` and ``"fallback"`` steps since construction.
         self.stats = {"registered": 0, "fallback": 0}
 
@@ -128,15 +138,24 @@ class GeometricOdometer:
 
     # ------------------------------------------------------------------ protocol
     def check_compatible(self, sensor_contract: Mapping[str, Any]) -> None:
-        """Any depth camera works; only the image size must match the one given at construction."""
+        """Any depth camera works; only the image size must match the one given at construction.
+
+        The ``initial`` odometer, if any, is checked too (a learned one has a full contract).
+        """
         w, h = sensor_contract.get("width"), sensor_contract.get("height")
         if w is not None and h is not None and (int(w), int(h)) != (self.width, self.height):
             raise ValueError(
                 f"GeometricOdometer was built for {self.width}x{self.height} depth, env gives {w}x{h}"
             )
+        check = getattr(self.initial, "check_compatible", None)
+        if callable(check):
+            check(sensor_contract)
 
     def reset(self) -> None:
-        """Start of an episode (the odometer is stateless: nothing to do)."""
+        """Start of an episode (resets the ``initial`` odometer, if it has state)."""
+        reset = getattr(self.initial, "reset", None)
+        if callable(reset):
+            reset()
 
     def nominal(self, action: int) -> np.ndarray:
         """The nominal egomotion ``(dx, dy, dz, dyaw)`` of an action."""
@@ -173,14 +192,19 @@ class GeometricOdometer:
         Args:
             src_obs: Observation dict (or its ``depth`` array) before the step.
             tgt_obs: Observation dict (or its ``depth`` array) after the step.
-            action: The action taken (its nominal motion is the initial guess).
-            info: Ignored (the odometer uses no privileged information).
+            action: The action taken (its nominal motion is the initial guess, unless an
+                ``initial`` odometer gives it).
+            info: Passed on to the ``initial`` odometer (the registration itself reads none).
 
         Returns:
             float64 array of shape (4,).
         """
         small_gicp = require_small_gicp()
-        guess = self.nominal(action)
+        if self.initial is not None and int(action) != STOP:
+            guess = np.asarray(self.initial.predict(src_obs, tgt_obs, action, info=info), dtype=np.float64)
+            guess = guess.reshape(4).copy()
+        else:
+            guess = self.nominal(action)
         src_depth = src_obs["depth"] if isinstance(src_obs, Mapping) else src_obs
         tgt_depth = tgt_obs["depth"] if isinstance(tgt_obs, Mapping) else tgt_obs
         if int(action) == STOP:
@@ -216,5 +240,6 @@ class GeometricOdometer:
         """Short description."""
         return (
             f"GeometricOdometer({self.width}x{self.height}, {self.registration_type}, "
-            f"voxel={self.downsampling} m)"
+            f"voxel={self.downsampling} m"
+            + ("" if self.initial is None else f", initial={self.initial!r}") + ")"
         )

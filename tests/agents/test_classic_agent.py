@@ -307,3 +307,22 @@ def test_geometric_odometer_refines_an_initial_odometer():
     assert "initial=" in repr(odo)
     with pytest.raises(TypeError, match="initial"):
         GeometricOdometer(CONTRACT, _intrinsics(), initial=3)
+
+
+def test_geometric_odometer_reuses_the_last_frame_exactly():
+    """Consecutive steps share a frame; its cached cloud gives the same estimates as fresh ones."""
+    pytest.importorskip("small_gicp")
+    from sb3_egonav.geometry import compose
+
+    poses = [(-1.8, -0.9, 0.3)]
+    for motion in ((0.24, 0.01, 0.01), (0.0, 0.0, math.radians(11.0)), (0.23, -0.02, -0.02)):
+        poses.append(compose(poses[-1], motion))
+    frames = [{"depth": render(p)} for p in poses]
+    actions = (MOVE_FORWARD, TURN_LEFT, MOVE_FORWARD)
+    odo = _geometric()
+    chained = [odo.predict(frames[i], frames[i + 1], actions[i]) for i in range(3)]
+    fresh = [_geometric().predict(frames[i], frames[i + 1], actions[i]) for i in range(3)]
+    np.testing.assert_array_equal(np.array(chained), np.array(fresh))
+    # a frame that is not the last target is preprocessed anew, not mistaken for it
+    odo.reset()
+    np.testing.assert_array_equal(odo.predict(frames[2], frames[3], MOVE_FORWARD), fresh[2])

@@ -118,6 +118,9 @@ class GeometricOdometer:
         self.initial = initial
         #: Counts of ``"registered"`` and ``"fallback"`` steps since construction.
         self.stats = {"registered": 0, "fallback": 0}
+        # the last target frame and its preprocessed cloud: along an episode it is the next
+        # step's source frame, so every frame is preprocessed once
+        self._last: tuple[np.ndarray, Any, Any] | None = None
 
     @classmethod
     def from_env(cls, env: Any, **kwargs: Any) -> GeometricOdometer:
@@ -153,6 +156,7 @@ class GeometricOdometer:
 
     def reset(self) -> None:
         """Start of an episode (resets the ``initial`` odometer, if it has state)."""
+        self._last = None
         reset = getattr(self.initial, "reset", None)
         if callable(reset):
             reset()
@@ -209,8 +213,15 @@ class GeometricOdometer:
         tgt_depth = tgt_obs["depth"] if isinstance(tgt_obs, Mapping) else tgt_obs
         if int(action) == STOP:
             return guess
-        src_cloud, src_tree = self._cloud(src_depth)
-        tgt_cloud, _ = self._cloud(tgt_depth)
+        last = self._last
+        src_arr = np.asarray(src_depth)
+        if last is not None and last[0].shape == src_arr.shape and np.array_equal(last[0], src_arr):
+            src_cloud, src_tree = last[1], last[2]
+        else:
+            src_cloud, src_tree = self._cloud(src_arr)
+        tgt_arr = np.array(tgt_depth, copy=True)
+        tgt_cloud, tgt_tree = self._cloud(tgt_arr)
+        self._last = (tgt_arr, tgt_cloud, tgt_tree)
         if src_cloud.size() < self.min_points or tgt_cloud.size() < self.min_points:
             self.stats["fallback"] += 1
             return guess

@@ -140,8 +140,19 @@ def _evaluate(args: argparse.Namespace) -> int:
 
         agent = ClassicAgent.from_env
         env_kwargs["expose_pose"] = True
+    elif agent.startswith("pretrained:"):
+        from sb3_egonav.pretrained import available, model_info, pretrained_path
+
+        name = agent.split(":", 1)[1]
+        policies = [n for n in available() if model_info(n)["kind"] == "policy"]
+        if name not in policies:
+            raise SystemExit(f"error: no bundled policy {name!r}; bundled policies: {', '.join(policies)}")
+        agent = str(pretrained_path(name))
     elif agent not in ("expert", "random") and not Path(agent).exists():
-        raise SystemExit(f"error: agent {agent!r} is neither expert/random/classic nor an existing .zip file")
+        raise SystemExit(
+            f"error: agent {agent!r} is neither expert/random/classic, pretrained:<policy> nor an "
+            "existing .zip file"
+        )
     res = evaluate(agent, preset=args.preset, split=args.split, localization=args.localization,
                    odometer=args.odometer, n_episodes=args.episodes, seed=args.seed,
                    n_workers=args.workers, records_path=args.records, env_kwargs=env_kwargs,
@@ -205,7 +216,7 @@ def _build_parser() -> argparse.ArgumentParser:
     g.set_defaults(func=_generate_episodes)
 
     e = sub.add_parser("evaluate", help="evaluate an agent (expert, random, classic or an SB3 .zip)")
-    e.add_argument("agent", help="expert | random | classic | path/to/model.zip")
+    e.add_argument("agent", help="expert | random | classic | pretrained:<policy> | path/to/model.zip")
     e.add_argument("--preset", default="habitat2019")
     e.add_argument("--split", default="val")
     e.add_argument("--localization", default="gt", choices=("gt", "none", "dead_reckoning", "ego"))

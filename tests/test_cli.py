@@ -34,3 +34,16 @@ def test_demo_expert_and_bad_arguments(tmp_path, capsys) -> None:
             main(["demo", "--size", "32", "--episodes", "1", "--out", str(tmp_path / "x")])
     with pytest.raises(SystemExit, match="neither"):
         main(["evaluate", str(tmp_path / "missing.zip"), "--episodes", "1"])
+
+
+def test_evaluate_takes_a_bundled_policy_by_name(tmp_path, capsys) -> None:
+    from sb3_egonav.pretrained import available
+
+    with pytest.raises(SystemExit, match="no bundled policy 'noisy'"):
+        main(["evaluate", "pretrained:noisy", "--episodes", "1"])
+    if "gt_policy" not in available():
+        pytest.skip("gt_policy is not bundled")
+    rec = tmp_path / "gt.jsonl"
+    assert main(["evaluate", "pretrained:gt_policy", "--episodes", "1", "--workers", "1",
+                 "--records", str(rec)]) == 0
+    assert "SPL" in capsys.readouterr().out and rec.stat().st_size > 0

@@ -62,11 +62,6 @@ def make_env(
         env.action_space.seed(int(seed))
     from sb3_egonav.wrappers import make_localization
 
-    if isinstance(odometer, str) and odometer.startswith("pretrained:"):
-        from sb3_egonav.pretrained import pretrained_path
-
-        odometer = str(pretrained_path(odometer.split(":", 1)[1]))
-
     env = make_localization(env, localization, odometer=odometer, expose_pose=expose_pose)
     if privileged is not None:
         from sb3_egonav.wrappers.privileged import PrivilegedTargets

@@ -86,3 +86,20 @@ def test_make_vec_env_errors():
         sb3_egonav.make_vec_env(2, "habitat2019", "tiny", vec_env_cls="ray")
     with pytest.raises(ValueError, match="unknown env keyword"):
         sb3_egonav.make_vec_env(2, "habitat2019", "tiny", vec_env_cls="dummy", fov=90)
+
+
+def test_make_env_builds_a_refined_bundled_odometer() -> None:
+    pytest.importorskip("small_gicp")
+    from sb3_egonav.agents.classic import GeometricOdometer
+    from sb3_egonav.odometry.odometer import Odometer
+    from sb3_egonav.pretrained import available
+
+    if "noisy" not in available():
+        pytest.skip("the noisy odometer is not bundled")
+    env = sb3_egonav.make_env("noisy", "tiny", localization="ego", odometer="pretrained:noisy+gicp")
+    try:
+        assert isinstance(env.odometer, GeometricOdometer) and isinstance(env.odometer.initial, Odometer)
+        env.reset(seed=0)
+        env.step(1)
+    finally:
+        env.close()

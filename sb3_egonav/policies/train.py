@@ -37,6 +37,7 @@ __all__ = [
     "train_policy",
     "paper_ppo_kwargs",
     "NavEvalCallback",
+    "CriticWarmupCallback",
     "latest_checkpoint",
     "LOCALIZATIONS",
     "main",
@@ -74,6 +75,67 @@ def latest_checkpoint(checkpoint_dir: str | Path) -> Path | None:
         return None
     found = [(int(m.group(1)), p) for p in d.iterdir() if (m := _CKPT_RE.search(p.name))]
     return max(found)[1] if found else None
+
+
+def actor_modules(policy: Any) -> list[th.nn.Module]:
+    """The modules that decide the actions of a (recurrent) actor-critic policy.
+
+    The features extractor, the actor's LSTM (if any), the policy branch of the MLP extractor
+    and the action head; the critic's own LSTM, value branch and value head are left out.
+    """
+    mods = [policy.features_extractor]
+    if getattr(policy, "pi_features_extractor", None) is not None:
+        mods.append(policy.pi_features_extractor)
+    for name in ("lstm_actor",):
+        if getattr(policy, name, None) is not None:
+            mods.append(getattr(policy, name))
+    mods += [policy.mlp_extractor.policy_net, policy.action_net]
+    return mods
+
+
+class CriticWarmupCallback(BaseCallback):
+    """Freeze the actor for the first ``warmup_steps`` env steps of PPO; only the critic learns.
+
+    A policy warm-started by behaviour cloning (or taken from another run) comes with a critic
+    fitted to someone else's returns; PPO's first updates then follow advantages that are mostly
+    the critic's error and can undo the cloned behaviour. With the actor's parameters frozen
+    (``requires_grad`` off, so they get no gradient and Adam leaves them alone) the critic first
+    learns the returns of the policy as it is, then both train as usual. The learning-rate and
+    clip schedules run over the whole training unchanged; a resumed run past the warm-up does
+    not freeze.
+
+    Args:
+        warmup_steps: Env steps (all envs together, ``model.num_timesteps``) with the actor frozen.
+        verbose: 1 prints when the actor is released.
+    """
+
+    def __init__(self, warmup_steps: int, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        if int(warmup_steps) < 0:
+            raise ValueError(f"warmup_steps must be >= 0, got {warmup_steps}")
+        self.warmup_steps = int(warmup_steps)
+        self.frozen = False
+
+    def _set_frozen(self, frozen: bool) -> None:
+        for module in actor_modules(self.model.policy):
+            for param in module.parameters():
+                param.requires_grad_(not frozen)
+        self.frozen = frozen
+
+    def _on_training_start(self) -> None:
+        if self.model.num_timesteps < self.warmup_steps:
+            self._set_frozen(True)
+
+    def _on_step(self) -> bool:
+        if self.frozen and self.model.num_timesteps >= self.warmup_steps:
+            self._set_frozen(False)
+            if self.verbose:
+                print(f"critic warm-up done at {self.model.num_timesteps} steps: the actor trains too")
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.frozen:
+            self._set_frozen(False)
 
 
 class NavEvalCallback(BaseCallback):
@@ -194,6 +256,7 @@ def train_policy(
     vec_env_cls: str = "subproc",
     verbose: int = 0,
     init_from: str | Path | None = None,
+    critic_warmup_steps: int = 0,
     **ppo_kwargs: Any,
 ) -> Path:
     """Train a recurrent PPO navigation policy; returns the path of ``final_model.zip``.
@@ -229,6 +292,9 @@ def train_policy(
         init_from: A saved model (``.zip``) or ``"pretrained:<name>"`` whose policy weights
             initialise the new policy (same observation and action spaces and architecture),
             e.g. a GT-localization policy to adapt to ego-localization with a few DAgger rounds.
+        critic_warmup_steps: PPO env steps during which only the critic learns (the actor is
+            frozen, see :class:`CriticWarmupCallback`); for fine-tuning a cloned or
+            ``init_from`` policy.
         **ppo_kwargs: Overrides of :func:`paper_ppo_kwargs` / other ``RecurrentPPO`` arguments.
 
     Returns:
@@ -249,9 +315,10 @@ def train_policy(
         or n_envs < 1
         or warm_start_bc_episodes < 0
         or eval_episodes < 1
+        or critic_warmup_steps < 0
     ):
         raise ValueError(
-            "n_envs and eval_episodes must be >= 1, warm_start_bc_episodes >= 0, and "
+            "n_envs and eval_episodes must be >= 1, warm_start_bc_episodes and critic_warmup_steps >= 0, and "
             "total_timesteps >= 1 (or 0 for a behaviour-cloning-only policy)"
         )
     from sb3_egonav.envs.factory import make_env, make_vec_env
@@ -268,6 +335,7 @@ def train_policy(
         warm_start_bc_episodes=warm_start_bc_episodes, seed=seed, env_kwargs=env_kwargs,
         split=split, eval_split=eval_split, fast=fast,
         init_from=None if init_from is None else str(init_from),
+        critic_warmup_steps=int(critic_warmup_steps),
         ppo_kwargs={k: repr(v) for k, v in ppo_kwargs.items()},
         policy_kwargs={k: repr(v) for k, v in (policy_kwargs or {}).items()},
     )
@@ -307,6 +375,8 @@ def train_policy(
                 (out / "bc.json").write_text(json.dumps(result.__dict__, indent=2))
                 model.save(out / "bc_model.zip")  # the warm start alone, kept for comparison
         callbacks: list[BaseCallback] = []
+        if critic_warmup_steps > 0:
+            callbacks.append(CriticWarmupCallback(critic_warmup_steps, verbose=verbose))
         if checkpoint_freq > 0:
             callbacks.append(
                 CheckpointCallback(max(checkpoint_freq // n_envs, 1), str(ckpt_dir), name_prefix="model")
@@ -396,6 +466,8 @@ def main(argv: Sequence[str] | None = None) -> Path:
                    help="behaviour_cloning arguments, e.g. epochs=6 dagger_iters=3 n_workers=2")
     p.add_argument("--init-from", default=None, help="saved model (or pretrained:<name>) to start from")
     p.add_argument("--vec-env", default="subproc", choices=("subproc", "dummy"))
+    p.add_argument("--critic-warmup-steps", type=int, default=0,
+                   help="PPO steps with the actor frozen (only the critic learns) at the start")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
     a = p.parse_args(argv)
     th.set_num_threads(a.threads)
@@ -405,7 +477,8 @@ def main(argv: Sequence[str] | None = None) -> Path:
         seed=a.seed, out_dir=a.out_dir, eval_freq=a.eval_freq, eval_episodes=a.eval_episodes,
         resume=not a.no_resume, progress=not a.no_progress, device=a.device,
         env_kwargs=_parse_kv(a.env_kwargs), verbose=1, bc_kwargs=_parse_kv(a.bc_kwargs),
-        init_from=a.init_from, vec_env_cls=a.vec_env, **_parse_kv(a.ppo_kwargs),
+        init_from=a.init_from, vec_env_cls=a.vec_env, critic_warmup_steps=a.critic_warmup_steps,
+        **_parse_kv(a.ppo_kwargs),
     )
     print(path)
     return path

@@ -98,3 +98,33 @@ def test_init_from_copies_weights_and_rejects_bad_sources(tmp_path) -> None:
     train_policy("gt", total_timesteps=0, out_dir=out, warm_start_bc_episodes=1, init_from=src,
                  bc_kwargs=dict(epochs=1), **TINY)
     assert json.loads((out / "config.json").read_text())["init_from"] == str(src)
+
+
+def test_critic_warmup_freezes_the_actor_only(tmp_path) -> None:
+    """During the warm-up PPO updates change the critic's weights but not one actor weight;
+    afterwards the actor trains again."""
+    from sb3_egonav.policies.train import actor_modules
+
+    src = train_policy("gt", total_timesteps=0, out_dir=tmp_path / "a", warm_start_bc_episodes=1,
+                       bc_kwargs=dict(epochs=1), **TINY)
+    ref = FastRecurrentPPO.load(src).policy
+    ref_sd = {k: v.clone() for k, v in ref.state_dict().items()}
+    actor_ids = {id(q) for m in actor_modules(ref) for q in m.parameters()}
+    actor_keys = {n for n, q in ref.named_parameters() if id(q) in actor_ids}
+    assert any(k.startswith("action_net") for k in actor_keys)
+    assert not any(k.startswith(("value_net", "lstm_critic")) for k in actor_keys)
+
+    def changed(path) -> set[str]:
+        sd = FastRecurrentPPO.load(path).policy.state_dict()
+        return {k for k, v in sd.items() if k in ref_sd and not th.equal(v, ref_sd[k])}
+
+    warm = train_policy("gt", total_timesteps=128, out_dir=tmp_path / "w", init_from=src, eval_freq=0,
+                        checkpoint_freq=0, critic_warmup_steps=128, **TINY)
+    moved = changed(warm)
+    assert moved and not (moved & actor_keys), sorted(moved & actor_keys)
+    assert any(k.startswith("value_net") for k in moved)
+    after = train_policy("gt", total_timesteps=128, out_dir=tmp_path / "x", init_from=src, eval_freq=0,
+                         checkpoint_freq=0, critic_warmup_steps=64, **TINY)
+    assert changed(after) & actor_keys
+    with pytest.raises(ValueError, match="critic_warmup_steps"):
+        train_policy("gt", total_timesteps=64, out_dir=tmp_path / "y", critic_warmup_steps=-1, **TINY)

@@ -466,6 +466,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
                    help="behaviour_cloning arguments, e.g. epochs=6 dagger_iters=3 n_workers=2")
     p.add_argument("--init-from", default=None, help="saved model (or pretrained:<name>) to start from")
     p.add_argument("--vec-env", default="subproc", choices=("subproc", "dummy"))
+    p.add_argument("--checkpoint-freq", type=int, default=100_000, help="checkpoint period in env steps")
     p.add_argument("--critic-warmup-steps", type=int, default=0,
                    help="PPO steps with the actor frozen (only the critic learns) at the start")
     p.add_argument("--threads", type=int, default=1, help="torch threads")
@@ -478,7 +479,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
         resume=not a.no_resume, progress=not a.no_progress, device=a.device,
         env_kwargs=_parse_kv(a.env_kwargs), verbose=1, bc_kwargs=_parse_kv(a.bc_kwargs),
         init_from=a.init_from, vec_env_cls=a.vec_env, critic_warmup_steps=a.critic_warmup_steps,
-        **_parse_kv(a.ppo_kwargs),
+        checkpoint_freq=a.checkpoint_freq, **_parse_kv(a.ppo_kwargs),
     )
     print(path)
     return path

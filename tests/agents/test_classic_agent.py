@@ -326,24 +326,3 @@ def test_geometric_odometer_reuses_the_last_frame_exactly():
     # a frame that is not the last target is preprocessed anew, not mistaken for it
     odo.reset()
     np.testing.assert_array_equal(odo.predict(frames[2], frames[3], MOVE_FORWARD), fresh[2])
-
-
-def test_geometric_odometer_rejects_a_turn_that_slides(monkeypatch):
-    """A registration that moves a turning agent by decimetres (a wall-only view lets it slide
-    along the plane) is replaced by the initial guess; the same result on a forward step is kept."""
-    small_gicp = pytest.importorskip("small_gicp")
-
-    class _Result:
-        converged = True
-        T_target_source = np.array([[1.0, 0, 0, 0.20], [0, 1, 0, 0.12], [0, 0, 1, 0], [0, 0, 0, 1]])
-
-    monkeypatch.setattr(small_gicp, "align", lambda *a, **k: _Result())
-    odo = _geometric()
-    frame = {"depth": render((-1.8, -0.9, 0.3))}
-    est = odo.predict(frame, frame, TURN_LEFT)
-    np.testing.assert_allclose(est, odo.nominal(TURN_LEFT))
-    assert odo.stats["fallback"] == 1
-    est = odo.predict(frame, frame, MOVE_FORWARD)
-    np.testing.assert_allclose(est[:2], [0.20, 0.12])
-    with pytest.raises(ValueError, match="max_turn_translation"):
-        type(odo)(CONTRACT, _intrinsics(), max_turn_translation=0.0)

@@ -57,12 +57,8 @@ class GeometricOdometer:
         max_correspondence_distance: GICP correspondence distance in metres.
         max_iterations: GICP iteration bound.
         min_points: Fewer points (after downsampling) in either cloud falls back to nominal.
-        max_deviation: ``(metres, degrees)``: a result further than this from the initial
-            guess falls back to the guess.
-        max_turn_translation: On a turn (which moves the agent by millimetres, with or without
-            actuation noise), a translation further than this (metres) from the guess falls
-            back to the guess: facing a single wall, the registration cannot tell sliding along
-            it from standing still and wanders along the plane.
+        max_deviation: ``(metres, degrees)``: a result further than this from the nominal
+            motion falls back to the nominal motion.
         planar: Project the estimate onto the floor plane (``dz = 0``).
         registration_type: small_gicp registration: ``"GICP"``, ``"ICP"`` or ``"PLANE_ICP"``.
         initial: An odometer (``predict(src_obs, tgt_obs, action, info=...)``) whose estimate
@@ -83,7 +79,6 @@ class GeometricOdometer:
         max_iterations: int = 30,
         min_points: int = 50,
         max_deviation: tuple[float, float] = (0.3, 20.0),
-        max_turn_translation: float = 0.05,
         planar: bool = True,
         registration_type: str = "GICP",
         initial: Any = None,
@@ -118,9 +113,6 @@ class GeometricOdometer:
         self.max_iterations = int(max_iterations)
         self.min_points = int(min_points)
         self.max_deviation = (float(max_deviation[0]), math.radians(float(max_deviation[1])))
-        if not max_turn_translation > 0:
-            raise ValueError(f"max_turn_translation must be > 0 m, got {max_turn_translation}")
-        self.max_turn_translation = float(max_turn_translation)
         self.planar = bool(planar)
         self.registration_type = registration_type
         self.initial = initial
@@ -248,10 +240,7 @@ class GeometricOdometer:
         est = np.array([t[0, 3], t[1, 3], 0.0 if self.planar else t[2, 3], math.atan2(t[1, 0], t[0, 0])])
         dev_t = math.hypot(est[0] - guess[0], est[1] - guess[1])
         dev_r = abs(math.remainder(est[3] - guess[3], 2.0 * math.pi))
-        max_t = self.max_deviation[0]
-        if int(action) in (TURN_LEFT, TURN_RIGHT):
-            max_t = min(max_t, self.max_turn_translation)
-        if (not result.converged or not np.all(np.isfinite(est)) or dev_t > max_t
+        if (not result.converged or not np.all(np.isfinite(est)) or dev_t > self.max_deviation[0]
                 or dev_r > self.max_deviation[1]):  # fmt: skip
             self.stats["fallback"] += 1
             return guess

@@ -5,8 +5,9 @@ whose artifacts already exist in ``OUT``, so an interrupted run resumes where it
 
 1. egomotion datasets (noiseless ``habitat2019`` and ``noisy``) and one odometer for each;
 2. policies (recurrent policies cloned from the shortest-path expert with DAgger rounds, then,
-   at the ``full`` size, fine-tuned with PPO): GT-localization, ego-localization (the noiseless
-   odometer in the loop while training), no-localization, aux-loss-goal and aux-loss-ego in
+   at the ``full`` size, fine-tuned with PPO, the first steps training only the critic):
+   GT-localization, ego-localization (the noiseless odometer in the loop while training),
+   no-localization, aux-loss-goal and aux-loss-ego in
    ``habitat2019``; GT-localization, no-localization and ego-localization (with the noisy
    odometer) re-trained in ``noisy``;
 3. evaluation of every row on the same ``val`` episodes and seeds, written as Markdown and CSV
@@ -61,6 +62,9 @@ class ReproduceSize:
     resolution: int = 64
     n_envs: int = 2
     vo_scenes: int | None = None  # houses per split for the VO data (None: all)
+    # PPO after cloning: steps with the actor frozen first, then these RecurrentPPO overrides
+    critic_warmup_steps: int = 0
+    ppo_overrides: tuple[tuple[str, Any], ...] = ()
     train_split: str = "train"
     eval_split: str = "val"
 
@@ -75,9 +79,11 @@ SIZES = {
                            dagger_iters=1, dagger_episodes=2, ppo_timesteps=256, eval_episodes=2,
                            resolution=40, vo_scenes=2, train_split="tiny", eval_split="tiny",
                            bc_epochs=1, dagger_epochs=1),
+    # the bundled gt_policy's recipe (cloning, then PPO with a critic warm-up), longer
     "full": ReproduceSize(pairs_per_scene=1000, val_pairs_per_scene=150, vo_epochs=30, bc_episodes=2000,
                           dagger_iters=4, dagger_episodes=800, ppo_timesteps=2_000_000, eval_episodes=994,
-                          dagger_max_steps=300),
+                          dagger_max_steps=300, critic_warmup_steps=30_000,
+                          ppo_overrides=(("learning_rate", 3e-5), ("clip_range", 0.1), ("ent_coef", 0.0))),
 }
 
 # (name, preset, localization, aux, odometer setting used while training)
@@ -185,6 +191,8 @@ def _policy(out: Path, spec: tuple, size: ReproduceSize, odometers: dict[str, Pa
         env_kwargs={"width": size.resolution, "height": size.resolution},
         split=size.train_split,
         eval_split=size.eval_split,
+        critic_warmup_steps=size.critic_warmup_steps,
+        **dict(size.ppo_overrides),
     )
 
 

@@ -9,6 +9,14 @@ from sb3_egonav.evaluation.reproduce import _POLICIES, _ROWS, SIZES, _odometer_s
 
 def test_sizes_and_rows_are_consistent():
     assert {"smoke", "quick", "full"} <= set(SIZES)
+    import inspect
+
+    from sb3_contrib import RecurrentPPO
+
+    ppo_args = set(inspect.signature(RecurrentPPO.__init__).parameters)
+    for size in SIZES.values():
+        assert size.critic_warmup_steps == 0 or size.critic_warmup_steps < size.ppo_timesteps
+        assert {k for k, _ in size.ppo_overrides} <= ppo_args
     policies = {p[0] for p in _POLICIES}
     for rows in _ROWS.values():
         for _, agent, loc, odo, _ in rows:

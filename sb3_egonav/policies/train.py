@@ -83,14 +83,11 @@ def actor_modules(policy: Any) -> list[th.nn.Module]:
     The features extractor, the actor's LSTM (if any), the policy branch of the MLP extractor
     and the action head; the critic's own LSTM, value branch and value head are left out.
     """
-    mods = [policy.features_extractor]
-    if getattr(policy, "pi_features_extractor", None) is not None:
-        mods.append(policy.pi_features_extractor)
-    for name in ("lstm_actor",):
-        if getattr(policy, name, None) is not None:
-            mods.append(getattr(policy, name))
-    mods += [policy.mlp_extractor.policy_net, policy.action_net]
-    return mods
+    # SB3 keeps the actor's extractor as ``pi_features_extractor`` (the shared one when shared)
+    mods = [getattr(policy, "pi_features_extractor", policy.features_extractor)]
+    if getattr(policy, "lstm_actor", None) is not None:
+        mods.append(policy.lstm_actor)
+    return mods + [policy.mlp_extractor.policy_net, policy.action_net]
 
 
 class CriticWarmupCallback(BaseCallback):

@@ -12,6 +12,8 @@ from typing import Any
 _EXPORTS = {
     "PaperVO": "models",
     "ResNetVO": "models",
+    "GeometricInputVO": "models",
+    "NominalWarp": "warp",
     "build_model": "models",
     "default_model_config": "models",
     "flip_batch": "models",

@@ -8,6 +8,10 @@ Two encoders:
 * :class:`ResNetVO` — a ResNet-18-style encoder (BasicBlocks, GroupNorm), the paper's
   challenge variant that copes with depth noise; ``base_width`` makes it small enough for a CPU.
 
+:class:`GeometricInputVO` wraps either with geometric input channels (the source depth warped by a
+reference motion, :mod:`sb3_egonav.odometry.warp`) and iterative refinement from the action's
+nominal motion: the configuration key ``geometry`` (camera and nominal motion) turns it on.
+
 Both optionally condition on the action (a learned embedding concatenated to the 512-d
 embedding before the head, as in PointNav-VO) and use dropout before the head. Inputs are
 ``(B, C, H, W)`` float tensors: ``C = 2`` for a depth pair ``[depth_src, depth_tgt]`` (values in
@@ -19,6 +23,7 @@ egomotion ``(dx, dy, dz, dyaw)`` to ``(dx, -dy, dz, -dyaw)`` and swaps TURN_LEFT
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
@@ -30,6 +35,7 @@ __all__ = [
     "CHANNELS",
     "PaperVO",
     "ResNetVO",
+    "GeometricInputVO",
     "build_model",
     "default_model_config",
     "flip_images",
@@ -232,6 +238,105 @@ class ResNetVO(nn.Module):
 
 
 _MODELS: dict[str, type[nn.Module]] = {"paper": PaperVO, "resnet": ResNetVO}
+#: Index of the source and target depth channels per input kind.
+_DEPTH_CHANNELS = {"depth": (0, 1), "rgbd": (3, 7)}
+#: Configuration keys passed to :class:`~sb3_egonav.odometry.warp.NominalWarp`.
+_WARP_KEYS = ("residual_scale", "gradient_scale", "max_residual", "max_gradient")
+
+
+class GeometricInputVO(nn.Module):
+    """An encoder fed the observation pair plus :class:`~sb3_egonav.odometry.warp.NominalWarp`
+    channels: the source depth warped by a reference motion, the residual, and so on.
+
+    The network predicts a correction to its reference motion. At inference the first reference
+    is the action's nominal motion and each of ``iterations`` passes re-warps by the current
+    estimate and adds the next correction, a learned Gauss-Newton refinement. Training feeds
+    references near the truth (see :meth:`sample_reference`) as well as the nominal ones, so every
+    pass sees inputs like those it was trained on.
+
+    Outputs are egomotion normalized by ``output_scale`` (the training std, a buffer saved with the
+    weights and set by :meth:`set_output_scale`), like the other models.
+
+    Args:
+        encoder: A :class:`PaperVO` or :class:`ResNetVO` built for
+            ``in_channels + N_WARP_CHANNELS`` input channels.
+        warp: The warp module (camera and nominal motion of the training env).
+        channels: ``"depth"`` or ``"rgbd"`` (where the depth frames sit in the input).
+        iterations: Refinement passes at inference (1: one correction of the nominal motion).
+    """
+
+    def __init__(
+        self, encoder: nn.Module, warp: nn.Module, channels: str = "depth", iterations: int = 1
+    ) -> None:
+        super().__init__()
+        if int(iterations) < 1:
+            raise ValueError(f"iterations must be >= 1, got {iterations}")
+        self.encoder = encoder
+        self.warp = warp
+        self.iterations = int(iterations)
+        self.src_index, self.tgt_index = _DEPTH_CHANNELS[channels]
+        self.in_channels = CHANNELS[channels]
+        self.height, self.width = encoder.height, encoder.width
+        self.action_conditioning = True
+        self.register_buffer("output_scale", torch.ones(4))
+
+    def set_output_scale(self, std: Any) -> None:
+        """Set the per-component normalization std of the outputs (4 floats, positive)."""
+        t = torch.as_tensor(std, dtype=torch.float32).reshape(4)
+        if not bool((t > 0).all()):
+            raise ValueError(f"output scale must be positive, got {t.tolist()}")
+        self.output_scale.copy_(t.to(self.output_scale.device))
+
+    def nominal(self, actions: torch.Tensor) -> torch.Tensor:
+        """The ``(B, 3)`` nominal ``(dx, dy, dyaw)`` of each action."""
+        return self.warp.motion[actions.long().clamp(0, self.warp.motion.shape[0] - 1)]
+
+    def _step(self, x: torch.Tensor, actions: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+        i, j = self.src_index, self.tgt_index
+        extra = self.warp(x[:, i : i + 1], x[:, j : j + 1], actions, motion=reference)
+        out = self.encoder(torch.cat([x, extra], dim=1), actions)
+        ref4 = torch.stack(
+            [reference[:, 0], reference[:, 1], torch.zeros_like(reference[:, 0]), reference[:, 2]], dim=1
+        )
+        return ref4 / self.output_scale + out
+
+    def forward(
+        self, x: torch.Tensor, actions: torch.Tensor | None = None, reference: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """Predict ``(B, 4)`` normalized egomotion from ``(B, C, H, W)`` pairs and actions.
+
+        Args:
+            x: Observation pairs.
+            actions: ``(B,)`` action codes (required).
+            reference: Optional ``(B, 3)`` reference ``(dx, dy, dyaw)``: one corrective pass
+                from it (training) instead of the iterated refinement from the nominal motion.
+        """
+        _check_input(x, self.in_channels, self.height, self.width)
+        if actions is None:
+            raise ValueError("a geometric-input odometer needs the actions (their nominal motion)")
+        if reference is not None:
+            return self._step(x, actions, reference)
+        ref = self.nominal(actions).to(x.dtype)
+        scale3 = self.output_scale[[0, 1, 3]]
+        for _ in range(self.iterations):
+            out = self._step(x, actions, ref)
+            ref = out[:, [0, 1, 3]] * scale3
+        return out
+
+    def sample_reference(
+        self, egomotion: torch.Tensor, actions: torch.Tensor, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """Training references: the nominal motion for a third of the batch, the true motion
+        plus Gaussian noise (std log-uniform in 2 mm / 0.1 deg .. 8 cm / 5 deg) for the rest."""
+        b = egomotion.shape[0]
+        dev, dt = egomotion.device, egomotion.dtype
+        true3 = egomotion[:, [0, 1, 3]]
+        u = torch.rand(b, 1, generator=generator, device=dev, dtype=dt)
+        sigma = torch.exp(math.log(0.002) + u * (math.log(0.08) - math.log(0.002)))
+        noise = torch.randn(b, 3, generator=generator, device=dev, dtype=dt) * sigma
+        near = true3 + noise
+        use_nominal = torch.rand(b, 1, generator=generator, device=dev, dtype=dt) < (1.0 / 3.0)
+        return torch.where(use_nominal, self.nominal(actions).to(dt), near)
 
 
 def default_model_config(
@@ -292,10 +397,24 @@ def build_model(config: dict[str, Any]) -> nn.Module:
     for key in ("blocks", "conv_channels"):
         if key in cfg and isinstance(cfg[key], list):
             cfg[key] = tuple(cfg[key])
+    geometry = cfg.pop("geometry", None)
+    warp_kwargs = {k: float(cfg.pop(k)) for k in _WARP_KEYS if k in cfg}
+    iterations = cfg.pop("iterations", 1)
+    in_channels = CHANNELS[channels]
+    if geometry is not None:
+        from sb3_egonav.odometry.warp import N_WARP_CHANNELS, NominalWarp
+
+        if not cfg.get("action_conditioning", False):
+            raise ValueError("geometric inputs need action_conditioning=True (the warp uses the action)")
+        in_channels += N_WARP_CHANNELS
     try:
-        return _MODELS[name](in_channels=CHANNELS[channels], **cfg)
+        net = _MODELS[name](in_channels=in_channels, **cfg)
     except TypeError as exc:
         raise ValueError(f"bad configuration for model {name!r}: {exc}") from exc
+    if geometry is None:
+        return net
+    warp = NominalWarp(net.height, net.width, geometry, **warp_kwargs)
+    return GeometricInputVO(net, warp, channels, int(iterations))
 
 
 def flip_images(x: torch.Tensor) -> torch.Tensor:

@@ -329,6 +329,14 @@ class Odometer(BaseOdometer):
         across dynamics is the point of the design, but it is worth knowing).
         """
         problems = check_contract(self.contract, sensor_contract)
+        geometry = self.model_config.get("geometry")
+        if geometry is not None:  # the network warps by the training env's nominal motion
+            for key, unit in (("forward_step", "m"), ("turn_angle", "deg")):
+                if key in sensor_contract and abs(float(sensor_contract[key]) - float(geometry[key])) > 1e-6:
+                    problems.append(
+                        f"{key.replace('_', ' ')}: checkpoint {float(geometry[key]):g} {unit} (its "
+                        f"geometric inputs warp by it), env {float(sensor_contract[key]):g} {unit}"
+                    )
         if problems:
             raise ValueError("odometer checkpoint does not match the env: " + "; ".join(problems))
         diffs = []

@@ -28,7 +28,7 @@ from sb3_egonav.odometry.dataset import EgomotionDataset, atomic_write_bytes
 from sb3_egonav.odometry.models import build_model, default_model_config, flip_batch
 from sb3_egonav.odometry.odometer import Odometer, _resolve_device
 
-__all__ = ["train_odometer", "normalization_std", "main"]
+__all__ = ["train_odometer", "normalization_std", "dataset_geometry", "main"]
 
 _STD_FLOOR = 1e-4
 _VAL_SPLITS = ("val-seen", "val-unseen")
@@ -44,6 +44,19 @@ def normalization_std(egomotion: np.ndarray, flip_augment: bool) -> np.ndarray:
     if flip_augment:
         y = np.concatenate([y, y * np.array([1.0, -1.0, 1.0, -1.0])])
     return np.maximum(y.std(axis=0), _STD_FLOOR).astype(np.float32)
+
+
+def dataset_geometry(dataset: EgomotionDataset) -> dict[str, float]:
+    """The camera and nominal motion of a dataset, as a geometric-input model's ``geometry``."""
+    from sb3_egonav.odometry.warp import GEOMETRY_KEYS
+
+    sc = dict(dataset.manifest.get("sensor_contract", {}))
+    forward_step, turn_angle = dataset.nominal_motion
+    sc.update(forward_step=forward_step, turn_angle=turn_angle)
+    missing = [k for k in GEOMETRY_KEYS if k not in sc]
+    if missing:
+        raise ValueError(f"dataset manifest lacks {missing} in its sensor contract (needed for geometric inputs)")
+    return {k: float(sc[k]) for k in GEOMETRY_KEYS}
 
 
 def _iterate(n: int, batch_size: int, rng: np.random.Generator | None) -> list[np.ndarray]:
@@ -111,6 +124,8 @@ def train_odometer(
     log_dir: str | Path | None = None,
     progress: bool = True,
     model_kwargs: dict[str, Any] | None = None,
+    geometric_inputs: bool = False,
+    refine_iterations: int = 4,
 ) -> Path:
     """Train an odometer and write its checkpoint.
 
@@ -136,6 +151,10 @@ def train_odometer(
         log_dir: TensorBoard log directory (``None``: no logging).
         progress: Show a tqdm progress bar.
         model_kwargs: Extra model constructor arguments (e.g. ``{"base_width": 16}``).
+        geometric_inputs: Feed the network the source depth warped by the action's nominal
+            motion (:mod:`sb3_egonav.odometry.warp`; camera and motion taken from the dataset)
+            and train it to refine a reference motion; needs action conditioning.
+        refine_iterations: Refinement passes of a geometric-input model at inference.
 
     Returns:
         ``out_path``.
@@ -153,6 +172,14 @@ def train_odometer(
         for s in _VAL_SPLITS
         if (dataset_dir / s / "manifest.json").is_file()
     }
+    extra = dict(model_kwargs or {})
+    if geometric_inputs:
+        if not action_conditioning:
+            raise ValueError("geometric_inputs needs action_conditioning=True (the warp uses the action)")
+        if int(refine_iterations) < 1:
+            raise ValueError(f"refine_iterations must be >= 1, got {refine_iterations}")
+        extra.setdefault("geometry", dataset_geometry(train))
+        extra.setdefault("iterations", int(refine_iterations))
     if isinstance(model, dict):
         config = dict(model)
     else:
@@ -163,7 +190,7 @@ def train_odometer(
             channels=channels,
             action_conditioning=action_conditioning,
             dropout=dropout,
-            **(model_kwargs or {}),
+            **extra,
         )
     if (int(config["height"]), int(config["width"])) != (train.height, train.width):
         raise ValueError(
@@ -184,6 +211,9 @@ def train_odometer(
 
     torch.manual_seed(seed)
     net = build_model(config).to(dev)
+    if hasattr(net, "set_output_scale"):
+        net.set_output_scale(std)
+    refines = hasattr(net, "sample_reference")
     opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
     sched = _make_schedule(opt, schedule, epochs)
     rng = np.random.default_rng(seed)
@@ -245,7 +275,10 @@ def train_odometer(
             if flip_augment:
                 mask = torch.from_numpy(rng.random(len(idx)) < 0.5).to(dev)
                 x, a, y = flip_batch(x, a, y, mask)
-            pred = net(x, a if action_conditioning else None)
+            if refines:
+                pred = net(x, a, reference=net.sample_reference(y, a))
+            else:
+                pred = net(x, a if action_conditioning else None)
             loss = F.smooth_l1_loss(pred, y / std_t)
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -349,6 +382,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--log-dir", default=None)
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--model-kwargs", default="{}", help="JSON dict of extra model arguments")
+    p.add_argument(
+        "--geometric-inputs",
+        action="store_true",
+        help="add the source depth warped by the nominal motion as input and refine iteratively",
+    )
+    p.add_argument("--refine-iterations", type=int, default=4, help="refinement passes at inference")
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -369,6 +408,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         resume=not args.no_resume,
         log_dir=args.log_dir,
         model_kwargs=json.loads(args.model_kwargs),
+        geometric_inputs=args.geometric_inputs,
+        refine_iterations=args.refine_iterations,
     )
     print(f"wrote {path}")
     return 0

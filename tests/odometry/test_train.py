@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -69,3 +70,47 @@ def test_normalization_std() -> None:
     assert std[2] == pytest.approx(1e-4)  # dz never varies: floor
     assert std[0] == pytest.approx(np.std(y[:, 0]), rel=1e-6)
     assert std[3] == pytest.approx(np.std(np.r_[y[:, 3], -y[:, 3]]), rel=1e-6)
+
+
+def test_geometric_inputs_learn_noisy_egomotion_from_few_pairs(tmp_path: Path) -> None:
+    """On real noisy-actuation pairs, the nominal-motion warp lets a small budget beat dead
+    reckoning's yaw error by far, where the plain network does not learn it yet."""
+    from sb3_egonav.odometry.collect import collect_egomotion
+
+    torch.set_num_threads(1)
+    kw = dict(preset="noisy", env_split="tiny", pairs_per_episode=8, width=40, height=40,
+              progress=False, n_workers=0)
+    collect_egomotion(tmp_path / "ds", split="train", pairs_per_scene=200, seed=0, **kw)
+    collect_egomotion(tmp_path / "ds", split="val-unseen", pairs_per_scene=40, seed=1, **kw)
+    val = EgomotionDataset(tmp_path / "ds", "val-unseen")
+    b = val.get_batch(np.arange(len(val)))
+    turn = math.radians(10.0)
+    nominal = {1: [0.25, 0, 0, 0], 2: [0, 0, 0, turn], 3: [0, 0, 0, -turn]}
+    dr_yaw = np.abs(np.array([nominal[int(a)] for a in b["action"]]) - b["egomotion"])[:, 3].mean()
+    yaw = {}
+    for geo in (True, False):
+        out = train_odometer(tmp_path / "ds", tmp_path / f"vo_{geo}.pt", epochs=8, batch_size=32,
+                             lr=1e-3, progress=False, geometric_inputs=geo, refine_iterations=4,
+                             device="cpu")
+        odo = Odometer.load(out)
+        err = np.abs(odo.predict_inputs(b["x"], b["action"]) - b["egomotion"])
+        yaw[geo] = err[:, 3].mean()
+    assert Odometer.load(tmp_path / "vo_True.pt").model_config["geometry"]["turn_angle"] == 10.0
+    assert yaw[True] < 0.6 * dr_yaw, (yaw, dr_yaw)
+    assert yaw[True] < 0.6 * yaw[False], (yaw, dr_yaw)
+
+
+def test_geometric_inputs_errors_and_motion_contract(synthetic: Path, tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="action_conditioning"):
+        train_odometer(synthetic, tmp_path / "a.pt", epochs=1, progress=False,
+                       geometric_inputs=True, action_conditioning=False)
+    with pytest.raises(ValueError, match="refine_iterations"):
+        train_odometer(synthetic, tmp_path / "a.pt", epochs=1, progress=False,
+                       geometric_inputs=True, refine_iterations=0)
+    out = train_odometer(synthetic, tmp_path / "g.pt", epochs=1, batch_size=64, progress=False,
+                         geometric_inputs=True, refine_iterations=2, device="cpu")
+    odo = Odometer.load(out)
+    contract = {**odo.contract, "forward_step": 0.25, "turn_angle": 10.0}
+    odo.check_compatible(contract)
+    with pytest.raises(ValueError, match="turn angle: checkpoint 10 deg"):
+        odo.check_compatible({**contract, "turn_angle": 30.0})

@@ -1,0 +1,212 @@
+"""Geometric input channels for VO networks: the source depth warped by the action's nominal motion.
+
+A learned odometer regresses a continuous egomotion from two depth frames. Most of that motion is
+known before looking: the action's nominal motion (0.25 m forward, a fixed turn). What is left —
+actuation noise, collisions — shows up as a small misalignment between the target frame and the
+source frame warped by the nominal motion. :class:`NominalWarp` computes that warp (by the
+nominal motion, or by any reference motion: :class:`~sb3_egonav.odometry.models.GeometricInputVO`
+re-warps by its own estimate and refines it) inside the network — pure torch, differentiable,
+batched — and hands the encoder the extra channels:
+
+* ``warped``: the source depth sampled where each target pixel lands under the motion
+  (normalized depth, 0 where invalid),
+* ``residual``: the sampled depth minus the depth each target point should have in the source
+  camera, in metres times ``residual_scale`` (zero where the motion is right),
+* ``grad_u * residual`` and ``grad_v * residual``: the residual times the sampled depth's
+  horizontal and vertical gradients — the per-pixel terms of a Gauss-Newton step, so that a
+  convolutional network with ReLUs need not learn the products itself,
+* ``valid``: 1 where the target depth is in range, its point projects inside the source image,
+  the sampled depth is no depth edge (``max_gradient``) and the residual is no occlusion
+  (``max_residual``); the other channels are zero elsewhere.
+
+Frames follow ``DESIGN.md``: the agent frame is x forward, y left, z up; the camera sits on the
+agent's vertical axis at ``camera_height`` with pitch ``camera_tilt`` (negative looks down) and
+intrinsics ``fx = fy = (W / 2) / tan(hfov / 2)``, ``c = ((W - 1) / 2, (H - 1) / 2)``, like
+:class:`sb3_egonav.sim.camera.CameraSpec`. The egomotion ``(dx, dy, dyaw)`` of a step maps a point
+of the target agent frame into the source agent frame: ``p_src = R(dyaw) p_tgt + (dx, dy)``.
+
+Mirroring both frames left-right (flip augmentation) and swapping the turn actions gives exactly the
+mirrored warp, because the nominal turns are symmetric and the principal point is centred.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from sb3_egonav.actions import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+
+__all__ = ["GEOMETRY_KEYS", "N_WARP_CHANNELS", "NominalWarp", "check_geometry"]
+
+#: Keys of the ``geometry`` configuration (all floats).
+GEOMETRY_KEYS = (
+    "hfov",
+    "camera_height",
+    "camera_tilt",
+    "min_depth",
+    "max_depth",
+    "forward_step",
+    "turn_angle",
+)
+#: Channels :class:`NominalWarp` adds to the input.
+N_WARP_CHANNELS = 5
+#: Number of action codes (STOP, FORWARD, LEFT, RIGHT, NO_ACTION); unknown codes warp by identity.
+_N_ACTION_CODES = 5
+
+
+def check_geometry(geometry: Mapping[str, Any]) -> dict[str, float]:
+    """Validate a ``geometry`` configuration and return it as a dict of floats.
+
+    Raises:
+        ValueError: A key is missing or unknown, or a value is out of range (named).
+    """
+    if not isinstance(geometry, Mapping):
+        raise ValueError(f"geometry must be a mapping with keys {GEOMETRY_KEYS}, got {geometry!r}")
+    missing = [k for k in GEOMETRY_KEYS if k not in geometry]
+    unknown = [k for k in geometry if k not in GEOMETRY_KEYS]
+    if missing or unknown:
+        raise ValueError(f"geometry: missing keys {missing}, unknown keys {unknown}")
+    g = {k: float(geometry[k]) for k in GEOMETRY_KEYS}
+    if not 0.0 < g["hfov"] < 180.0:
+        raise ValueError(f"geometry: hfov must be in (0, 180) degrees, got {g['hfov']}")
+    if not -90.0 < g["camera_tilt"] < 90.0:
+        raise ValueError(f"geometry: camera_tilt must be in (-90, 90) degrees, got {g['camera_tilt']}")
+    if not 0.0 <= g["min_depth"] < g["max_depth"]:
+        raise ValueError(
+            f"geometry: need 0 <= min_depth < max_depth, got {g['min_depth']} and {g['max_depth']}"
+        )
+    if g["forward_step"] < 0 or g["turn_angle"] < 0:
+        raise ValueError("geometry: forward_step and turn_angle must be non-negative")
+    return g
+
+
+class NominalWarp(nn.Module):
+    """Warp the source depth into the target view by each action's nominal motion.
+
+    Args:
+        height: Image height in pixels.
+        width: Image width in pixels.
+        geometry: Camera and motion: ``hfov`` (deg), ``camera_height`` (m), ``camera_tilt`` (deg),
+            ``min_depth`` / ``max_depth`` (m, what normalized depth 0 and 1 stand for),
+            ``forward_step`` (m) and ``turn_angle`` (deg).
+        residual_scale: Factor on the depth residual in metres, so that centimetre
+            misalignments reach the encoder at a useful magnitude.
+        gradient_scale: Factor on the depth gradient (metres per pixel) in the product channels.
+        max_residual: Residuals larger than this (metres: occlusions, points that left the
+            view) are masked out.
+        max_gradient: Pixels whose sampled source depth changes by more than this per pixel
+            (metres: depth edges) are masked out.
+    """
+
+    def __init__(
+        self,
+        height: int,
+        width: int,
+        geometry: Mapping[str, Any],
+        residual_scale: float = 5.0,
+        gradient_scale: float = 20.0,
+        max_residual: float = 0.5,
+        max_gradient: float = 0.25,
+    ) -> None:
+        super().__init__()
+        g = check_geometry(geometry)
+        self.height, self.width = int(height), int(width)
+        self.geometry = g
+        self.residual_scale = float(residual_scale)
+        self.gradient_scale = float(gradient_scale)
+        self.max_residual = float(max_residual)
+        self.max_gradient = float(max_gradient)
+        self.min_depth, self.max_depth = g["min_depth"], g["max_depth"]
+        fx = (self.width / 2.0) / math.tan(math.radians(g["hfov"]) / 2.0)
+        cx, cy = (self.width - 1) / 2.0, (self.height - 1) / 2.0
+        t = math.radians(g["camera_tilt"])
+        forward = torch.tensor([math.cos(t), 0.0, math.sin(t)])
+        right = torch.tensor([0.0, -1.0, 0.0])
+        down = torch.tensor([math.sin(t), 0.0, -math.cos(t)])
+        u = (torch.arange(self.width, dtype=torch.float32) - cx) / fx
+        v = (torch.arange(self.height, dtype=torch.float32) - cy) / fx
+        vv, uu = torch.meshgrid(v, u, indexing="ij")
+        rays = forward + uu.reshape(-1, 1) * right + vv.reshape(-1, 1) * down  # (HW, 3), unit z-depth
+        self.register_buffer("rays", rays, persistent=False)
+        # camera axes as rows: agent-frame offset from the camera -> (x right, y down, z optical)
+        self.register_buffer("cam_axes", torch.stack([right, down, forward]), persistent=False)
+        self.register_buffer(
+            "camera_offset", torch.tensor([0.0, 0.0, g["camera_height"]]), persistent=False
+        )
+        self.fx, self.cx, self.cy = fx, cx, cy
+        motion = torch.zeros(_N_ACTION_CODES, 3)  # (dx, dy, dyaw) per action code
+        turn = math.radians(g["turn_angle"])
+        motion[MOVE_FORWARD, 0] = g["forward_step"]
+        motion[TURN_LEFT, 2] = turn
+        motion[TURN_RIGHT, 2] = -turn
+        self.register_buffer("motion", motion, persistent=False)
+
+    def forward(
+        self,
+        depth_src: torch.Tensor,
+        depth_tgt: torch.Tensor,
+        actions: torch.Tensor,
+        motion: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """The ``(B, 5, H, W)`` warp channels of normalized depth pairs.
+
+        Args:
+            depth_src: ``(B, 1, H, W)`` normalized source depth.
+            depth_tgt: ``(B, 1, H, W)`` normalized target depth.
+            actions: ``(B,)`` action codes (their nominal motion is the warp).
+            motion: Optional ``(B, 3)`` ``(dx, dy, dyaw)`` to warp by instead of the nominal
+                motion (checks and analysis).
+        """
+        b = depth_src.shape[0]
+        span = self.max_depth - self.min_depth
+        d_t = depth_tgt.reshape(b, -1)
+        valid_t = (d_t > 1e-3) & (d_t < 1.0 - 1e-3)
+        z_t = self.min_depth + d_t * span  # metres, (B, HW)
+        pts = self.rays.unsqueeze(0) * z_t.unsqueeze(-1) + self.camera_offset  # target agent frame
+        if motion is None:
+            m = self.motion[actions.long().clamp(0, _N_ACTION_CODES - 1)]  # (B, 3)
+        else:
+            m = motion.reshape(b, 3).to(depth_src.dtype)
+        c, s = torch.cos(m[:, 2]).view(b, 1), torch.sin(m[:, 2]).view(b, 1)
+        x = c * pts[..., 0] - s * pts[..., 1] + m[:, 0:1]
+        y = s * pts[..., 0] + c * pts[..., 1] + m[:, 1:2]
+        q = torch.stack([x, y, pts[..., 2]], dim=-1) - self.camera_offset  # source agent frame
+        cam = q @ self.cam_axes.T  # (B, HW, 3): right, down, optical
+        z_s = cam[..., 2]
+        in_front = z_s > max(self.min_depth, 1e-3)
+        z_safe = torch.where(in_front, z_s, torch.ones_like(z_s))
+        u = self.fx * cam[..., 0] / z_safe + self.cx
+        v = self.fx * cam[..., 1] / z_safe + self.cy
+        inside = in_front & (u >= 0) & (u <= self.width - 1) & (v >= 0) & (v <= self.height - 1)
+        grid = torch.stack(
+            [2.0 * u / max(self.width - 1, 1) - 1.0, 2.0 * v / max(self.height - 1, 1) - 1.0], dim=-1
+        ).view(b, self.height, self.width, 2)
+        warped = F.grid_sample(depth_src, grid, mode="bilinear", padding_mode="border", align_corners=True)
+        warped = warped.view(b, -1)
+        valid = valid_t & inside & (warped > 1e-3) & (warped < 1.0 - 1e-3)
+        shape = (b, 1, self.height, self.width)
+        raw = warped.view(shape)  # normalized sampled source depth
+        raw_m = self.min_depth + raw * span
+        res_m = raw_m - z_s.view(shape)  # metres; 0 where the reference motion is right
+        # gradients of the sampled (unmasked) source depth in metres per pixel
+        gu = torch.zeros_like(raw_m)
+        gv = torch.zeros_like(raw_m)
+        gu[..., 1:-1] = 0.5 * (raw_m[..., 2:] - raw_m[..., :-2])
+        gv[..., 1:-1, :] = 0.5 * (raw_m[..., 2:, :] - raw_m[..., :-2, :])
+        # robust mask: depth edges (bilinear sampling across them is meaningless) and gross
+        # residuals (occlusions, points that left the view) carry no small-motion signal
+        valid = valid.view(shape)
+        valid = valid & (gu.abs() < self.max_gradient) & (gv.abs() < self.max_gradient)
+        valid = valid & (res_m.abs() < self.max_residual)
+        validf = valid.to(depth_src.dtype)
+        res = res_m * validf
+        k = self.residual_scale
+        return torch.cat(
+            [raw * validf, res * k, gu * res * (k * self.gradient_scale), gv * res * (k * self.gradient_scale), validf],
+            dim=1,
+        )

@@ -1,0 +1,138 @@
+"""The nominal-motion warp: geometry against rendered frames, masks, flip symmetry, config errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import sb3_egonav
+from sb3_egonav.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
+from sb3_egonav.odometry.models import (
+    GeometricInputVO,
+    build_model,
+    default_model_config,
+    flip_actions,
+)
+from sb3_egonav.odometry.warp import GEOMETRY_KEYS, NominalWarp, check_geometry
+
+
+def _geometry(env: object) -> dict[str, float]:
+    sc = env.unwrapped.sensor_contract()  # type: ignore[attr-defined]
+    return {k: float(sc[k]) for k in GEOMETRY_KEYS}
+
+
+@pytest.fixture(scope="module")
+def pairs() -> dict[str, torch.Tensor]:
+    """Consecutive rendered depth frames of the noisy preset with their true egomotion."""
+    env = sb3_egonav.make_env("noisy", "tiny", width=48, height=48, seed=3)
+    obs, _ = env.reset(seed=3)
+    src, tgt, acts, ego = [], [], [], []
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        a = int(rng.choice([MOVE_FORWARD, TURN_LEFT, TURN_RIGHT], p=[0.5, 0.25, 0.25]))
+        nobs, _r, term, trunc, info = env.step(a)
+        if not info["collided"]:
+            src.append(obs["depth"])
+            tgt.append(nobs["depth"])
+            acts.append(a)
+            ego.append(info["egomotion"])
+        obs = nobs
+        if term or trunc:
+            obs, _ = env.reset()
+    geometry = _geometry(env)
+    env.close()
+    return {
+        "src": torch.as_tensor(np.stack(src)),
+        "tgt": torch.as_tensor(np.stack(tgt)),
+        "actions": torch.as_tensor(acts),
+        "egomotion": torch.as_tensor(np.stack(ego), dtype=torch.float32),
+        "geometry": geometry,  # type: ignore[dict-item]
+    }
+
+
+def _mean_abs_residual(out: torch.Tensor, warp: NominalWarp) -> float:
+    res, valid = out[:, 1], out[:, 4]
+    return float(res.abs().sum() / valid.sum()) / warp.residual_scale
+
+
+def test_true_motion_aligns_the_frames(pairs: dict) -> None:
+    warp = NominalWarp(48, 48, pairs["geometry"])
+    true3 = pairs["egomotion"][:, [0, 1, 3]]
+    aligned = warp(pairs["src"], pairs["tgt"], pairs["actions"], motion=true3)
+    nominal = warp(pairs["src"], pairs["tgt"], pairs["actions"])
+    still = warp(pairs["src"], pairs["tgt"], pairs["actions"], motion=torch.zeros_like(true3))
+    r_true = _mean_abs_residual(aligned, warp)
+    r_nom = _mean_abs_residual(nominal, warp)
+    r_zero = _mean_abs_residual(still, warp)
+    # the rendered target is the source seen from the true pose: residuals of a few mm only
+    assert r_true < 0.01, r_true
+    assert r_nom > 10 * r_true and r_zero > 1.5 * r_nom, (r_true, r_nom, r_zero)
+    assert 0.5 < float(aligned[:, 4].mean()) <= 1.0
+
+
+def test_nominal_motion_table_and_stop_identity(pairs: dict) -> None:
+    warp = NominalWarp(48, 48, pairs["geometry"])
+    g = pairs["geometry"]
+    np.testing.assert_allclose(warp.motion[MOVE_FORWARD].numpy(), [g["forward_step"], 0, 0])
+    np.testing.assert_allclose(warp.motion[TURN_LEFT, 2].item(), np.radians(g["turn_angle"]), rtol=1e-6)
+    assert warp.motion[TURN_RIGHT, 2].item() == -warp.motion[TURN_LEFT, 2].item()
+    assert not warp.motion[STOP].any()
+    # warping a frame onto itself by the identity (STOP) leaves no residual
+    d = pairs["src"][:4]
+    out = warp(d, d, torch.full((4,), STOP))
+    assert float(out[:, 1].abs().max()) < 1e-4
+
+
+def test_warp_is_mirror_symmetric(pairs: dict) -> None:
+    warp = NominalWarp(48, 48, pairs["geometry"])
+    s, t, a = pairs["src"], pairs["tgt"], pairs["actions"]
+    out = warp(s, t, a)
+    mirrored = warp(torch.flip(s, dims=[-1]), torch.flip(t, dims=[-1]), flip_actions(a))
+    expected = torch.flip(out, dims=[-1])
+    expected[:, 2] *= -1  # the horizontal gradient changes sign in a mirror
+    torch.testing.assert_close(mirrored, expected, atol=2e-4, rtol=1e-4)
+
+
+def test_geometric_model_refines_and_checks_inputs(pairs: dict) -> None:
+    torch.manual_seed(0)
+    cfg = default_model_config(
+        "paper", 48, 48, geometry=pairs["geometry"], iterations=3, conv_channels=[8, 8, 8], embed_dim=32
+    )
+    net = build_model(cfg)
+    assert isinstance(net, GeometricInputVO) and net.iterations == 3
+    net.set_output_scale([0.1, 0.05, 1.0, 0.1])
+    x = torch.cat([pairs["src"], pairs["tgt"]], dim=1)[:5]
+    a = pairs["actions"][:5]
+    assert net(x, a).shape == (5, 4)
+    ref = pairs["egomotion"][:5, [0, 1, 3]]
+    one = net(x, a, reference=ref)
+    # one pass predicts reference + correction, in units of the output scale
+    corr = one - torch.stack([ref[:, 0] / 0.1, ref[:, 1] / 0.05, torch.zeros(5), ref[:, 2] / 0.1], dim=1)
+    assert torch.isfinite(corr).all()
+    samples = net.sample_reference(pairs["egomotion"], pairs["actions"])
+    assert samples.shape == (len(pairs["actions"]), 3)
+    with pytest.raises(ValueError, match="needs the actions"):
+        net(x)
+    with pytest.raises(ValueError, match="positive"):
+        net.set_output_scale([0.1, 0.0, 1.0, 0.1])
+    with pytest.raises(ValueError, match="action_conditioning"):
+        build_model({**cfg, "action_conditioning": False})
+    with pytest.raises(ValueError, match="iterations"):
+        build_model({**cfg, "iterations": 0})
+
+
+def test_check_geometry_errors() -> None:
+    good = dict(hfov=90, camera_height=1.25, camera_tilt=0, min_depth=0, max_depth=10,
+                forward_step=0.25, turn_angle=10)
+    assert check_geometry(good)["hfov"] == 90.0
+    with pytest.raises(ValueError, match="missing keys"):
+        check_geometry({k: v for k, v in good.items() if k != "hfov"})
+    with pytest.raises(ValueError, match="unknown keys"):
+        check_geometry({**good, "fov": 1})
+    with pytest.raises(ValueError, match="hfov"):
+        check_geometry({**good, "hfov": 200})
+    with pytest.raises(ValueError, match="min_depth"):
+        check_geometry({**good, "min_depth": 11})
+    with pytest.raises(ValueError, match="mapping"):
+        check_geometry([1, 2])  # type: ignore[arg-type]

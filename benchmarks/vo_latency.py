@@ -5,9 +5,11 @@ Measures, on one CPU thread:
 * ``PaperVO`` at 64x64 (action-conditioned, as trained by default), batch 1, through
   ``Odometer.predict`` (the call ``EgoLocalization`` makes every step): ms per pair;
 * one env step (random motion actions in a ``val`` house, 64x64 depth): ms per step;
-* batch throughput: pairs per second at batch 64 (``Odometer.predict_batch``).
+* batch throughput: pairs per second at batch 64 (``Odometer.predict_batch``);
+* the geometric-input ``PaperVO`` (``train-odometer --geometric-inputs``: the nominal-motion warp
+  and ``--iterations`` refinement passes, as bundled for the noisy preset), batch 1 and 64.
 
-Run: ``python benchmarks/vo_latency.py [--pairs 2000] [--steps 500]``.
+Run: ``python benchmarks/vo_latency.py [--pairs 2000] [--steps 500] [--iterations 6]``.
 """
 
 from __future__ import annotations
@@ -23,8 +25,13 @@ from sb3_egonav.odometry.models import build_model, default_model_config
 from sb3_egonav.odometry.odometer import Odometer
 
 
-def _odometer(size: int) -> Odometer:
-    cfg = default_model_config("paper", size, size, action_conditioning=True)
+def _odometer(size: int, iterations: int = 0) -> Odometer:
+    extra = {}
+    if iterations:
+        extra = {"iterations": iterations, "geometry": {
+            "hfov": 90.0, "camera_height": 1.25, "camera_tilt": 0.0, "min_depth": 0.0,
+            "max_depth": 10.0, "forward_step": 0.25, "turn_angle": 10.0}}
+    cfg = default_model_config("paper", size, size, action_conditioning=True, **extra)
     contract = {"width": size, "height": size, "hfov": 90.0, "camera_height": 1.25,
                 "camera_tilt": 0.0, "min_depth": 0.0, "max_depth": 10.0, "channels": "depth",
                 "action_conditioning": True}
@@ -37,18 +44,25 @@ def main() -> None:
     p.add_argument("--pairs", type=int, default=2000)
     p.add_argument("--steps", type=int, default=500)
     p.add_argument("--size", type=int, default=64)
+    p.add_argument("--iterations", type=int, default=6, help="passes of the geometric-input model")
     args = p.parse_args()
     torch.set_num_threads(1)
-    odo = _odometer(args.size)
     rng = np.random.default_rng(0)
     a = rng.random((1, args.size, args.size), dtype=np.float32)
     b = rng.random((1, args.size, args.size), dtype=np.float32)
-    for _ in range(50):
-        odo.predict(a, b, 1)
-    t = time.perf_counter()
-    for i in range(args.pairs):
-        odo.predict(a, b, 1 + i % 3)
-    vo_ms = (time.perf_counter() - t) / args.pairs * 1e3
+
+    def latency(odo: Odometer, pairs: int) -> float:
+        for _ in range(50):
+            odo.predict(a, b, 1)
+        t = time.perf_counter()
+        for i in range(pairs):
+            odo.predict(a, b, 1 + i % 3)
+        return (time.perf_counter() - t) / pairs * 1e3
+
+    odo = _odometer(args.size)
+    geo = _odometer(args.size, args.iterations)
+    vo_ms = latency(odo, args.pairs)
+    geo_ms = latency(geo, max(args.pairs // 4, 50))
 
     env = sb3_egonav.make_env("habitat2019", "val", width=args.size, height=args.size)
     env.reset(seed=0)
@@ -69,17 +83,25 @@ def main() -> None:
     da = rng.random((bs, 1, args.size, args.size), dtype=np.float32)
     db = rng.random((bs, 1, args.size, args.size), dtype=np.float32)
     acts = rng.integers(1, 4, bs)
-    odo.predict_batch(da, db, acts)
-    reps = 30
-    t = time.perf_counter()
-    for _ in range(reps):
+
+    def throughput(odo: Odometer, reps: int) -> float:
         odo.predict_batch(da, db, acts)
-    pairs_per_s = reps * bs / (time.perf_counter() - t)
+        t = time.perf_counter()
+        for _ in range(reps):
+            odo.predict_batch(da, db, acts)
+        return reps * bs / (time.perf_counter() - t)
+
+    pairs_per_s = throughput(odo, 30)
+    geo_pairs_per_s = throughput(geo, 8)
 
     print(f"PaperVO {args.size}x{args.size}, 1 thread, batch 1: {vo_ms:.3f} ms/pair")
     print(f"env step ({args.size}x{args.size} depth, val house, random actions): {step_ms:.3f} ms")
     print(f"VO / env step: {vo_ms / step_ms:.3f}")
     print(f"batch {bs} throughput: {pairs_per_s:.0f} pairs/s")
+    print(
+        f"geometric-input PaperVO, {args.iterations} passes, batch 1: {geo_ms:.3f} ms/pair "
+        f"({geo_ms / step_ms:.3f} env steps); batch {bs}: {geo_pairs_per_s:.0f} pairs/s"
+    )
 
 
 if __name__ == "__main__":

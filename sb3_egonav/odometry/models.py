@@ -293,8 +293,8 @@ class GeometricInputVO(nn.Module):
 
     def _step(self, x: torch.Tensor, actions: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
         i, j = self.src_index, self.tgt_index
-        extra = self.warp(x[:, i : i + 1], x[:, j : j + 1], actions, motion=reference)
-        out = self.encoder(torch.cat([x, extra], dim=1), actions)
+        inputs = self.warp(x[:, i : i + 1], x[:, j : j + 1], actions, motion=reference, prefix=x)
+        out = self.encoder(inputs, actions)
         ref4 = torch.stack(
             [reference[:, 0], reference[:, 1], torch.zeros_like(reference[:, 0]), reference[:, 2]], dim=1
         )

@@ -132,12 +132,16 @@ class NominalWarp(nn.Module):
         v = (torch.arange(self.height, dtype=torch.float32) - cy) / fx
         vv, uu = torch.meshgrid(v, u, indexing="ij")
         rays = forward + uu.reshape(-1, 1) * right + vv.reshape(-1, 1) * down  # (HW, 3), unit z-depth
-        self.register_buffer("rays", rays, persistent=False)
-        # camera axes as rows: agent-frame offset from the camera -> (x right, y down, z optical)
-        self.register_buffer("cam_axes", torch.stack([right, down, forward]), persistent=False)
-        self.register_buffer(
-            "camera_offset", torch.tensor([0.0, 0.0, g["camera_height"]]), persistent=False
-        )
+        # ray components in the agent frame (x forward, y left, z up), per unit z-depth
+        self.register_buffer("rays_x", rays[:, 0].reshape(1, -1).contiguous(), persistent=False)
+        self.register_buffer("rays_y", rays[:, 1].reshape(1, -1).contiguous(), persistent=False)
+        self.register_buffer("rays_z", rays[:, 2].reshape(1, -1).contiguous(), persistent=False)
+        self._tilted = abs(t) > 0.0
+        self._sin_t, self._cos_t = math.sin(t), math.cos(t)
+        # a camera point (right, down, optical) = (-y, sin t x - cos t z, cos t x + sin t z)
+        # projects to grid_sample's normalized coordinates u' = -fx y / (optical (W-1) / 2)
+        self._ku = -fx / max((self.width - 1) / 2.0, 0.5)
+        self._kv = fx / max((self.height - 1) / 2.0, 0.5)
         self.fx, self.cx, self.cy = fx, cx, cy
         motion = torch.zeros(_N_ACTION_CODES, 3)  # (dx, dy, dyaw) per action code
         turn = math.radians(g["turn_angle"])
@@ -152,6 +156,7 @@ class NominalWarp(nn.Module):
         depth_tgt: torch.Tensor,
         actions: torch.Tensor,
         motion: torch.Tensor | None = None,
+        prefix: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """The ``(B, 5, H, W)`` warp channels of normalized depth pairs.
 
@@ -160,53 +165,56 @@ class NominalWarp(nn.Module):
             depth_tgt: ``(B, 1, H, W)`` normalized target depth.
             actions: ``(B,)`` action codes (their nominal motion is the warp).
             motion: Optional ``(B, 3)`` ``(dx, dy, dyaw)`` to warp by instead of the nominal
-                motion (checks and analysis).
+                motion (iterative refinement, checks).
+            prefix: Optional ``(B, C, H, W)`` channels to put before the warp channels in the
+                returned tensor (saves a copy when the caller concatenates them anyway).
         """
         b = depth_src.shape[0]
         span = self.max_depth - self.min_depth
         d_t = depth_tgt.reshape(b, -1)
-        valid_t = (d_t > 1e-3) & (d_t < 1.0 - 1e-3)
-        z_t = self.min_depth + d_t * span  # metres, (B, HW)
-        pts = self.rays.unsqueeze(0) * z_t.unsqueeze(-1) + self.camera_offset  # target agent frame
+        valid = (d_t > 1e-3) & (d_t < 1.0 - 1e-3)
+        z_t = d_t * span
+        if self.min_depth:
+            z_t = z_t + self.min_depth  # metres, (B, HW)
         if motion is None:
             m = self.motion[actions.long().clamp(0, _N_ACTION_CODES - 1)]  # (B, 3)
         else:
             m = motion.reshape(b, 3).to(depth_src.dtype)
-        c, s = torch.cos(m[:, 2]).view(b, 1), torch.sin(m[:, 2]).view(b, 1)
-        x = c * pts[..., 0] - s * pts[..., 1] + m[:, 0:1]
-        y = s * pts[..., 0] + c * pts[..., 1] + m[:, 1:2]
-        q = torch.stack([x, y, pts[..., 2]], dim=-1) - self.camera_offset  # source agent frame
-        cam = q @ self.cam_axes.T  # (B, HW, 3): right, down, optical
-        z_s = cam[..., 2]
+        c, s = torch.cos(m[:, 2:3]), torch.sin(m[:, 2:3])
+        # target point in the target agent frame: rays * z (+ camera height, which cancels)
+        px, py, pz = self.rays_x * z_t, self.rays_y * z_t, self.rays_z * z_t
+        # into the source agent frame, relative to the camera: R(dyaw) p + (dx, dy)
+        x = c * px - s * py + m[:, 0:1]
+        y = s * px + c * py + m[:, 1:2]
+        if self._tilted:
+            down = self._sin_t * x - self._cos_t * pz
+            z_s = self._cos_t * x + self._sin_t * pz
+        else:
+            down, z_s = -pz, x
         in_front = z_s > max(self.min_depth, 1e-3)
-        z_safe = torch.where(in_front, z_s, torch.ones_like(z_s))
-        u = self.fx * cam[..., 0] / z_safe + self.cx
-        v = self.fx * cam[..., 1] / z_safe + self.cy
-        inside = in_front & (u >= 0) & (u <= self.width - 1) & (v >= 0) & (v <= self.height - 1)
-        grid = torch.stack(
-            [2.0 * u / max(self.width - 1, 1) - 1.0, 2.0 * v / max(self.height - 1, 1) - 1.0], dim=-1
-        ).view(b, self.height, self.width, 2)
-        warped = F.grid_sample(depth_src, grid, mode="bilinear", padding_mode="border", align_corners=True)
-        warped = warped.view(b, -1)
-        valid = valid_t & inside & (warped > 1e-3) & (warped < 1.0 - 1e-3)
+        inv = 1.0 / torch.where(in_front, z_s, torch.ones_like(z_s))
+        gx = y * inv * self._ku  # grid_sample coordinates (align_corners=True), -1 .. 1 inside
+        gy = down * inv * self._kv
+        valid &= in_front & (gx.abs() <= 1.0) & (gy.abs() <= 1.0)
+        grid = torch.stack([gx, gy], dim=-1).view(b, self.height, self.width, 2)
         shape = (b, 1, self.height, self.width)
-        raw = warped.view(shape)  # normalized sampled source depth
-        raw_m = self.min_depth + raw * span
+        raw = F.grid_sample(depth_src, grid, mode="bilinear", padding_mode="border", align_corners=True)
+        valid = valid.view(shape) & (raw > 1e-3) & (raw < 1.0 - 1e-3)
+        raw_m = raw * span
+        if self.min_depth:
+            raw_m = raw_m + self.min_depth
         res_m = raw_m - z_s.view(shape)  # metres; 0 where the reference motion is right
         # gradients of the sampled (unmasked) source depth in metres per pixel
-        gu = torch.zeros_like(raw_m)
-        gv = torch.zeros_like(raw_m)
-        gu[..., 1:-1] = 0.5 * (raw_m[..., 2:] - raw_m[..., :-2])
-        gv[..., 1:-1, :] = 0.5 * (raw_m[..., 2:, :] - raw_m[..., :-2, :])
+        gu = F.pad(0.5 * (raw_m[..., 2:] - raw_m[..., :-2]), (1, 1, 0, 0))
+        gv = F.pad(0.5 * (raw_m[..., 2:, :] - raw_m[..., :-2, :]), (0, 0, 1, 1))
         # robust mask: depth edges (bilinear sampling across them is meaningless) and gross
         # residuals (occlusions, points that left the view) carry no small-motion signal
-        valid = valid.view(shape)
-        valid = valid & (gu.abs() < self.max_gradient) & (gv.abs() < self.max_gradient)
-        valid = valid & (res_m.abs() < self.max_residual)
+        valid &= (gu.abs() < self.max_gradient) & (gv.abs() < self.max_gradient)
+        valid &= res_m.abs() < self.max_residual
         validf = valid.to(depth_src.dtype)
-        res = res_m * validf
-        k = self.residual_scale
-        return torch.cat(
-            [raw * validf, res * k, gu * res * (k * self.gradient_scale), gv * res * (k * self.gradient_scale), validf],
-            dim=1,
-        )
+        res = res_m * validf * self.residual_scale
+        kg = self.gradient_scale
+        channels = [raw * validf, res, gu * res * kg, gv * res * kg, validf]
+        if prefix is not None:
+            channels.insert(0, prefix)
+        return torch.cat(channels, dim=1)

@@ -3,14 +3,16 @@
 Prints, at the same resolution (default 64x64 depth):
 
 * PointNavEnv steps/s with random actions on a ``val`` house, per preset;
-* bare pybullet ``getCameraImage`` frames/s on the same scene, resolution and poses, and the
-  same with the floor and ceiling rasterised (what the analytic planes of depth-only cameras
-  save);
+* bare pybullet ``getCameraImage`` frames/s on the same scene, resolution and poses: of the
+  house's geometry as pybullet renders it with the floor and ceiling left to the analytic planes
+  (the reference of the target), of everything rasterised, and of what the env itself still
+  rasterises (the furniture: depth-only cameras ray-cast the walls, see ``sb3_egonav.sim.world``);
 * MiniWorld steps/s where the ``miniworld`` package is installed (headless pyglet);
 * reset time, and RSS growth over repeated scene switches.
 
-and the ratios the targets are stated in: env step time / bare render time (target <= 1.25),
-noisy presets' step time / noiseless step time (target <= 1.10), PointNavEnv / MiniWorld steps/s.
+and the ratios the targets are stated in: env step time / bare render time of the same view
+(target <= 1.25), noisy presets' step time / the noiseless step time of an env with the same
+sensors (target <= 1.10), PointNavEnv / MiniWorld steps/s.
 
 Usage: ``python benchmarks/env_throughput.py [--steps 3000] [--size 64] [--switches 200]``
 """
@@ -104,22 +106,28 @@ def main() -> None:
     _run_env(env, 200, 1)  # warm-up
     step_t, poses = _run_env(env, args.steps, 0)
     step_best = min(_run_env(env, 200, 10 + k)[0] for k in range(10))  # best block of 200 steps
-    render_t = _bare_render(base.world, poses)
-    print(f"scene {base.scene.scene_id}: {len(base.scene.boxes)} boxes, {base.world.num_bodies} bodies")
+    from sb3_egonav.sim.world import BulletWorld
+
+    cam = base.world.camera
+    walls = BulletWorld(cam, analytic_walls=False)  # pybullet rasterises the house's walls too
+    walls.load_scene(base.scene)
+    full = BulletWorld(cam, analytic_planes=False)  # ... and the floor and ceiling
+    full.load_scene(base.scene)
+    render_t = min(_bare_render(walls, poses) for _ in range(2))
+    full_t = min(_bare_render(full, poses[:1000]) for _ in range(2))
+    own_t = min(_bare_render(base.world, poses) for _ in range(2))
+    print(f"scene {base.scene.scene_id}: {len(base.scene.boxes)} boxes; pybullet bodies: "
+          f"{walls.num_bodies} (walls and furniture), {base.world.num_bodies} (the env's: furniture)")
+    walls.close()
+    full.close()
     print(f"first reset (builds the scene and navigation grid): {first_reset * 1e3:.1f} ms")
     print(f"reset in the same scene (new geodesic field): {reset_same_scene * 1e3:.1f} ms")
     print(f"PointNavEnv habitat2019 {size}x{size}: {1 / step_t:8.0f} steps/s ({step_t * 1e3:.3f} ms)")
-    print(f"bare getCameraImage      {size}x{size}: {1 / render_t:8.0f} frames/s ({render_t * 1e3:.3f} ms)")
-    print(f"ratio env step / bare render: {step_t / render_t:.3f}  (target <= 1.25)")
-    from sb3_egonav.sim.world import BulletWorld
-
-    full = BulletWorld(base.world.camera, analytic_planes=False)
-    full.load_scene(base.scene)
-    full_t = min(_bare_render(full, poses[:1000]) for _ in range(2))
-    planes_t = min(_bare_render(base.world, poses[:1000]) for _ in range(2))
-    full.close()
-    print(f"floor and ceiling rasterised: {full_t * 1e3:.3f} ms per frame; analytic planes "
-          f"{planes_t * 1e3:.3f} ms = {planes_t / full_t:.2f}x")
+    print(f"bare getCameraImage of the house {size}x{size}: {1 / render_t:8.0f} frames/s "
+          f"({render_t * 1e3:.3f} ms; floor and ceiling rasterised too: {full_t * 1e3:.3f} ms)")
+    print(f"ratio env step / bare render of the same view: {step_t / render_t:.3f}  (target <= 1.25)")
+    print(f"the env's own getCameraImage (furniture only): {own_t * 1e3:.3f} ms; the rest of its "
+          f"step (wall ray cast, depth assembly, motion, task): {(step_t - own_t) * 1e3:.3f} ms")
 
     # Noise overhead. Whole-step timings of a noisy and a noiseless env differ in their
     # trajectories (different views cost different render times), so the noise models are
@@ -155,9 +163,18 @@ def main() -> None:
         _run_env(env_n, 200, 1)
         tn, _ = _run_env(env_n, args.steps, 0)
         env_n.close()
+        base_t, base_best, sensors = step_t, step_best, "depth"
+        if rgb_noise:  # the noiseless step of an env with the same sensors (RGB is rasterised)
+            env_q = sb3_egonav.make_env("habitat2019", "val", seed=0, width=size, height=size, rgb=True)
+            _run_env(env_q, 200, 1)
+            base_t, _ = _run_env(env_q, args.steps, 0)
+            base_best = min(_run_env(env_q, 200, 10 + k)[0] for k in range(10))
+            env_q.close()
+            sensors = "RGB-D"
         print(f"{preset:14s}: {1 / tn:8.0f} steps/s (own trajectory); noise models "
-              f"{noise_t * 1e6:.0f} us/step = {1 + noise_t / step_t:.3f}x the mean noiseless step "
-              f"(target <= 1.10), {1 + noise_t / step_best:.3f}x its cheapest 200-step block")
+              f"{noise_t * 1e6:.0f} us/step = {1 + noise_t / base_t:.3f}x the mean noiseless "
+              f"{sensors} step (target <= 1.10), {1 + noise_t / base_best:.3f}x its cheapest "
+              "200-step block")
 
     mw = _miniworld(size, args.steps)
     if mw is None:

@@ -4,7 +4,10 @@ pybullet is used only as a renderer here (one ``BulletClient`` in DIRECT mode pe
 agent motion and collisions are resolved on the navigation grid, as Habitat does on its navmesh.
 Scene geometry is uploaded as few, merged meshes (one per colour), with faces that can never be
 seen (box bottoms, wall tops at the ceiling) left out, because TinyRenderer's cost grows with
-the triangles it draws.
+the triangles it draws — above all with the pixels it fills. Depth-only TinyRenderer worlds of
+procedural houses therefore rasterise only the furniture: the floor and ceiling planes and, for an
+untilted camera, the floor-to-ceiling boxes (the walls) are ray-cast in closed form, one 2-D ray
+per image column (see :class:`BulletWorld`).
 """
 
 from __future__ import annotations
@@ -164,13 +167,25 @@ class BulletWorld:
             plane (rays going up). The house is closed by walls and every box stands between
             the two planes, so a ray that misses every box meets one of them first; the depth
             image equals the full rendering (tested) at a much lower rasterisation cost.
+        analytic_walls: with analytic planes and an untilted camera, also leave the boxes that
+            stand from the floor to the ceiling (the walls) out of the rasterised geometry: a
+            pixel's ray then meets such a box where the 2-D ray of its image column enters the
+            box's footprint, at an optical depth that is the same for the whole column (the
+            column's rays differ only in their vertical slope), so one vectorised 2-D ray cast
+            per column replaces filling most of the image. Each pixel's depth is the nearest of
+            the rasterised furniture, the walls and the planes: the same image (tested).
     """
 
     # pybullet refuses meshes with more vertices than this in one shape
     _MAX_VERTS = 8000
 
     def __init__(
-        self, camera: CameraSpec, renderer: str = "tiny", rgb: bool = False, analytic_planes: bool = True
+        self,
+        camera: CameraSpec,
+        renderer: str = "tiny",
+        rgb: bool = False,
+        analytic_planes: bool = True,
+        analytic_walls: bool = True,
     ) -> None:
         self._tmpdir: tempfile.TemporaryDirectory | None = None
         self._egl_plugin = None
@@ -187,7 +202,10 @@ class BulletWorld:
         self.camera = camera
         self.rgb = rgb
         self.analytic_planes = bool(analytic_planes)
+        self.analytic_walls = bool(analytic_walls)
         self._plane_depth: np.ndarray | None = None
+        self._walls: tuple[np.ndarray, ...] | None = None  # analytic full-height boxes
+        self._column_dirs: np.ndarray | None = None
         self.renderer_name = renderer
         self._renderer = p.ER_TINY_RENDERER
         if renderer == "egl":
@@ -228,8 +246,13 @@ class BulletWorld:
         self._tilt = math.radians(camera.tilt)
         n, f = camera.near, camera.far
         self._zn, self._zf = n, f
-        if self._plane_depth is not None and self.scene is not None:
-            self._plane_depth = self._planes_depth_map(self.scene.wall_height)
+        fx, _fy, cx, _cy = camera.intrinsics()
+        # horizontal direction of every image column in the agent frame, per unit optical depth
+        self._column_dirs = np.stack(
+            [np.ones(camera.width), -(np.arange(camera.width, dtype=np.float64) - cx) / fx]
+        )
+        if self.scene is not None and (self._plane_depth is not None or self._walls is not None):
+            self.load_scene(self.scene)  # which geometry is analytic depends on the camera
 
     def _planes_enabled(self, spec: SceneSpec) -> bool:
         return (
@@ -239,6 +262,34 @@ class BulletWorld:
             and spec.mesh_path is None
             and len(spec.floor_regions) > 0
         )
+
+    def _walls_enabled(self, spec: SceneSpec) -> bool:
+        return self.analytic_walls and self._planes_enabled(spec) and abs(self.camera.tilt) < 1e-9
+
+    @staticmethod
+    def _full_height(box: Box, ceiling: float) -> bool:
+        return box.z_min <= 1e-3 and box.z_max >= ceiling - 1e-3
+
+    def _walls_depth(self, x: float, y: float, yaw: float) -> np.ndarray:
+        """Optical depth ``(W,)`` at which each image column's ray enters a full-height box."""
+        cx, cy, cos_b, sin_b, hx, hy = self._walls  # type: ignore[misc]
+        c, s = math.cos(yaw), math.sin(yaw)
+        dirs = self._column_dirs
+        dwx = c * dirs[0] - s * dirs[1]  # (W,) world direction per unit optical depth
+        dwy = s * dirs[0] + c * dirs[1]
+        ox = cos_b * (x - cx) + sin_b * (y - cy)  # (B, 1) camera in each box's frame
+        oy = -sin_b * (x - cx) + cos_b * (y - cy)
+        dx = cos_b * dwx + sin_b * dwy  # (B, W) directions in each box's frame
+        dy = -sin_b * dwx + cos_b * dwy
+        dx = np.where(np.abs(dx) < 1e-12, 1e-12, dx)
+        dy = np.where(np.abs(dy) < 1e-12, 1e-12, dy)
+        t1, t2 = (-hx - ox) / dx, (hx - ox) / dx
+        t3, t4 = (-hy - oy) / dy, (hy - oy) / dy
+        near = np.maximum(np.minimum(t1, t2), np.minimum(t3, t4))
+        far = np.minimum(np.maximum(t1, t2), np.maximum(t3, t4))
+        hit = (near <= far) & (far > 0.0)
+        depth = np.where(hit, np.maximum(near, 0.0), np.inf).min(axis=0)
+        return np.minimum(depth, self._zf)
 
     def _planes_depth_map(self, ceiling: float) -> np.ndarray:
         """Depth along the optical axis at which every pixel's ray meets the floor or ceiling."""
@@ -280,8 +331,23 @@ class BulletWorld:
         regions = np.asarray(spec.floor_regions, dtype=np.float64).reshape(-1, 4)
         order = sorted(range(len(boxes)), key=lambda k: boxes[k].kind != "wall")
         arrays = _BoxArrays(boxes)
+        walls = self._walls_enabled(spec)
+        analytic = [b for b in boxes if walls and self._full_height(b, spec.wall_height)]
+        self._walls = None
+        if analytic:
+            col = lambda v: np.asarray(v, dtype=np.float64).reshape(-1, 1)  # noqa: E731
+            self._walls = (
+                col([b.center[0] for b in analytic]),
+                col([b.center[1] for b in analytic]),
+                col([math.cos(b.yaw) for b in analytic]),
+                col([math.sin(b.yaw) for b in analytic]),
+                col([b.half_extents[0] for b in analytic]),
+                col([b.half_extents[1] for b in analytic]),
+            )
         for k in order:
             box = boxes[k]
+            if walls and self._full_height(box, spec.wall_height):
+                continue
             add(box.color, box_triangles(box, spec.wall_height, arrays, k, regions if len(regions) else None))
         planes = self._planes_enabled(spec)
         self._plane_depth = self._planes_depth_map(spec.wall_height) if planes else None
@@ -373,7 +439,10 @@ class BulletWorld:
         zn, zf = self._zn, self._zf
         depth = (zf * zn) / (zf - (zf - zn) * zbuf)
         if self._plane_depth is not None:
-            depth = np.where(zbuf >= 1.0, self._plane_depth, depth)
+            background = self._plane_depth
+            if self._walls is not None:
+                background = np.minimum(background, self._walls_depth(x, y, yaw)[None, :])
+            depth = np.where(zbuf >= 1.0, background, np.minimum(depth, background))
         rgb = None
         if self.rgb:
             rgb = np.asarray(rgba, dtype=np.uint8).reshape(cam.height, cam.width, 4)[:, :, :3]

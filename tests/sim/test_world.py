@@ -225,3 +225,59 @@ def test_analytic_floor_and_ceiling_equal_the_full_rendering(height, tilt):
     finally:
         for w in (fast, full, rgb):
             w.close()
+
+
+@pytest.mark.parametrize("size,hfov", [((64, 64), 90.0), ((48, 40), 70.0)])
+def test_analytic_walls_equal_the_rasterised_walls(size, hfov):
+    """Untilted depth-only cameras ray-cast the floor-to-ceiling boxes: same depth as rasterising."""
+    from sb3_egonav.scenes import scene_ids
+    from sb3_egonav.tasks.splits import get_navgrid
+
+    cam = CameraSpec(width=size[0], height=size[1], hfov=hfov, camera_height=1.25)
+    fast, walls = BulletWorld(cam), BulletWorld(cam, analytic_walls=False)
+    try:
+        for sid in (scene_ids("tiny")[0], scene_ids("val")[0]):
+            spec = get_scene(sid)
+            fast.load_scene(spec)
+            walls.load_scene(spec)
+            assert fast._walls is not None and walls._walls is None
+            assert fast.num_bodies < walls.num_bodies  # the walls are not pybullet bodies
+            grid = get_navgrid(spec.scene_id, 0.1, 1.5, 0.05)
+            free = np.argwhere(grid.free)
+            rng = np.random.default_rng(1)
+            for _ in range(40):
+                x, y = grid.cell_center(*free[rng.integers(len(free))])
+                yaw = float(rng.uniform(-math.pi, math.pi))
+                a, _ = fast.render(x, y, yaw)
+                b, _ = walls.render(x, y, yaw)
+                np.testing.assert_allclose(a, b, atol=5e-3)
+    finally:
+        fast.close()
+        walls.close()
+
+
+def test_walls_stay_rasterised_for_tilted_or_rgb_cameras():
+    from sb3_egonav.scenes import scene_ids
+
+    spec = get_scene(scene_ids("tiny")[0])
+    flat = CameraSpec(width=32, height=32, hfov=90.0, camera_height=1.25)
+    tilted = CameraSpec(width=32, height=32, hfov=90.0, camera_height=1.25, tilt=-20.0)
+    w = BulletWorld(flat)
+    rgb = BulletWorld(flat, rgb=True)
+    try:
+        w.load_scene(spec)
+        rgb.load_scene(spec)
+        assert w._walls is not None and rgb._walls is None
+        n_flat = w.num_bodies
+        w.set_camera(tilted)  # the scene is rebuilt with its walls as bodies
+        assert w._walls is None and w.num_bodies > n_flat
+        ref = BulletWorld(tilted, analytic_walls=False)
+        ref.load_scene(spec)
+        x, y = spec.floor_regions[0][0] + 1.0, spec.floor_regions[0][1] + 1.0
+        np.testing.assert_allclose(w.render(x, y, 0.3)[0], ref.render(x, y, 0.3)[0], atol=1e-6)
+        ref.close()
+        w.set_camera(flat)
+        assert w._walls is not None and w.num_bodies == n_flat
+    finally:
+        w.close()
+        rgb.close()

@@ -18,6 +18,7 @@ _DELEGATED = {
     "collect-egomotion": ("sb3_egonav.odometry.collect", "collect an egomotion dataset (train / val-seen / val-unseen)"),
     "train-odometer": ("sb3_egonav.odometry.train", "train a visual odometer on an egomotion dataset"),
     "evaluate-odometer": ("sb3_egonav.odometry.evaluate", "evaluate a visual odometer (errors, drift)"),
+    "export-odometer": ("sb3_egonav.odometry.export", "copy an odometer with its inference defaults, without local paths"),
     "train-policy": ("sb3_egonav.policies.train", "train a PointNav policy with RecurrentPPO"),
     "export-policy": ("sb3_egonav.policies.export", "save a trained model without its optimizer state"),
     "reproduce": ("sb3_egonav.evaluation.reproduce", "reproduce the paper's results tables on our houses"),

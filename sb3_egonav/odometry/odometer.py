@@ -18,7 +18,12 @@ Checkpoint format (one ``torch.save`` file)::
                   channels, action_conditioning},
      "normalization": {"std": [4 floats]},
      "trained_on": {preset, actuation_noise, noise_multiplier, depth_noise},
-     "motion": {forward_step, turn_angle}, "train_info": {...}}
+     "motion": {forward_step, turn_angle}, "train_info": {...},
+     "inference": {flip_average, refine_iterations}}
+
+``inference`` holds the defaults :meth:`Odometer.load` uses unless told otherwise (absent in
+older files: no flip averaging, the model's own refinement passes); ``sb3-egonav
+export-odometer`` sets them.
 """
 
 from __future__ import annotations
@@ -186,7 +191,11 @@ class Odometer(BaseOdometer):
         train_info: Free-form training record (epochs, losses, ...).
         device: ``"cpu"``, ``"cuda"``, ``"auto"`` or a torch device.
         flip_average: Average the prediction with that of the mirrored pair (test-time
-            augmentation; doubles the cost).
+            augmentation; doubles the work). It makes the odometer exactly mirror-equivariant,
+            which cancels a network's small constant yaw bias — invisible per step, but it
+            adds up along an episode.
+        refine_iterations: Refinement passes of a geometric-input model
+            (:class:`~sb3_egonav.odometry.models.GeometricInputVO`); ``None`` keeps the model's.
     """
 
     def __init__(
@@ -200,9 +209,19 @@ class Odometer(BaseOdometer):
         train_info: dict[str, Any] | None = None,
         device: str | torch.device = "cpu",
         flip_average: bool = False,
+        refine_iterations: int | None = None,
     ) -> None:
         self.device = _resolve_device(device)
         self.model = model.to(self.device).eval()
+        if refine_iterations is not None:
+            if not hasattr(self.model, "iterations"):
+                raise ValueError(
+                    "refine_iterations applies to geometric-input odometers only "
+                    f"(this one is {model_config.get('name')!r} on raw pairs)"
+                )
+            if int(refine_iterations) < 1:
+                raise ValueError(f"refine_iterations must be >= 1, got {refine_iterations}")
+            self.model.iterations = int(refine_iterations)
         self.model_config = dict(model_config)
         self.contract = dict(contract)
         self.std = np.asarray(std, dtype=np.float32).reshape(4)
@@ -235,7 +254,14 @@ class Odometer(BaseOdometer):
             "trained_on": self.trained_on,
             "motion": self.motion,
             "train_info": self.train_info,
+            "inference": {"flip_average": self.flip_average, "refine_iterations": self.refine_iterations},
         }
+
+    @property
+    def refine_iterations(self) -> int | None:
+        """Refinement passes of a geometric-input model (``None`` for other models)."""
+        it = getattr(self.model, "iterations", None)
+        return None if it is None else int(it)
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Save the checkpoint atomically to ``path`` and return the path."""
@@ -256,10 +282,15 @@ class Odometer(BaseOdometer):
         cls,
         state: Mapping[str, Any],
         device: str | torch.device = "cpu",
-        flip_average: bool = False,
+        flip_average: bool | None = None,
         source: str = "<state>",
+        refine_iterations: int | None = None,
     ) -> Odometer:
-        """Build an odometer from a checkpoint dict (see the module docstring)."""
+        """Build an odometer from a checkpoint dict (see the module docstring).
+
+        ``flip_average`` / ``refine_iterations`` left ``None`` take the checkpoint's
+        ``inference`` defaults.
+        """
         if not isinstance(state, Mapping) or state.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(f"{source} is not an sb3_egonav odometer checkpoint")
         version = int(state.get("format_version", -1))
@@ -268,6 +299,13 @@ class Odometer(BaseOdometer):
                 f"{source}: unsupported odometer checkpoint version {version} "
                 f"(this library reads version {CHECKPOINT_VERSION})"
             )
+        inference = state.get("inference") or {}
+        if not isinstance(inference, Mapping):
+            raise ValueError(f"{source}: corrupted odometer checkpoint (inference is {inference!r})")
+        if flip_average is None:
+            flip_average = bool(inference.get("flip_average", False))
+        if refine_iterations is None:
+            refine_iterations = inference.get("refine_iterations")
         try:
             model = build_model(state["model_config"])
             model.load_state_dict(state["state_dict"])
@@ -281,6 +319,7 @@ class Odometer(BaseOdometer):
                 train_info=state.get("train_info"),
                 device=device,
                 flip_average=flip_average,
+                refine_iterations=refine_iterations,
             )
         except (KeyError, RuntimeError, TypeError) as exc:
             raise ValueError(f"{source}: corrupted odometer checkpoint ({exc})") from exc
@@ -290,14 +329,17 @@ class Odometer(BaseOdometer):
         cls,
         path: str | os.PathLike[str] | bytes,
         device: str | torch.device = "cpu",
-        flip_average: bool = False,
+        flip_average: bool | None = None,
+        refine_iterations: int | None = None,
     ) -> Odometer:
         """Load a checkpoint file (or the bytes of :meth:`to_bytes`).
 
         Args:
             path: Checkpoint file path, or serialized checkpoint bytes.
             device: ``"cpu"``, ``"cuda"``, ``"auto"`` or a torch device.
-            flip_average: Enable test-time flip averaging.
+            flip_average: Test-time flip averaging (``None``: the checkpoint's default).
+            refine_iterations: Refinement passes of a geometric-input model (``None``: the
+                checkpoint's default).
 
         Raises:
             FileNotFoundError: No such file.
@@ -316,7 +358,9 @@ class Odometer(BaseOdometer):
             raise ValueError(f"{source} is not a readable odometer checkpoint: {exc}") from exc
         finally:
             fileobj.close()
-        return cls.from_state(state, device=device, flip_average=flip_average, source=source)
+        return cls.from_state(
+            state, device=device, flip_average=flip_average, source=source, refine_iterations=refine_iterations
+        )
 
     # ------------------------------------------------------------------ compatibility
     def check_compatible(self, sensor_contract: Mapping[str, Any]) -> None:
@@ -475,9 +519,14 @@ class Odometer(BaseOdometer):
 
     def __repr__(self) -> str:
         """Short description."""
+        extra = ""
+        if self.refine_iterations is not None:
+            extra += f", geometric inputs x{self.refine_iterations}"
+        if self.flip_average:
+            extra += ", flip-averaged"
         return (
             f"Odometer(model={self.model_config.get('name')!r}, {self.width}x{self.height} "
-            f"{self.channels}, trained_on={self.trained_on.get('preset')!r}, device={self.device})"
+            f"{self.channels}{extra}, trained_on={self.trained_on.get('preset')!r}, device={self.device})"
         )
 
 

@@ -1,0 +1,80 @@
+"""Export a trained odometer for sharing: its inference defaults set, no machine-specific paths.
+
+The checkpoint written by ``train-odometer`` records where its dataset lay on the training
+machine and uses no test-time options. An exported copy holds the same weights and contract,
+the dataset's folder name instead of its absolute path, and the inference defaults that
+:meth:`~sb3_egonav.odometry.odometer.Odometer.load` applies (flip averaging, refinement passes
+of a geometric-input model). The bundled odometers are exported this way.
+
+``sb3-egonav export-odometer SRC.pt DST.pt [--flip-average] [--refine-iterations N]``
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from pathlib import Path, PureWindowsPath
+
+__all__ = ["export_odometer", "main"]
+
+
+def export_odometer(
+    src: str | Path,
+    dst: str | Path,
+    flip_average: bool | None = None,
+    refine_iterations: int | None = None,
+) -> Path:
+    """Write a copy of the odometer checkpoint ``src`` to ``dst`` with its inference defaults.
+
+    Args:
+        src: An odometer checkpoint.
+        dst: Output path (parent folders are created).
+        flip_average: Default test-time flip averaging of the copy (``None``: keep ``src``'s).
+        refine_iterations: Default refinement passes of a geometric-input model (``None``: keep).
+
+    Returns:
+        The path written.
+
+    Raises:
+        FileNotFoundError: ``src`` does not exist.
+        ValueError: ``src`` is not a readable odometer checkpoint, or ``refine_iterations`` does
+            not apply to it.
+    """
+    from sb3_egonav.odometry.odometer import Odometer
+
+    odo = Odometer.load(src, flip_average=flip_average, refine_iterations=refine_iterations)
+    dataset = odo.trained_on.get("dataset")
+    if isinstance(dataset, str) and dataset:
+        odo.trained_on["dataset"] = PureWindowsPath(dataset).name if "\\" in dataset else Path(dataset).name
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    return odo.save(dst)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line entry point."""
+    p = argparse.ArgumentParser(
+        description="Copy an odometer checkpoint with its inference defaults and without local paths."
+    )
+    p.add_argument("src", help="odometer checkpoint (.pt)")
+    p.add_argument("dst", help="output checkpoint (.pt)")
+    flip = p.add_mutually_exclusive_group()
+    flip.add_argument("--flip-average", dest="flip", action="store_true", default=None,
+                      help="average each prediction with that of the mirrored pair by default")
+    flip.add_argument("--no-flip-average", dest="flip", action="store_false",
+                      help="no flip averaging by default")
+    p.add_argument("--refine-iterations", type=int, default=None,
+                   help="refinement passes of a geometric-input odometer")
+    a = p.parse_args(argv)
+    try:
+        out = export_odometer(a.src, a.dst, flip_average=a.flip, refine_iterations=a.refine_iterations)
+    except (FileNotFoundError, ValueError) as exc:
+        raise SystemExit(f"error: {exc}") from exc
+    from sb3_egonav.odometry.odometer import Odometer
+
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB): {Odometer.load(out)!r}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

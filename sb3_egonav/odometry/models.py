@@ -291,9 +291,17 @@ class GeometricInputVO(nn.Module):
         """The ``(B, 3)`` nominal ``(dx, dy, dyaw)`` of each action."""
         return self.warp.motion[actions.long().clamp(0, self.warp.motion.shape[0] - 1)]
 
-    def _step(self, x: torch.Tensor, actions: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    def _step(
+        self,
+        x: torch.Tensor,
+        actions: torch.Tensor,
+        reference: torch.Tensor,
+        points: tuple[torch.Tensor, ...] | None = None,
+    ) -> torch.Tensor:
         i, j = self.src_index, self.tgt_index
-        inputs = self.warp(x[:, i : i + 1], x[:, j : j + 1], actions, motion=reference, prefix=x)
+        inputs = self.warp(
+            x[:, i : i + 1], x[:, j : j + 1], actions, motion=reference, prefix=x, points=points
+        )
         out = self.encoder(inputs, actions)
         ref4 = torch.stack(
             [reference[:, 0], reference[:, 1], torch.zeros_like(reference[:, 0]), reference[:, 2]], dim=1
@@ -318,8 +326,9 @@ class GeometricInputVO(nn.Module):
             return self._step(x, actions, reference)
         ref = self.nominal(actions).to(x.dtype)
         scale3 = self.output_scale[[0, 1, 3]]
+        points = self.warp.target_points(x[:, self.tgt_index : self.tgt_index + 1])
         for _ in range(self.iterations):
-            out = self._step(x, actions, ref)
+            out = self._step(x, actions, ref, points)
             ref = out[:, [0, 1, 3]] * scale3
         return out
 

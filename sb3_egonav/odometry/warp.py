@@ -150,6 +150,17 @@ class NominalWarp(nn.Module):
         motion[TURN_RIGHT, 2] = -turn
         self.register_buffer("motion", motion, persistent=False)
 
+    def target_points(self, depth_tgt: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """``(valid, x, y, z)`` of the target frame's points in its agent frame, relative to the
+        camera (``(B, H*W)`` each; ``valid``: the depth is inside the sensor's range)."""
+        b = depth_tgt.shape[0]
+        d_t = depth_tgt.reshape(b, -1)
+        valid = (d_t > 1e-3) & (d_t < 1.0 - 1e-3)
+        z_t = d_t * (self.max_depth - self.min_depth)
+        if self.min_depth:
+            z_t = z_t + self.min_depth  # metres
+        return valid, self.rays_x * z_t, self.rays_y * z_t, self.rays_z * z_t
+
     def forward(
         self,
         depth_src: torch.Tensor,
@@ -157,6 +168,7 @@ class NominalWarp(nn.Module):
         actions: torch.Tensor,
         motion: torch.Tensor | None = None,
         prefix: torch.Tensor | None = None,
+        points: tuple[torch.Tensor, ...] | None = None,
     ) -> torch.Tensor:
         """The ``(B, 5, H, W)`` warp channels of normalized depth pairs.
 
@@ -168,21 +180,17 @@ class NominalWarp(nn.Module):
                 motion (iterative refinement, checks).
             prefix: Optional ``(B, C, H, W)`` channels to put before the warp channels in the
                 returned tensor (saves a copy when the caller concatenates them anyway).
+            points: :meth:`target_points` of ``depth_tgt``, when already computed (the
+                iterations of a refinement warp the same target frame).
         """
         b = depth_src.shape[0]
         span = self.max_depth - self.min_depth
-        d_t = depth_tgt.reshape(b, -1)
-        valid = (d_t > 1e-3) & (d_t < 1.0 - 1e-3)
-        z_t = d_t * span
-        if self.min_depth:
-            z_t = z_t + self.min_depth  # metres, (B, HW)
+        valid_t, px, py, pz = points if points is not None else self.target_points(depth_tgt)
         if motion is None:
             m = self.motion[actions.long().clamp(0, _N_ACTION_CODES - 1)]  # (B, 3)
         else:
             m = motion.reshape(b, 3).to(depth_src.dtype)
         c, s = torch.cos(m[:, 2:3]), torch.sin(m[:, 2:3])
-        # target point in the target agent frame: rays * z (+ camera height, which cancels)
-        px, py, pz = self.rays_x * z_t, self.rays_y * z_t, self.rays_z * z_t
         # into the source agent frame, relative to the camera: R(dyaw) p + (dx, dy)
         x = c * px - s * py + m[:, 0:1]
         y = s * px + c * py + m[:, 1:2]
@@ -195,7 +203,7 @@ class NominalWarp(nn.Module):
         inv = 1.0 / torch.where(in_front, z_s, torch.ones_like(z_s))
         gx = y * inv * self._ku  # grid_sample coordinates (align_corners=True), -1 .. 1 inside
         gy = down * inv * self._kv
-        valid &= in_front & (gx.abs() <= 1.0) & (gy.abs() <= 1.0)
+        valid = valid_t & in_front & (gx.abs() <= 1.0) & (gy.abs() <= 1.0)
         grid = torch.stack([gx, gy], dim=-1).view(b, self.height, self.width, 2)
         shape = (b, 1, self.height, self.width)
         raw = F.grid_sample(depth_src, grid, mode="bilinear", padding_mode="border", align_corners=True)

@@ -58,8 +58,8 @@ def test_bundled_noiseless_odometer_is_accurate_on_unseen_houses():
             obs, _ = env.reset()
     env.close()
     err = np.mean(errors, axis=0)
-    assert err[0] < 0.02 and err[1] < 0.02, err  # metres (measured: 0.5 cm / 0.2 cm)
-    assert err[2] < np.radians(1.0), err  # measured: 0.06 degrees
+    assert err[0] < 0.02 and err[1] < 0.02, err  # metres (measured on val-unseen: 0.3 cm in all)
+    assert err[2] < np.radians(1.0), err  # measured: 0.09 degrees
 
 
 def test_bundled_policy_loads_and_acts_with_any_localization():
@@ -77,3 +77,15 @@ def test_bundled_policy_loads_and_acts_with_any_localization():
             if term or trunc:
                 break
         env.close()
+
+
+def test_bundled_noisy_odometer_drifts_far_less_than_dead_reckoning():
+    """Integrated along expert steps under noisy actuation in unseen houses (the measured ratio
+    over 20 episodes of 100 steps is 15x); its stored defaults are flip averaging and 4 passes."""
+    from sb3_egonav.odometry.evaluate import odometry_drift
+
+    odo = load_pretrained("noisy")
+    assert odo.flip_average and odo.refine_iterations == 4
+    assert odo.trained_on["preset"] == "noisy"
+    drift = odometry_drift("pretrained:noisy", preset="noisy", n_episodes=3, steps=60, seed=5)
+    assert drift["ego"]["position_error"] < drift["dead_reckoning"]["position_error"] / 3, drift

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 from typing import Any
 
 import gymnasium as gym
@@ -87,6 +89,10 @@ def make_vec_env(
         vec_env_cls: ``"subproc"`` (one process per env) or ``"dummy"`` (in this process).
         monitor: wrap each env in SB3's ``Monitor`` (episode returns and lengths for logging).
         **kwargs: passed to :func:`make_env` (odometers must be picklable: pass a checkpoint path).
+
+    Subprocess envs run torch (an odometer's network) on one thread each: a batch-1 prediction
+    gains nothing from more, and ``n_envs`` processes with torch's default thread count each
+    oversubscribe the cores, which slows every step many times over.
     """
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
@@ -100,9 +106,13 @@ def make_vec_env(
 
     resolve_config(preset, **{k: v for k, v in kwargs.items() if k not in _MAKE_ENV_KEYS})
 
+    subproc = vec_env_cls == "subproc" and n_envs > 1
+
     def factory(i: int):
         def _init():
             env = make_env(preset, split, seed=seed + i, **kwargs)
+            if subproc and "torch" in sys.modules:  # a worker process that runs an odometer
+                sys.modules["torch"].set_num_threads(1)
             return Monitor(env) if monitor else env
 
         return _init

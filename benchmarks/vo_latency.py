@@ -7,7 +7,7 @@ Measures, on one CPU thread:
 * one env step (random motion actions in a ``val`` house, 64x64 depth): ms per step;
 * batch throughput: pairs per second at batch 64 (``Odometer.predict_batch``);
 * the geometric-input ``PaperVO`` (``train-odometer --geometric-inputs``: the nominal-motion warp
-  and ``--iterations`` refinement passes, as bundled for the noisy preset), batch 1 and 64.
+  and ``--iterations`` refinement passes, flip-averaged, as bundled), batch 1 and 64.
 
 Run: ``python benchmarks/vo_latency.py [--pairs 2000] [--steps 500] [--iterations 6]``.
 """
@@ -25,7 +25,7 @@ from sb3_egonav.odometry.models import build_model, default_model_config
 from sb3_egonav.odometry.odometer import Odometer
 
 
-def _odometer(size: int, iterations: int = 0) -> Odometer:
+def _odometer(size: int, iterations: int = 0, flip_average: bool = False) -> Odometer:
     extra = {}
     if iterations:
         extra = {"iterations": iterations, "geometry": {
@@ -35,7 +35,7 @@ def _odometer(size: int, iterations: int = 0) -> Odometer:
     contract = {"width": size, "height": size, "hfov": 90.0, "camera_height": 1.25,
                 "camera_tilt": 0.0, "min_depth": 0.0, "max_depth": 10.0, "channels": "depth",
                 "action_conditioning": True}
-    return Odometer(build_model(cfg), cfg, contract, [0.1, 0.01, 1e-4, 0.1])
+    return Odometer(build_model(cfg), cfg, contract, [0.1, 0.01, 1e-4, 0.1], flip_average=flip_average)
 
 
 def main() -> None:
@@ -60,7 +60,7 @@ def main() -> None:
         return (time.perf_counter() - t) / pairs * 1e3
 
     odo = _odometer(args.size)
-    geo = _odometer(args.size, args.iterations)
+    geo = _odometer(args.size, args.iterations, flip_average=True)  # as bundled
     vo_ms = latency(odo, args.pairs)
     geo_ms = latency(geo, max(args.pairs // 4, 50))
 
@@ -99,7 +99,7 @@ def main() -> None:
     print(f"VO / env step: {vo_ms / step_ms:.3f}")
     print(f"batch {bs} throughput: {pairs_per_s:.0f} pairs/s")
     print(
-        f"geometric-input PaperVO, {args.iterations} passes, batch 1: {geo_ms:.3f} ms/pair "
+        f"geometric-input PaperVO, {args.iterations} passes, flip-averaged, batch 1: {geo_ms:.3f} ms/pair "
         f"({geo_ms / step_ms:.3f} env steps); batch {bs}: {geo_pairs_per_s:.0f} pairs/s"
     )
 

@@ -204,7 +204,7 @@ class BulletWorld:
         self.analytic_planes = bool(analytic_planes)
         self.analytic_walls = bool(analytic_walls)
         self._plane_depth: np.ndarray | None = None
-        self._walls: tuple[np.ndarray, ...] | None = None  # analytic full-height boxes
+        self._walls: _BoxArrays | None = None  # analytic full-height boxes
         self._column_dirs: np.ndarray | None = None
         self.renderer_name = renderer
         self._renderer = p.ER_TINY_RENDERER
@@ -272,7 +272,9 @@ class BulletWorld:
 
     def _walls_depth(self, x: float, y: float, yaw: float) -> np.ndarray:
         """Optical depth ``(W,)`` at which each image column's ray enters a full-height box."""
-        cx, cy, cos_b, sin_b, hx, hy = self._walls  # type: ignore[misc]
+        w = self._walls
+        cx, cy = w.centers[:, 0:1], w.centers[:, 1:2]  # (B, 1)
+        cos_b, sin_b, hx, hy = w.cos, w.sin, w.half[:, 0:1], w.half[:, 1:2]
         c, s = math.cos(yaw), math.sin(yaw)
         dirs = self._column_dirs
         dwx = c * dirs[0] - s * dirs[1]  # (W,) world direction per unit optical depth
@@ -332,21 +334,11 @@ class BulletWorld:
         order = sorted(range(len(boxes)), key=lambda k: boxes[k].kind != "wall")
         arrays = _BoxArrays(boxes)
         walls = self._walls_enabled(spec)
-        analytic = [b for b in boxes if walls and self._full_height(b, spec.wall_height)]
-        self._walls = None
-        if analytic:
-            col = lambda v: np.asarray(v, dtype=np.float64).reshape(-1, 1)  # noqa: E731
-            self._walls = (
-                col([b.center[0] for b in analytic]),
-                col([b.center[1] for b in analytic]),
-                col([math.cos(b.yaw) for b in analytic]),
-                col([math.sin(b.yaw) for b in analytic]),
-                col([b.half_extents[0] for b in analytic]),
-                col([b.half_extents[1] for b in analytic]),
-            )
+        analytic = {k for k, b in enumerate(boxes) if walls and self._full_height(b, spec.wall_height)}
+        self._walls = _BoxArrays([boxes[k] for k in sorted(analytic)]) if analytic else None
         for k in order:
             box = boxes[k]
-            if walls and self._full_height(box, spec.wall_height):
+            if k in analytic:
                 continue
             add(box.color, box_triangles(box, spec.wall_height, arrays, k, regions if len(regions) else None))
         planes = self._planes_enabled(spec)

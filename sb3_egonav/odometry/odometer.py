@@ -196,6 +196,11 @@ class Odometer(BaseOdometer):
             adds up along an episode.
         refine_iterations: Refinement passes of a geometric-input model
             (:class:`~sb3_egonav.odometry.models.GeometricInputVO`); ``None`` keeps the model's.
+        trace: On the CPU, run single steps (:meth:`predict`) through a TorchScript trace of the
+            network, frozen at the first call (about 1.5x faster at batch 1, where op dispatch
+            dominates). The trace is checked against the eager network on that first call and
+            re-made when the weights or the pass count change; if tracing fails or disagrees,
+            the odometer warns and stays eager.
     """
 
     def __init__(
@@ -210,6 +215,7 @@ class Odometer(BaseOdometer):
         device: str | torch.device = "cpu",
         flip_average: bool = False,
         refine_iterations: int | None = None,
+        trace: bool = True,
     ) -> None:
         self.device = _resolve_device(device)
         self.model = model.to(self.device).eval()
@@ -240,6 +246,15 @@ class Odometer(BaseOdometer):
         self._a1_dev = self._a1.to(self.device)
         self._std_t = torch.as_tensor(self.std, device=self.device)
         self._sign_t = torch.as_tensor(_FLIP_SIGN, device=self.device)
+        self.trace = bool(trace) and self.device.type == "cpu"
+        self._traced: Any = None
+        self._traced_key: tuple[int, ...] | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle without the traced copy (it is re-made on the first call after loading)."""
+        state = self.__dict__.copy()
+        state["_traced"], state["_traced_key"] = None, None
+        return state
 
     # ------------------------------------------------------------------ persistence
     def state(self) -> dict[str, Any]:
@@ -420,12 +435,49 @@ class Odometer(BaseOdometer):
         x[row, 4:7].mul_(1.0 / 255.0)
         x[row, 7].copy_(dt)
 
-    def _run(self, x: torch.Tensor, actions: torch.Tensor, flip: bool) -> torch.Tensor:
+    def _weights_key(self) -> tuple[int, ...]:
+        """Changes when the weights are modified in place (optimizer steps, ``load_state_dict``)
+        or replaced, or when the pass count changes: then a frozen trace is stale."""
+        key = [id(self.model), int(getattr(self.model, "iterations", 0))]
+        for t in self.model.state_dict(keep_vars=True).values():
+            key += [id(t), t._version]
+        return tuple(key)
+
+    def _single_step_model(self, x: torch.Tensor, a: torch.Tensor | None) -> Any:
+        """The network for :meth:`predict`'s fixed-shape input: a frozen trace when enabled."""
+        if not self.trace:
+            return self.model
+        key = self._weights_key()
+        if self._traced is not None and self._traced_key == key:
+            return self._traced
+        self._traced, self._traced_key = None, None
+        args = (x,) if a is None else (x, a)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                traced = torch.jit.freeze(torch.jit.trace(self.model, args, check_trace=False))
+                # the first call of a frozen trace optimises it; compare the second with eager
+                traced(*args)
+                agree = torch.allclose(traced(*args), self.model(*args), rtol=1e-4, atol=1e-5)
+        except Exception as err:  # noqa: BLE001 - any tracing failure falls back to eager
+            warnings.warn(f"odometer: tracing failed ({err}); running the network eagerly", stacklevel=3)
+            self.trace = False
+            return self.model
+        if not agree:
+            warnings.warn("odometer: the traced network disagrees with the eager one; running eagerly",
+                          stacklevel=3)
+            self.trace = False
+            return self.model
+        self._traced, self._traced_key = traced, key
+        return traced
+
+    def _run(self, x: torch.Tensor, actions: torch.Tensor, flip: bool, single: bool = False) -> torch.Tensor:
         a = actions if self.action_conditioning else None
+        model = self._single_step_model(x, a) if single else self.model
+        out = (model(x) if a is None else model(x, a)) * self._std_t
         if not flip:
-            return self.model(x, a) * self._std_t
+            return out
         b = x.shape[0] // 2
-        out = self.model(x, a) * self._std_t
         return 0.5 * (out[:b] + out[b:] * self._sign_t)
 
     def predict(  # type: ignore[override]
@@ -466,7 +518,7 @@ class Odometer(BaseOdometer):
             if self._x1_dev is not self._x1:
                 self._x1_dev.copy_(self._x1)
                 self._a1_dev.copy_(self._a1)
-            out = self._run(self._x1_dev, self._a1_dev, self.flip_average)
+            out = self._run(self._x1_dev, self._a1_dev, self.flip_average, single=True)
             return out[0].double().cpu().numpy()
 
     def predict_batch(

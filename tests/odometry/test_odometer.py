@@ -57,6 +57,58 @@ def test_flip_averaging_is_mirror_symmetric() -> None:
     np.testing.assert_allclose(pb[0], p, atol=1e-5)
 
 
+def _geometric_odometer() -> Odometer:
+    torch.manual_seed(0)
+    geometry = {k: CONTRACT[k] for k in ("hfov", "camera_height", "camera_tilt", "min_depth", "max_depth")}
+    geometry.update(forward_step=0.25, turn_angle=10.0)
+    cfg = default_model_config("paper", 64, 64, geometry=geometry, iterations=3,
+                               conv_channels=[8, 8, 8], embed_dim=32)
+    return Odometer(build_model(cfg), cfg, CONTRACT, [0.1, 0.01, 1e-4, 0.1], flip_average=True,
+                    motion={"forward_step": 0.25, "turn_angle": 10.0})
+
+
+def test_traced_single_steps_match_eager_and_follow_weight_changes() -> None:
+    import pickle
+
+    odo, eager = _geometric_odometer(), _geometric_odometer()
+    eager.trace = False
+    rng = np.random.default_rng(2)
+    a = rng.random((1, 64, 64), dtype=np.float32) * 0.5 + 0.1
+    b = np.clip(a + 0.02 * rng.standard_normal((1, 64, 64)).astype(np.float32), 0, 1)
+    for action in (MOVE_FORWARD, TURN_LEFT, TURN_RIGHT):
+        np.testing.assert_allclose(odo.predict(a, b, action), eager.predict(a, b, action), atol=1e-6)
+    assert odo._traced is not None and eager._traced is None
+    first = odo._traced
+    # in-place weight changes (an optimizer step) and a new pass count re-make the trace
+    with torch.no_grad():
+        for net in (odo.model, eager.model):
+            next(net.parameters()).add_(0.05)
+    np.testing.assert_allclose(odo.predict(a, b, TURN_LEFT), eager.predict(a, b, TURN_LEFT), atol=1e-6)
+    assert odo._traced is not first
+    odo.model.iterations = eager.model.iterations = 1
+    np.testing.assert_allclose(odo.predict(a, b, TURN_LEFT), eager.predict(a, b, TURN_LEFT), atol=1e-6)
+    # pickles without the trace and traces again after loading
+    again = pickle.loads(pickle.dumps(odo))
+    assert again._traced is None
+    np.testing.assert_allclose(again.predict(a, b, MOVE_FORWARD), eager.predict(a, b, MOVE_FORWARD), atol=1e-6)
+
+
+def test_tracing_failure_falls_back_to_eager(monkeypatch: pytest.MonkeyPatch) -> None:
+    odo, eager = _geometric_odometer(), _geometric_odometer()
+    eager.trace = False
+
+    def broken(*args: object, **kwargs: object) -> None:
+        raise RuntimeError("no tracer here")
+
+    monkeypatch.setattr(torch.jit, "trace", broken)
+    rng = np.random.default_rng(3)
+    a, b = rng.random((1, 64, 64), dtype=np.float32), rng.random((1, 64, 64), dtype=np.float32)
+    with pytest.warns(UserWarning, match="tracing failed .*no tracer here"):
+        p = odo.predict(a, b, MOVE_FORWARD)
+    assert odo.trace is False
+    np.testing.assert_allclose(p, eager.predict(a, b, MOVE_FORWARD), atol=1e-6)
+
+
 def test_check_compatible_names_each_mismatch() -> None:
     odo = _odometer()
     odo.check_compatible(SENSORS)  # matches

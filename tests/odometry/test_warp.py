@@ -71,6 +71,76 @@ def test_true_motion_aligns_the_frames(pairs: dict) -> None:
     assert 0.5 < float(aligned[:, 4].mean()) <= 1.0
 
 
+def _plain_warp(warp: NominalWarp, src: torch.Tensor, tgt: torch.Tensor, m: torch.Tensor) -> torch.Tensor:
+    """The warp channels written out point by point (the formulas of the module docstring)."""
+    b, h, w = src.shape[0], warp.height, warp.width
+    g = warp.geometry
+    lo, hi = g["min_depth"], g["max_depth"]
+    t = np.radians(g["camera_tilt"])
+    fx = (w / 2.0) / np.tan(np.radians(g["hfov"]) / 2.0)
+    u = (torch.arange(w, dtype=torch.float64) - (w - 1) / 2.0) / fx
+    v = (torch.arange(h, dtype=torch.float64) - (h - 1) / 2.0) / fx
+    vv, uu = torch.meshgrid(v, u, indexing="ij")
+    d_t = tgt[:, 0].double()
+    z_t = d_t * (hi - lo) + lo
+    # ray (agent frame) = forward + u * right + v * down, per unit optical depth
+    rx, ry, rz = np.cos(t) + vv * np.sin(t), -uu, np.sin(t) - vv * np.cos(t)
+    px, py, pz = rx * z_t, ry * z_t, rz * z_t
+    m = m.double()
+    c, s = torch.cos(m[:, 2]).view(b, 1, 1), torch.sin(m[:, 2]).view(b, 1, 1)
+    x = c * px - s * py + m[:, 0].view(b, 1, 1)
+    y = s * px + c * py + m[:, 1].view(b, 1, 1)
+    optical = np.cos(t) * x + np.sin(t) * pz
+    down = np.sin(t) * x - np.cos(t) * pz
+    in_front = optical > max(lo, 1e-3)
+    den = torch.where(in_front, optical, torch.ones_like(optical))
+    gx = (-y * fx / den) / ((w - 1) / 2.0)
+    gy = (down * fx / den) / ((h - 1) / 2.0)
+    grid = torch.stack([gx, gy], dim=-1)
+    raw = torch.nn.functional.grid_sample(
+        src.double(), grid, mode="bilinear", padding_mode="border", align_corners=True
+    )[:, 0]
+    valid = (d_t > 1e-3) & (d_t < 1 - 1e-3) & in_front & (gx.abs() <= 1) & (gy.abs() <= 1)
+    valid &= (raw > 1e-3) & (raw < 1 - 1e-3)
+    raw_m = raw * (hi - lo) + lo
+    res_m = raw_m - optical
+    gu = torch.zeros_like(raw_m)
+    gv = torch.zeros_like(raw_m)
+    gu[:, :, 1:-1] = 0.5 * (raw_m[:, :, 2:] - raw_m[:, :, :-2])
+    gv[:, 1:-1, :] = 0.5 * (raw_m[:, 2:, :] - raw_m[:, :-2, :])
+    valid &= (gu.abs() < warp.max_gradient) & (gv.abs() < warp.max_gradient)
+    valid &= res_m.abs() < warp.max_residual
+    vf = valid.double()
+    res = res_m * vf * warp.residual_scale
+    k = warp.gradient_scale
+    return torch.stack([raw * vf, res, gu * res * k, gv * res * k, vf], dim=1).float()
+
+
+@pytest.mark.parametrize("tilt, min_depth", [(0.0, 0.0), (-20.0, 0.0), (0.0, 0.3), (15.0, 0.1)])
+def test_warp_matches_the_plain_formulas(pairs: dict, tilt: float, min_depth: float) -> None:
+    geometry = dict(pairs["geometry"], camera_tilt=tilt, min_depth=min_depth)
+    warp = NominalWarp(48, 48, geometry)
+    s, t, a = pairs["src"][:12], pairs["tgt"][:12], pairs["actions"][:12]
+    gen = torch.Generator().manual_seed(1)
+    motions = [
+        warp.motion[a],  # nominal
+        pairs["egomotion"][:12, [0, 1, 3]],  # true
+        torch.randn(12, 3, generator=gen) * torch.tensor([0.3, 0.3, 0.5]),  # far off: points behind
+    ]
+    for m in motions:
+        fast = warp(s, t, a, motion=m)
+        plain = _plain_warp(warp, s, t, m)
+        # masks agree but for pixels on a threshold within float32 rounding
+        assert float((fast[:, 4] != plain[:, 4]).float().mean()) < 2e-3
+        both = (fast[:, 4] * plain[:, 4]).bool().unsqueeze(1).expand_as(fast)
+        torch.testing.assert_close(fast[both], plain[both], atol=2e-4, rtol=1e-3)
+    # the prefix and precomputed target points give the same channels
+    pts = warp.target_points(t)
+    out = warp(s, t, a, prefix=torch.cat([s, t], dim=1), points=pts)
+    torch.testing.assert_close(out[:, 2:], warp(s, t, a))
+    torch.testing.assert_close(out[:, :2], torch.cat([s, t], dim=1))
+
+
 def test_nominal_motion_table_and_stop_identity(pairs: dict) -> None:
     warp = NominalWarp(48, 48, pairs["geometry"])
     g = pairs["geometry"]

@@ -7,7 +7,9 @@ Measures, on one CPU thread:
 * one env step (random motion actions in a ``val`` house, 64x64 depth): ms per step;
 * batch throughput: pairs per second at batch 64 (``Odometer.predict_batch``);
 * the geometric-input ``PaperVO`` (``train-odometer --geometric-inputs``: the nominal-motion warp
-  and ``--iterations`` refinement passes, flip-averaged, as bundled), batch 1 and 64.
+  and ``--iterations`` refinement passes, flip-averaged, as bundled), batch 1 and 64;
+* batch 1 through the frozen TorchScript trace ``Odometer.predict`` uses by default against the
+  eager network (``trace=False``), interleaved, as a ratio.
 
 Run: ``python benchmarks/vo_latency.py [--pairs 2000] [--steps 500] [--iterations 6]``.
 """
@@ -52,6 +54,7 @@ def main() -> None:
     b = rng.random((1, args.size, args.size), dtype=np.float32)
 
     def latency(odo: Odometer, pairs: int) -> float:
+        """ms per pair of ``odo.predict`` at batch 1."""
         for _ in range(50):
             odo.predict(a, b, 1)
         t = time.perf_counter()
@@ -63,6 +66,18 @@ def main() -> None:
     geo = _odometer(args.size, args.iterations, flip_average=True)  # as bundled
     vo_ms = latency(odo, args.pairs)
     geo_ms = latency(geo, max(args.pairs // 4, 50))
+    # traced (default) against eager, same weights, alternating rounds; best round of each
+    eager_odo, eager_geo = _odometer(args.size), _odometer(args.size, args.iterations, flip_average=True)
+    eager_odo.model.load_state_dict(odo.model.state_dict())
+    eager_geo.model.load_state_dict(geo.model.state_dict())
+    eager_odo.trace = eager_geo.trace = False
+    rounds: dict[str, list[float]] = {"odo": [], "eager_odo": [], "geo": [], "eager_geo": []}
+    for _ in range(5):
+        rounds["odo"].append(latency(odo, args.pairs // 5))
+        rounds["eager_odo"].append(latency(eager_odo, args.pairs // 5))
+        rounds["geo"].append(latency(geo, max(args.pairs // 20, 20)))
+        rounds["eager_geo"].append(latency(eager_geo, max(args.pairs // 20, 20)))
+    best = {k: min(v) for k, v in rounds.items()}
 
     env = sb3_egonav.make_env("habitat2019", "val", width=args.size, height=args.size)
     env.reset(seed=0)
@@ -101,6 +116,11 @@ def main() -> None:
     print(
         f"geometric-input PaperVO, {args.iterations} passes, flip-averaged, batch 1: {geo_ms:.3f} ms/pair "
         f"({geo_ms / step_ms:.3f} env steps); batch {bs}: {geo_pairs_per_s:.0f} pairs/s"
+    )
+    print(
+        f"batch 1, traced / eager (best of 5 alternating rounds): PaperVO {best['odo']:.3f} / "
+        f"{best['eager_odo']:.3f} ms = {best['odo'] / best['eager_odo']:.2f}; geometric "
+        f"{best['geo']:.3f} / {best['eager_geo']:.3f} ms = {best['geo'] / best['eager_geo']:.2f}"
     )
 
 

@@ -141,6 +141,63 @@ class _PredictRunner:
         return int(np.asarray(action).reshape(-1)[0])
 
 
+class _RecurrentRunner(_PredictRunner):
+    """:class:`_PredictRunner` for sb3-contrib recurrent policies with discrete actions, without
+    ``predict``'s per-step conversions: the LSTM states stay torch tensors between steps and the
+    observation goes straight to ``get_distribution``. The same network calls in the same order,
+    so actions (and, when sampling, the draws from torch's generator) equal ``predict``'s."""
+
+    def __init__(self, model: Any, deterministic: bool) -> None:
+        super().__init__(model, deterministic)
+        import torch
+
+        self._torch = torch
+        self.policy = model.policy
+        self.policy.set_training_mode(False)
+        self._spaces = dict(self.policy.observation_space.spaces)
+        zeros = torch.zeros(self.policy.lstm_hidden_state_shape, device=self.policy.device)
+        self._zero_state = (zeros, zeros.clone())
+        self._start = torch.ones((1,), device=self.policy.device)
+        self._continue = torch.zeros((1,), device=self.policy.device)
+        self._states = self._zero_state
+        self._first = True
+
+    @staticmethod
+    def applies_to(model: Any) -> bool:
+        """Whether ``model`` is an SB3 model with an sb3-contrib recurrent policy, dict
+        observations and discrete actions (what this package's policies are)."""
+        if not _is_sb3_model(model) or "sb3_contrib" not in sys.modules:
+            return False
+        from gymnasium import spaces
+        from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
+
+        policy = getattr(model, "policy", None)
+        return (
+            isinstance(policy, RecurrentActorCriticPolicy)
+            and isinstance(policy.observation_space, spaces.Dict)
+            and isinstance(policy.action_space, spaces.Discrete)
+        )
+
+    def reset(self, seed: int | None) -> None:
+        super().reset(seed)
+        self._states = self._zero_state
+        self._first = True
+
+    def act(self, obs: Any) -> int:
+        th = self._torch
+        device = self.policy.device
+        with th.no_grad():
+            obs_t = {
+                k: th.as_tensor(np.asarray(obs[k]), device=device).reshape((1, *space.shape))
+                for k, space in self._spaces.items()
+            }
+            starts = self._start if self._first else self._continue
+            dist, self._states = self.policy.get_distribution(obs_t, self._states, starts)
+            action = dist.get_actions(deterministic=self.deterministic)
+        self._first = False
+        return int(action.reshape(-1)[0])
+
+
 class _ActRunner:
     """Drives an object with ``act()`` (privileged agents) or ``act(obs)``."""
 
@@ -274,6 +331,8 @@ def make_runner(
         callable(agent) and not hasattr(agent, "predict") and not hasattr(agent, "act")
     ):
         agent = agent(env)
+    if _RecurrentRunner.applies_to(agent):
+        return _RecurrentRunner(agent, deterministic)
     if hasattr(agent, "predict"):
         return _PredictRunner(agent, deterministic)
     if hasattr(agent, "act"):

@@ -134,6 +134,36 @@ def test_sb3_model_path(tmp_path) -> None:
     assert [r.actions for r in greedy[0].records] != [r.actions for r in res.records]
 
 
+def test_recurrent_runner_acts_as_predict() -> None:
+    """The lean runner of recurrent policies gives ``model.predict``'s actions, sampled and argmax,
+    with episode starts handled (two episodes in a row)."""
+    torch = pytest.importorskip("torch")
+    import sb3_egonav
+    from sb3_egonav.evaluation.evaluate import _PredictRunner, _RecurrentRunner
+    from sb3_egonav.policies import EgoNavLstmPolicy, FastRecurrentPPO
+
+    torch.set_num_threads(1)
+    env = sb3_egonav.make_env(split="tiny", **SMALL)
+    model = FastRecurrentPPO(EgoNavLstmPolicy, env, n_steps=8, batch_size=8, seed=0, device="cpu",
+                             policy_kwargs={"lstm_hidden_size": 16})
+    assert _RecurrentRunner.applies_to(model)
+    for deterministic in (False, True):
+        runs = []
+        for cls in (_PredictRunner, _RecurrentRunner):
+            runner, actions = cls(model, deterministic), []
+            for episode in range(2):
+                obs, _ = env.reset(seed=episode)
+                runner.reset(seed=10 + episode)
+                for _ in range(25):
+                    actions.append(runner.act(obs))
+                    obs, *_ = env.step(actions[-1] if actions[-1] != 0 else 1)
+            runs.append(actions)
+        assert runs[0] == runs[1]
+        assert len(set(runs[0])) > 1
+    env.close()
+    assert not _RecurrentRunner.applies_to(object())
+
+
 def test_package_import_is_light() -> None:
     import subprocess
     import sys

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
+
 STOP = 0
 MOVE_FORWARD = 1
 TURN_LEFT = 2
@@ -11,4 +15,39 @@ NO_ACTION = 4
 
 ACTION_NAMES = ("STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT")
 
-__all__ = ["STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT", "NO_ACTION", "ACTION_NAMES"]
+__all__ = [
+    "STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT", "NO_ACTION", "ACTION_NAMES",
+    "nominal_motion", "nominal_motion_table",
+]
+
+
+def nominal_motion_table(forward_step: float, turn_angle: float) -> np.ndarray:
+    """The nominal egomotion ``(dx, dy, dz, dyaw)`` (metres, radians) of every action code.
+
+    Row ``a`` is action ``a``'s motion: MOVE_FORWARD ``forward_step`` along the heading, the
+    turns ``+-turn_angle`` (degrees) on the spot, STOP and NO_ACTION none. float64 ``(5, 4)``.
+
+    Raises:
+        ValueError: A negative step or angle.
+    """
+    if forward_step < 0 or turn_angle < 0:
+        raise ValueError(
+            f"forward_step and turn_angle must be non-negative, got {forward_step} and {turn_angle}"
+        )
+    table = np.zeros((NO_ACTION + 1, 4))
+    table[MOVE_FORWARD, 0] = float(forward_step)
+    table[TURN_LEFT, 3] = math.radians(turn_angle)
+    table[TURN_RIGHT, 3] = -math.radians(turn_angle)
+    return table
+
+
+def nominal_motion(action: int, forward_step: float, turn_angle: float) -> np.ndarray:
+    """The nominal egomotion ``(dx, dy, dz, dyaw)`` of one of the four actions (float64 ``(4,)``).
+
+    Raises:
+        ValueError: An action outside 0..3, or a negative step or angle.
+    """
+    a = int(action)
+    if not STOP <= a <= TURN_RIGHT:
+        raise ValueError(f"unknown action {action!r}; valid actions are 0..3")
+    return nominal_motion_table(forward_step, turn_angle)[a]

@@ -29,7 +29,6 @@ export-odometer`` sets them.
 from __future__ import annotations
 
 import io
-import math
 import os
 import warnings
 from collections.abc import Mapping
@@ -39,7 +38,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from sb3_egonav.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
+from sb3_egonav.actions import (
+    STOP,
+    nominal_motion,
+    nominal_motion_table,
+)
 from sb3_egonav.odometry.models import build_model, flip_actions
 
 __all__ = [
@@ -116,24 +119,13 @@ class DeadReckoningOdometer(BaseOdometer):
     """
 
     def __init__(self, forward_step: float = 0.25, turn_angle: float = 10.0) -> None:
-        if forward_step < 0 or turn_angle < 0:
-            raise ValueError("forward_step and turn_angle must be non-negative")
+        nominal_motion_table(forward_step, turn_angle)  # validates
         self.forward_step = float(forward_step)
         self.turn_angle = float(turn_angle)
-        turn = math.radians(self.turn_angle)
-        self._table = {
-            STOP: np.zeros(4),
-            MOVE_FORWARD: np.array([self.forward_step, 0.0, 0.0, 0.0]),
-            TURN_LEFT: np.array([0.0, 0.0, 0.0, turn]),
-            TURN_RIGHT: np.array([0.0, 0.0, 0.0, -turn]),
-        }
 
     def motion(self, action: int) -> np.ndarray:
         """The nominal egomotion of ``action`` (float64 (4,))."""
-        try:
-            return self._table[int(action)].copy()
-        except KeyError:
-            raise ValueError(f"unknown action {action!r}; valid actions are 0..3") from None
+        return nominal_motion(action, self.forward_step, self.turn_angle)
 
     def predict(
         self, src_obs: Any, tgt_obs: Any, action: int, info: Mapping[str, Any] | None = None

@@ -39,7 +39,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sb3_egonav.actions import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+from sb3_egonav.actions import nominal_motion_table
 
 __all__ = ["GEOMETRY_KEYS", "N_WARP_CHANNELS", "NominalWarp", "check_geometry"]
 
@@ -143,11 +143,8 @@ class NominalWarp(nn.Module):
         self._ku = -fx / max((self.width - 1) / 2.0, 0.5)
         self._kv = fx / max((self.height - 1) / 2.0, 0.5)
         self.fx, self.cx, self.cy = fx, cx, cy
-        motion = torch.zeros(_N_ACTION_CODES, 3)  # (dx, dy, dyaw) per action code
-        turn = math.radians(g["turn_angle"])
-        motion[MOVE_FORWARD, 0] = g["forward_step"]
-        motion[TURN_LEFT, 2] = turn
-        motion[TURN_RIGHT, 2] = -turn
+        table = nominal_motion_table(g["forward_step"], g["turn_angle"])[:, [0, 1, 3]]
+        motion = torch.as_tensor(table, dtype=torch.float32)  # (dx, dy, dyaw) per action code
         self.register_buffer("motion", motion, persistent=False)
 
     def target_points(self, depth_tgt: torch.Tensor) -> tuple[torch.Tensor, ...]:

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_egonav.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
+from sb3_egonav.actions import STOP, nominal_motion
 from sb3_egonav.agents.classic.mapper import camera_rays, depth_to_points
 
 __all__ = ["GeometricOdometer", "require_small_gicp"]
@@ -163,17 +163,7 @@ class GeometricOdometer:
 
     def nominal(self, action: int) -> np.ndarray:
         """The nominal egomotion ``(dx, dy, dz, dyaw)`` of an action."""
-        a = int(action)
-        turn = math.radians(self.turn_angle)
-        table = {
-            STOP: (0.0, 0.0, 0.0, 0.0),
-            MOVE_FORWARD: (self.forward_step, 0.0, 0.0, 0.0),
-            TURN_LEFT: (0.0, 0.0, 0.0, turn),
-            TURN_RIGHT: (0.0, 0.0, 0.0, -turn),
-        }
-        if a not in table:
-            raise ValueError(f"unknown action {action!r}; valid actions are 0..3")
-        return np.asarray(table[a], dtype=np.float64)
+        return nominal_motion(action, self.forward_step, self.turn_angle)
 
     def _cloud(self, depth: np.ndarray) -> tuple[Any, Any]:
         small_gicp = require_small_gicp()

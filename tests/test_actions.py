@@ -1,0 +1,37 @@
+"""The action codes and their nominal motion."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sb3_egonav.actions import (
+    MOVE_FORWARD,
+    NO_ACTION,
+    STOP,
+    TURN_LEFT,
+    TURN_RIGHT,
+    nominal_motion,
+    nominal_motion_table,
+)
+
+
+def test_nominal_motion_table() -> None:
+    table = nominal_motion_table(0.25, 30.0)
+    assert table.shape == (NO_ACTION + 1, 4)
+    np.testing.assert_allclose(table[MOVE_FORWARD], [0.25, 0, 0, 0])
+    np.testing.assert_allclose(table[TURN_LEFT], [0, 0, 0, math.radians(30)])
+    np.testing.assert_allclose(table[TURN_RIGHT], [0, 0, 0, -math.radians(30)])
+    assert not table[STOP].any() and not table[NO_ACTION].any()
+    np.testing.assert_array_equal(nominal_motion(TURN_LEFT, 0.25, 30.0), table[TURN_LEFT])
+
+
+def test_nominal_motion_errors() -> None:
+    with pytest.raises(ValueError, match="unknown action 7"):
+        nominal_motion(7, 0.25, 10.0)
+    with pytest.raises(ValueError, match="unknown action"):
+        nominal_motion(NO_ACTION, 0.25, 10.0)
+    with pytest.raises(ValueError, match="non-negative"):
+        nominal_motion_table(-0.1, 10.0)

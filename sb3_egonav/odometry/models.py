@@ -269,16 +269,25 @@ class GeometricInputVO(nn.Module):
         self, encoder: nn.Module, warp: nn.Module, channels: str = "depth", iterations: int = 1
     ) -> None:
         super().__init__()
-        if int(iterations) < 1:
-            raise ValueError(f"iterations must be >= 1, got {iterations}")
         self.encoder = encoder
         self.warp = warp
-        self.iterations = int(iterations)
+        self.iterations = iterations
         self.src_index, self.tgt_index = _DEPTH_CHANNELS[channels]
         self.in_channels = CHANNELS[channels]
         self.height, self.width = encoder.height, encoder.width
         self.action_conditioning = True
         self.register_buffer("output_scale", torch.ones(4))
+
+    @property
+    def iterations(self) -> int:
+        """Refinement passes at inference (at least 1)."""
+        return self._iterations
+
+    @iterations.setter
+    def iterations(self, value: int) -> None:
+        if isinstance(value, bool) or int(value) != value or int(value) < 1:
+            raise ValueError(f"refine iterations must be an integer >= 1, got {value!r}")
+        self._iterations = int(value)
 
     def set_output_scale(self, std: Any) -> None:
         """Set the per-component normalization std of the outputs (4 floats, positive)."""

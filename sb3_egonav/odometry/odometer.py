@@ -217,9 +217,7 @@ class Odometer(BaseOdometer):
                     "refine_iterations applies to geometric-input odometers only "
                     f"(this one is {model_config.get('name')!r} on raw pairs)"
                 )
-            if int(refine_iterations) < 1:
-                raise ValueError(f"refine_iterations must be >= 1, got {refine_iterations}")
-            self.model.iterations = int(refine_iterations)
+            self.model.iterations = refine_iterations  # validated by the model
         self.model_config = dict(model_config)
         self.contract = dict(contract)
         self.std = np.asarray(std, dtype=np.float32).reshape(4)

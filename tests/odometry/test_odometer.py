@@ -93,6 +93,17 @@ def test_traced_single_steps_match_eager_and_follow_weight_changes() -> None:
     np.testing.assert_allclose(again.predict(a, b, MOVE_FORWARD), eager.predict(a, b, MOVE_FORWARD), atol=1e-6)
 
 
+def test_refine_iterations_are_validated() -> None:
+    odo = _geometric_odometer()
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="refine iterations must be an integer >= 1"):
+            odo.model.iterations = bad
+    cfg, model = odo.model_config, odo.model
+    with pytest.raises(ValueError, match="refine iterations"):
+        Odometer(model, cfg, CONTRACT, [0.1, 0.01, 1e-4, 0.1], refine_iterations=0)
+    assert Odometer(model, cfg, CONTRACT, [0.1, 0.01, 1e-4, 0.1], refine_iterations=2).refine_iterations == 2
+
+
 def test_tracing_failure_falls_back_to_eager(monkeypatch: pytest.MonkeyPatch) -> None:
     odo, eager = _geometric_odometer(), _geometric_odometer()
     eager.trace = False

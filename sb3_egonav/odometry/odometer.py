@@ -239,11 +239,22 @@ class Odometer(BaseOdometer):
         self.trace = bool(trace) and self.device.type == "cpu"
         self._traced: Any = None
         self._traced_key: tuple[int, ...] | None = None
+        self._traced_tensors: list[torch.Tensor] | None = None
+
+    @property
+    def model(self) -> torch.nn.Module:
+        """The VO network (assigning another one drops the traced copy)."""
+        return self._model
+
+    @model.setter
+    def model(self, value: torch.nn.Module) -> None:
+        self._model = value
+        self._traced, self._traced_key, self._traced_tensors = None, None, None
 
     def __getstate__(self) -> dict[str, Any]:
         """Pickle without the traced copy (it is re-made on the first call after loading)."""
         state = self.__dict__.copy()
-        state["_traced"], state["_traced_key"] = None, None
+        state["_traced"], state["_traced_key"], state["_traced_tensors"] = None, None, None
         return state
 
     # ------------------------------------------------------------------ persistence
@@ -427,11 +438,12 @@ class Odometer(BaseOdometer):
 
     def _weights_key(self) -> tuple[int, ...]:
         """Changes when the weights are modified in place (optimizer steps, ``load_state_dict``)
-        or replaced, or when the pass count changes: then a frozen trace is stale."""
-        key = [id(self.model), int(getattr(self.model, "iterations", 0))]
-        for t in self.model.state_dict(keep_vars=True).values():
-            key += [id(t), t._version]
-        return tuple(key)
+        or when the pass count changes: then a frozen trace is stale. Cheap (every step calls
+        it): the tensors are listed once per trace; replacing the network (``odometer.model =
+        ...``) drops the trace through :attr:`model`'s setter."""
+        if self._traced_tensors is None:
+            self._traced_tensors = list(self._model.state_dict(keep_vars=True).values())
+        return (int(getattr(self._model, "iterations", 0)), *(t._version for t in self._traced_tensors))
 
     def _single_step_model(self, x: torch.Tensor, a: torch.Tensor | None) -> Any:
         """The network for :meth:`predict`'s fixed-shape input: a frozen trace when enabled."""
@@ -440,7 +452,8 @@ class Odometer(BaseOdometer):
         key = self._weights_key()
         if self._traced is not None and self._traced_key == key:
             return self._traced
-        self._traced, self._traced_key = None, None
+        self._traced, self._traced_key, self._traced_tensors = None, None, None
+        key = self._weights_key()
         args = (x,) if a is None else (x, a)
         try:
             with warnings.catch_warnings():

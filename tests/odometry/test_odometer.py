@@ -87,6 +87,12 @@ def test_traced_single_steps_match_eager_and_follow_weight_changes() -> None:
     assert odo._traced is not first
     odo.model.iterations = eager.model.iterations = 1
     np.testing.assert_allclose(odo.predict(a, b, TURN_LEFT), eager.predict(a, b, TURN_LEFT), atol=1e-6)
+    # a replaced network drops the trace
+    import copy
+
+    odo.model = copy.deepcopy(eager.model)
+    assert odo._traced is None
+    np.testing.assert_allclose(odo.predict(a, b, TURN_RIGHT), eager.predict(a, b, TURN_RIGHT), atol=1e-6)
     # pickles without the trace and traces again after loading
     again = pickle.loads(pickle.dumps(odo))
     assert again._traced is None

@@ -89,3 +89,16 @@ def test_bundled_noisy_odometer_drifts_far_less_than_dead_reckoning():
     assert odo.trained_on["preset"] == "noisy"
     drift = odometry_drift("pretrained:noisy", preset="noisy", n_episodes=3, steps=60, seed=5)
     assert drift["ego"]["position_error"] < drift["dead_reckoning"]["position_error"] / 3, drift
+
+
+def test_bundled_noisy_policy_navigates_under_noisy_actuation():
+    """The re-trained odometer + policy agent of the noisy preset, with the bundled noisy odometer,
+    on 2 unseen-house episodes (measured SoftSPL 0.78 and 0.35; 600 episodes: MODELS.json)."""
+    from sb3_egonav.evaluation import evaluate
+
+    info = model_info("ego_policy_noisy")
+    assert info["kind"] == "policy" and "--preset noisy" in info["commands"][0]
+    res = evaluate(load_pretrained("ego_policy_noisy"), preset="noisy", split="val", localization="ego",
+                   odometer="pretrained:noisy", n_episodes=2, progress=False, device="cpu")
+    softspl = [r.metrics["softspl"] for r in res.records]
+    assert np.mean(softspl) > 0.3, softspl

@@ -88,17 +88,22 @@ def _demo_agent(args: argparse.Namespace):
         from sb3_egonav.pretrained import available, pretrained_path
     except ImportError:
         available = None
-    if available is not None and "noiseless" in available():
+    # the noisy preset gets the odometer (and, where bundled, the policy) re-trained for its noise
+    noisy = getattr(args, "preset", "habitat2019") == "noisy"
+    odo_name, policy_name = ("noisy", "ego_policy_noisy") if noisy else ("noiseless", "ego_policy")
+    if available is not None and odo_name in available():
         from sb3_egonav.agents.classic import ClassicAgent
 
+        odometer = f"pretrained:{odo_name}"
         if args.agent == "classic":
-            return ClassicAgent.from_env, "ego", "pretrained:noiseless", classic_label
-        if "ego_policy" in available():
-            # no GPS+Compass: the policy's goal comes from integrating the bundled odometer
-            return (str(pretrained_path("ego_policy")), "ego", "pretrained:noiseless",
-                    "ego-localization policy (bundled)")
+            return ClassicAgent.from_env, "ego", odometer, classic_label
+        for name in (policy_name, "ego_policy"):
+            if name in available():
+                # no GPS+Compass: the policy's goal comes from integrating the bundled odometer
+                return (str(pretrained_path(name)), "ego", odometer,
+                        f"ego-localization policy (bundled {name})")
         if args.agent != "ego":
-            return ClassicAgent.from_env, "ego", "pretrained:noiseless", classic_label
+            return ClassicAgent.from_env, "ego", odometer, classic_label
     if args.agent == "ego":
         raise SystemExit("error: no bundled ego-localization policy in this installation; use --agent expert")
     print("note: no bundled learned agent in this installation: running the shortest-path expert")

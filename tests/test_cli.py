@@ -20,6 +20,22 @@ def test_demo_runs_the_bundled_agent(tmp_path, capsys) -> None:
     assert (out / "records.jsonl").stat().st_size > 0 and (out / "trajectory.png").exists()
 
 
+def test_demo_pairs_the_noisy_preset_with_its_retrained_models() -> None:
+    import argparse
+
+    from sb3_egonav.cli import _demo_agent
+    from sb3_egonav.pretrained import available
+
+    if not {"ego_policy", "ego_policy_noisy", "noiseless", "noisy"} <= set(available()):
+        pytest.skip("bundled models not installed")
+    for preset, policy, odometer in (("habitat2019", "ego_policy.zip", "pretrained:noiseless"),
+                                     ("noisy", "ego_policy_noisy.zip", "pretrained:noisy")):
+        agent, loc, odo, name = _demo_agent(argparse.Namespace(agent="auto", preset=preset))
+        assert agent.endswith(policy) and loc == "ego" and odo == odometer, (agent, odo)
+    _agent, _loc, odo, _name = _demo_agent(argparse.Namespace(agent="classic", preset="noisy"))
+    assert odo == "pretrained:noisy"
+
+
 def test_demo_expert_and_bad_arguments(tmp_path, capsys) -> None:
     out = tmp_path / "expert"
     assert main(["demo", "--agent", "expert", "--episodes", "1", "--workers", "1", "--no-video",

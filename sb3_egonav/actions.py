@@ -17,7 +17,7 @@ ACTION_NAMES = ("STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT")
 
 __all__ = [
     "STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT", "NO_ACTION", "ACTION_NAMES",
-    "nominal_motion", "nominal_motion_table",
+    "lookup_motion", "nominal_motion_table",
 ]
 
 
@@ -41,13 +41,13 @@ def nominal_motion_table(forward_step: float, turn_angle: float) -> np.ndarray:
     return table
 
 
-def nominal_motion(action: int, forward_step: float, turn_angle: float) -> np.ndarray:
-    """The nominal egomotion ``(dx, dy, dz, dyaw)`` of one of the four actions (float64 ``(4,)``).
+def lookup_motion(table: np.ndarray, action: int) -> np.ndarray:
+    """Row ``action`` of a :func:`nominal_motion_table` (a copy), for one of the four actions.
 
     Raises:
-        ValueError: An action outside 0..3, or a negative step or angle.
+        ValueError: An action outside 0..3.
     """
     a = int(action)
     if not STOP <= a <= TURN_RIGHT:
         raise ValueError(f"unknown action {action!r}; valid actions are 0..3")
-    return nominal_motion_table(forward_step, turn_angle)[a]
+    return table[a].copy()

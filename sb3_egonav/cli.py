@@ -89,7 +89,7 @@ def _demo_agent(args: argparse.Namespace):
     except ImportError:
         available = None
     # the noisy preset gets the odometer (and, where bundled, the policy) re-trained for its noise
-    noisy = getattr(args, "preset", "habitat2019") == "noisy"
+    noisy = args.preset == "noisy"
     odo_name, policy_name = ("noisy", "ego_policy_noisy") if noisy else ("noiseless", "ego_policy")
     if available is not None and odo_name in available():
         from sb3_egonav.agents.classic import ClassicAgent

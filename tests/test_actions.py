@@ -13,7 +13,7 @@ from sb3_egonav.actions import (
     STOP,
     TURN_LEFT,
     TURN_RIGHT,
-    nominal_motion,
+    lookup_motion,
     nominal_motion_table,
 )
 
@@ -25,13 +25,16 @@ def test_nominal_motion_table() -> None:
     np.testing.assert_allclose(table[TURN_LEFT], [0, 0, 0, math.radians(30)])
     np.testing.assert_allclose(table[TURN_RIGHT], [0, 0, 0, -math.radians(30)])
     assert not table[STOP].any() and not table[NO_ACTION].any()
-    np.testing.assert_array_equal(nominal_motion(TURN_LEFT, 0.25, 30.0), table[TURN_LEFT])
+    np.testing.assert_array_equal(lookup_motion(table, TURN_LEFT), table[TURN_LEFT])
+    lookup_motion(table, TURN_LEFT)[3] = 0.0  # a copy: the table is unchanged
+    assert table[TURN_LEFT, 3] > 0
 
 
 def test_nominal_motion_errors() -> None:
+    table = nominal_motion_table(0.25, 10.0)
     with pytest.raises(ValueError, match="unknown action 7"):
-        nominal_motion(7, 0.25, 10.0)
+        lookup_motion(table, 7)
     with pytest.raises(ValueError, match="unknown action"):
-        nominal_motion(NO_ACTION, 0.25, 10.0)
+        lookup_motion(table, NO_ACTION)
     with pytest.raises(ValueError, match="non-negative"):
         nominal_motion_table(-0.1, 10.0)

@@ -40,7 +40,7 @@ import torch
 
 from sb3_egonav.actions import (
     STOP,
-    nominal_motion,
+    lookup_motion,
     nominal_motion_table,
 )
 from sb3_egonav.odometry.models import build_model, flip_actions
@@ -119,13 +119,13 @@ class DeadReckoningOdometer(BaseOdometer):
     """
 
     def __init__(self, forward_step: float = 0.25, turn_angle: float = 10.0) -> None:
-        nominal_motion_table(forward_step, turn_angle)  # validates
+        self._table = nominal_motion_table(forward_step, turn_angle)  # validates
         self.forward_step = float(forward_step)
         self.turn_angle = float(turn_angle)
 
     def motion(self, action: int) -> np.ndarray:
         """The nominal egomotion of ``action`` (float64 (4,))."""
-        return nominal_motion(action, self.forward_step, self.turn_angle)
+        return lookup_motion(self._table, action)
 
     def predict(
         self, src_obs: Any, tgt_obs: Any, action: int, info: Mapping[str, Any] | None = None

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_egonav.actions import STOP, nominal_motion
+from sb3_egonav.actions import STOP, lookup_motion, nominal_motion_table
 from sb3_egonav.agents.classic.mapper import camera_rays, depth_to_points
 
 __all__ = ["GeometricOdometer", "require_small_gicp"]
@@ -108,6 +108,7 @@ class GeometricOdometer:
         self.rays = camera_rays(self.width, self.height, intrinsics, float(sensor_contract["camera_tilt"]))
         self.forward_step = float(forward_step)
         self.turn_angle = float(turn_angle)
+        self._nominal = nominal_motion_table(self.forward_step, self.turn_angle)
         self.downsampling = float(downsampling)
         self.max_correspondence_distance = float(max_correspondence_distance)
         self.max_iterations = int(max_iterations)
@@ -163,7 +164,7 @@ class GeometricOdometer:
 
     def nominal(self, action: int) -> np.ndarray:
         """The nominal egomotion ``(dx, dy, dz, dyaw)`` of an action."""
-        return nominal_motion(action, self.forward_step, self.turn_angle)
+        return lookup_motion(self._nominal, action)
 
     def _cloud(self, depth: np.ndarray) -> tuple[Any, Any]:
         small_gicp = require_small_gicp()

@@ -105,6 +105,44 @@ def _mean_baseline_loss(train: EgomotionDataset, val: EgomotionDataset, std: np.
     return float(np.where(d < 1.0, 0.5 * d**2, d - 0.5).mean())
 
 
+def _initial_odometer(
+    init_from: str | Path,
+    config: dict[str, Any],
+    train: EgomotionDataset,
+    model: str | dict[str, Any],
+    model_kwargs: dict[str, Any] | None,
+    geometric_inputs: bool,
+) -> tuple[Odometer, dict[str, Any]]:
+    """The odometer to fine-tune from and the network configuration to train (its own)."""
+    from sb3_egonav.odometry.odometer import check_contract
+
+    spec = str(init_from)
+    if spec.startswith("pretrained:"):
+        from sb3_egonav.pretrained import pretrained_path
+
+        path: Path = pretrained_path(spec.split(":", 1)[1])
+    else:
+        path = Path(spec)
+    init = Odometer.load(path)
+    problems = check_contract(init.contract, train.manifest["sensor_contract"])
+    if problems:
+        raise ValueError(f"init_from {spec}: its camera does not match the dataset's: " + "; ".join(problems))
+    own = dict(init.model_config)
+    customised = isinstance(model, dict) or bool(model_kwargs) or geometric_inputs or model != "paper"
+    if customised:
+        skip = {"iterations"}
+        diff = sorted(k for k in set(own) | set(config) if k not in skip and own.get(k) != config.get(k))
+        if diff:
+            raise ValueError(
+                f"init_from {spec} holds another network than the one asked for (differs in "
+                f"{', '.join(diff)}); leave model / model_kwargs / geometric_inputs at their "
+                "defaults to fine-tune that network as it is"
+            )
+    if "iterations" in config and "iterations" in own:
+        own["iterations"] = config["iterations"]
+    return init, own
+
+
 def train_odometer(
     dataset_dir: str | Path,
     out_path: str | Path,
@@ -126,6 +164,7 @@ def train_odometer(
     model_kwargs: dict[str, Any] | None = None,
     geometric_inputs: bool = False,
     refine_iterations: int = 4,
+    init_from: str | Path | None = None,
 ) -> Path:
     """Train an odometer and write its checkpoint.
 
@@ -155,9 +194,19 @@ def train_odometer(
             motion (:mod:`sb3_egonav.odometry.warp`; camera and motion taken from the dataset)
             and train it to refine a reference motion; needs action conditioning.
         refine_iterations: Refinement passes of a geometric-input model at inference.
+        init_from: Start from this odometer checkpoint's weights (a path or
+            ``"pretrained:<name>"``) instead of random ones: fine-tuning, e.g. re-calibrating an
+            odometer to noisy actuation. Its network and output normalization are kept; its
+            camera must match the dataset's, and ``model`` / ``model_kwargs`` /
+            ``geometric_inputs`` must describe the same network (or be left at their defaults).
 
     Returns:
         ``out_path``.
+
+    Raises:
+        ValueError: Bad numbers, an unknown schedule, a model for another image size, or an
+            ``init_from`` checkpoint for another camera or network.
+        FileNotFoundError: A missing dataset split or ``init_from`` checkpoint.
     """
     if epochs < 1 or batch_size < 1 or lr <= 0:
         raise ValueError("epochs and batch_size must be >= 1 and lr > 0")
@@ -197,8 +246,11 @@ def train_odometer(
             f"model expects {config['width']}x{config['height']} input, dataset has "
             f"{train.width}x{train.height}"
         )
+    init = None
+    if init_from is not None:
+        init, config = _initial_odometer(init_from, config, train, model, model_kwargs, geometric_inputs)
     action_conditioning = bool(config.get("action_conditioning", False))
-    std = normalization_std(train.egomotion, flip_augment)
+    std = init.std if init is not None else normalization_std(train.egomotion, flip_augment)
     hparams = {
         "epochs": epochs,
         "batch_size": batch_size,
@@ -208,9 +260,13 @@ def train_odometer(
         "flip_augment": flip_augment,
         "seed": seed,
     }
+    if init_from is not None:
+        hparams["init_from"] = str(init_from)
 
     torch.manual_seed(seed)
     net = build_model(config).to(dev)
+    if init is not None:
+        net.load_state_dict(init.model.state_dict())
     if hasattr(net, "set_output_scale"):
         net.set_output_scale(std)
     refines = hasattr(net, "sample_reference")
@@ -388,6 +444,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="add the source depth warped by the nominal motion as input and refine iteratively",
     )
     p.add_argument("--refine-iterations", type=int, default=4, help="refinement passes at inference")
+    p.add_argument(
+        "--init-from",
+        default=None,
+        help="fine-tune this odometer checkpoint (a path or pretrained:<name>) instead of "
+        "training from random weights",
+    )
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -410,6 +472,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         model_kwargs=json.loads(args.model_kwargs),
         geometric_inputs=args.geometric_inputs,
         refine_iterations=args.refine_iterations,
+        init_from=args.init_from,
     )
     print(f"wrote {path}")
     return 0

@@ -114,3 +114,41 @@ def test_geometric_inputs_errors_and_motion_contract(synthetic: Path, tmp_path: 
     odo.check_compatible(contract)
     with pytest.raises(ValueError, match="turn angle: checkpoint 10 deg"):
         odo.check_compatible({**contract, "turn_angle": 30.0})
+
+
+def test_init_from_fine_tunes_an_existing_checkpoint(synthetic: Path, tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    base = train_odometer(synthetic, tmp_path / "base.pt", epochs=3, batch_size=32, lr=1e-3,
+                          progress=False, device="cpu")
+    first = Odometer.load(base)
+    # zero epochs of change: a tiny learning rate keeps the fine-tuned weights at the start's,
+    # so the first epoch's validation loss is the base model's, not a random network's
+    tuned = train_odometer(synthetic, tmp_path / "ft.pt", epochs=1, batch_size=32, lr=1e-9,
+                           progress=False, device="cpu", init_from=base)
+    odo = Odometer.load(tuned)
+    assert odo.train_info["hparams"]["init_from"] == str(base)
+    np.testing.assert_allclose(odo.std, first.std)
+    for k, v in first.model.state_dict().items():
+        torch.testing.assert_close(odo.model.state_dict()[k], v, atol=1e-6, rtol=0)
+    fresh = train_odometer(synthetic, tmp_path / "fresh.pt", epochs=1, batch_size=32, lr=1e-9,
+                           progress=False, device="cpu", seed=5)
+    loss = {p: Odometer.load(p).train_info["history"][-1]["val-unseen"]["loss"] for p in (tuned, fresh)}
+    assert loss[tuned] < 0.5 * loss[fresh], loss
+    assert loss[tuned] == pytest.approx(first.train_info["history"][-1]["val-unseen"]["loss"], rel=1e-3)
+
+
+def test_init_from_errors(synthetic: Path, tmp_path: Path) -> None:
+    base = train_odometer(synthetic, tmp_path / "base.pt", epochs=1, batch_size=64, progress=False,
+                          device="cpu")
+    with pytest.raises(FileNotFoundError, match="missing.pt"):
+        train_odometer(synthetic, tmp_path / "a.pt", epochs=1, progress=False,
+                       init_from=tmp_path / "missing.pt")
+    with pytest.raises(ValueError, match="another network"):
+        train_odometer(synthetic, tmp_path / "a.pt", epochs=1, progress=False, init_from=base,
+                       model="resnet")
+    with pytest.raises(ValueError, match="another network"):
+        train_odometer(synthetic, tmp_path / "a.pt", epochs=1, progress=False, init_from=base,
+                       geometric_inputs=True)
+    other = make_synthetic_dataset(tmp_path / "other", {"train": 64}, width=48, height=48)
+    with pytest.raises(ValueError, match="camera does not match"):
+        train_odometer(other, tmp_path / "a.pt", epochs=1, progress=False, init_from=base)

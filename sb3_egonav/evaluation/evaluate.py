@@ -144,23 +144,16 @@ class _PredictRunner:
 class _RecurrentRunner(_PredictRunner):
     """:class:`_PredictRunner` for sb3-contrib recurrent policies with discrete actions, without
     ``predict``'s per-step conversions: the LSTM states stay torch tensors between steps and the
-    observation goes straight to ``get_distribution``. The same network calls in the same order,
-    so actions (and, when sampling, the draws from torch's generator) equal ``predict``'s."""
+    observation goes straight to the network, on the CPU through a frozen TorchScript trace of
+    the acting step (:class:`~sb3_egonav.policies.traced.TracedPolicyStep`). The same network
+    calls in the same order, so actions (and, when sampling, the draws from torch's generator)
+    equal ``predict``'s."""
 
-    def __init__(self, model: Any, deterministic: bool) -> None:
+    def __init__(self, model: Any, deterministic: bool, trace: bool = True) -> None:
         super().__init__(model, deterministic)
-        import torch
+        from sb3_egonav.policies.traced import TracedPolicyStep
 
-        self._torch = torch
-        self.policy = model.policy
-        self.policy.set_training_mode(False)
-        self._spaces = dict(self.policy.observation_space.spaces)
-        zeros = torch.zeros(self.policy.lstm_hidden_state_shape, device=self.policy.device)
-        self._zero_state = (zeros, zeros.clone())
-        self._start = torch.ones((1,), device=self.policy.device)
-        self._continue = torch.zeros((1,), device=self.policy.device)
-        self._states = self._zero_state
-        self._first = True
+        self.step = TracedPolicyStep(model.policy, trace=trace)
 
     @staticmethod
     def applies_to(model: Any) -> bool:
@@ -180,22 +173,10 @@ class _RecurrentRunner(_PredictRunner):
 
     def reset(self, seed: int | None) -> None:
         super().reset(seed)
-        self._states = self._zero_state
-        self._first = True
+        self.step.reset()
 
     def act(self, obs: Any) -> int:
-        th = self._torch
-        device = self.policy.device
-        with th.no_grad():
-            obs_t = {
-                k: th.as_tensor(np.asarray(obs[k]), device=device).reshape((1, *space.shape))
-                for k, space in self._spaces.items()
-            }
-            starts = self._start if self._first else self._continue
-            dist, self._states = self.policy.get_distribution(obs_t, self._states, starts)
-            action = dist.get_actions(deterministic=self.deterministic)
-        self._first = False
-        return int(action.reshape(-1)[0])
+        return self.step.act(obs, deterministic=self.deterministic)
 
 
 class _ActRunner:
@@ -505,11 +486,10 @@ def _split_size(env: Any) -> int:
 # --------------------------------------------------------------------------- workers
 @dataclass
 class _Job:
-    """Everything a worker process needs (picklable)."""
+    """Everything a worker process needs (picklable); the episodes come from a task queue."""
 
     agent: Any  # "expert", "random", a model path, a class, a factory or a predict-object
     env_args: dict[str, Any]
-    indices: list[int]
     seed: int
     deterministic: bool
     labels: dict[str, str]
@@ -524,8 +504,10 @@ def _make_env(env_args: Mapping[str, Any]) -> Any:
     return make_env(**env_args)
 
 
-def _worker_main(job: _Job, out: Any) -> None:
-    """Worker process: play ``job.indices`` and send each record to the ``out`` queue."""
+def _worker_main(job: _Job, tasks: Any, out: Any) -> None:
+    """Worker process: play the episode indices taken from ``tasks`` (until a ``None``) and send
+    each record to the ``out`` queue. Pulling one episode at a time keeps the workers equally
+    busy however the episode lengths vary (an episode's record does not depend on the worker)."""
     try:
         if (
             "torch" in sys.modules
@@ -538,7 +520,7 @@ def _worker_main(job: _Job, out: Any) -> None:
         env = _make_env(job.env_args)
         try:
             runner = make_runner(job.agent, env, job.deterministic, device=job.device)
-            for i in job.indices:
+            while (i := tasks.get()) is not None:
                 rec = run_episode(
                     env,
                     runner,
@@ -555,11 +537,20 @@ def _worker_main(job: _Job, out: Any) -> None:
         out.put(("error", traceback.format_exc()))
 
 
-def _run_parallel(jobs: list[_Job], total: int, bar: Any) -> list[EpisodeRecord]:
-    """Run jobs in spawned processes, collecting records as they arrive."""
+def _run_parallel(
+    jobs: list[_Job], indices: Sequence[int], bar: Any
+) -> list[EpisodeRecord]:
+    """Run one spawned process per job; they share the episode ``indices`` through a task queue.
+    Records are collected as they arrive."""
     ctx = mp.get_context("spawn")
     out = ctx.Queue()
-    procs = [ctx.Process(target=_worker_main, args=(job, out), daemon=True) for job in jobs]
+    tasks = ctx.Queue()
+    for i in indices:
+        tasks.put(int(i))
+    for _ in jobs:
+        tasks.put(None)
+    total = len(indices)
+    procs = [ctx.Process(target=_worker_main, args=(job, tasks, out), daemon=True) for job in jobs]
     for p in procs:
         p.start()
     records: list[EpisodeRecord] = []
@@ -772,8 +763,7 @@ def _evaluate_parallel(
     device: str,
     bar: Any,
 ) -> list[EpisodeRecord]:
-    """Split ``indices`` into ``workers`` contiguous chunks and run them in processes."""
-    chunks = [c.tolist() for c in np.array_split(np.asarray(indices), workers) if len(c)]
+    """Play ``indices`` in ``workers`` processes (each takes the next episode when it is free)."""
     with tempfile.TemporaryDirectory(prefix="sb3_egonav_eval_") as tmp:
         spec = agent
         if _is_sb3_model(agent):
@@ -787,14 +777,13 @@ def _evaluate_parallel(
             _Job(
                 agent=spec,
                 env_args=env_args,
-                indices=chunk,
                 seed=int(seed),
                 deterministic=deterministic,
                 labels=labels,
                 record_shortest_path=record_shortest_path,
                 device=device,
             )
-            for chunk in chunks
+            for _ in range(workers)
         ]
         import pickle
 
@@ -805,4 +794,4 @@ def _evaluate_parallel(
                 f"the agent or env arguments cannot be sent to worker processes ({exc}); "
                 "use n_workers=1, or pass a module-level factory function or class"
             ) from exc
-        return _run_parallel(jobs, len(indices), bar)
+        return _run_parallel(jobs, indices, bar)

@@ -1,0 +1,176 @@
+"""A recurrent policy's acting step as one frozen TorchScript graph.
+
+Acting with an sb3-contrib recurrent policy one step at a time spends much of its time in
+Python: ``get_distribution`` goes through observation preprocessing, the features extractor, the
+LSTM's sequence handling and the heads, each a chain of small modules. :class:`TracedPolicyStep`
+traces that chain for a batch of one observation into a frozen TorchScript graph and checks it
+against the eager policy on the first call; evaluation (:func:`sb3_egonav.evaluation.evaluate`)
+acts through it on the CPU.
+
+The traced step computes exactly what ``policy.get_distribution`` computes for one step (the
+LSTM state zeroed at an episode start, then one LSTM step, the actor MLP and the action head),
+so the action logits agree with the eager ones to float rounding (checked on the first call;
+any disagreement, or a policy the tracer cannot handle, falls back to the eager step with a
+warning).
+
+The traced step runs with oneDNN (``torch.backends.mkldnn``) switched off for its duration:
+oneDNN's LSTM costs about 0.56 ms for one step of a 576-to-256 LSTM at batch 1 on one CPU
+thread where ATen's own kernels take 0.22 ms (measured; ``benchmarks/policy_step.py`` gives the
+whole step). The flag is restored after every call, so the rest of the process (the odometer's
+convolutions, training) keeps its setting.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch as th
+from torch import nn
+
+__all__ = ["TracedPolicyStep", "policy_input_keys"]
+
+
+def policy_input_keys(policy: Any) -> tuple[str, ...]:
+    """The observation keys the policy's actor reads: its features extractor's ``used_keys``
+    when it declares them (:class:`~sb3_egonav.policies.extractors.EgoNavExtractor`), else every
+    key of its ``Dict`` observation space."""
+    keys = tuple(policy.observation_space.spaces)
+    used = getattr(getattr(policy, "pi_features_extractor", None), "used_keys", None)
+    if callable(used):
+        used = used()
+    if used:
+        chosen = tuple(k for k in keys if k in set(used))
+        if chosen:
+            return chosen
+    return keys
+
+
+class _Step(nn.Module):
+    """``(obs tensors..., h, c, start) -> (logits, h, c)`` of one acting step."""
+
+    def __init__(self, policy: Any, keys: tuple[str, ...]) -> None:
+        super().__init__()
+        self.policy = policy
+        self.keys = keys
+
+    def forward(self, *args: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        n = len(self.keys)
+        obs = dict(zip(self.keys, args[:n]))
+        h, c, start = args[n], args[n + 1], args[n + 2]
+        policy = self.policy
+        # as RecurrentActorCriticPolicy.get_distribution, for a single step of one env
+        features = _actor_features(policy, obs)
+        keep = (1.0 - start).view(1, -1, 1)
+        out, (h, c) = policy.lstm_actor(features.unsqueeze(0), (keep * h, keep * c))
+        latent = policy.mlp_extractor.forward_actor(th.flatten(out.transpose(0, 1), 0, 1))
+        return policy.action_net(latent), h, c
+
+
+def _actor_features(policy: Any, obs: dict[str, th.Tensor]) -> th.Tensor:
+    from stable_baselines3.common.policies import BaseModel
+
+    return BaseModel.extract_features(policy, obs, policy.pi_features_extractor)
+
+
+class TracedPolicyStep:
+    """Act with an sb3-contrib recurrent ``Dict``-observation, ``Discrete``-action policy one
+    step at a time through a frozen TorchScript trace of its acting step (CPU).
+
+    Args:
+        policy: A ``RecurrentActorCriticPolicy`` (e.g. ``model.policy``); put in eval mode.
+        trace: Trace the step (``False``: always run the eager ``get_distribution``).
+
+    The LSTM state lives in the object: :meth:`reset` before each episode, then :meth:`act`.
+    """
+
+    def __init__(self, policy: Any, trace: bool = True) -> None:
+        from gymnasium import spaces
+
+        if not isinstance(getattr(policy, "observation_space", None), spaces.Dict):
+            raise ValueError("TracedPolicyStep needs a policy with a Dict observation space")
+        if not isinstance(getattr(policy, "action_space", None), spaces.Discrete):
+            raise ValueError("TracedPolicyStep needs a policy with a Discrete action space")
+        self.policy = policy
+        policy.set_training_mode(False)
+        self.device = policy.device
+        self.trace = bool(trace) and self.device.type == "cpu"
+        self.keys = policy_input_keys(policy)
+        self._spaces = {k: policy.observation_space.spaces[k] for k in self.keys}
+        zeros = th.zeros(policy.lstm_hidden_state_shape, device=self.device)
+        self._zero_state = (zeros, zeros.clone())
+        self._start = th.ones((1,), device=self.device)
+        self._continue = th.zeros((1,), device=self.device)
+        self._traced: Any = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new episode (the LSTM state is zeroed at the next :meth:`act`)."""
+        self._states = self._zero_state
+        self._first = True
+
+    def _obs_tensors(self, obs: Mapping[str, Any]) -> list[th.Tensor]:
+        try:
+            return [
+                th.as_tensor(np.asarray(obs[k]), device=self.device).reshape((1, *space.shape))
+                for k, space in self._spaces.items()
+            ]
+        except KeyError as err:
+            raise KeyError(f"the policy reads observation key {err.args[0]!r}, missing here") from None
+
+
+    @staticmethod
+    def _call(traced: Any, args: tuple[th.Tensor, ...]) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Run the traced step with oneDNN off (its batch-1 LSTM is slow), then restore it."""
+        mkldnn = th.backends.mkldnn
+        enabled = mkldnn.enabled
+        mkldnn.enabled = False
+        try:
+            return traced(*args)
+        finally:
+            mkldnn.enabled = enabled
+
+    def _make_trace(self, args: tuple[th.Tensor, ...], eager_logits: th.Tensor) -> None:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                traced = th.jit.freeze(th.jit.trace(_Step(self.policy, self.keys).eval(), args,
+                                                    check_trace=False))
+                self._call(traced, args)  # the first call of a frozen trace optimises it
+                logits, h, c = self._call(traced, args)
+        except Exception as err:  # noqa: BLE001 - any tracing failure falls back to eager
+            warnings.warn(f"policy: tracing failed ({err}); acting eagerly", stacklevel=3)
+            self.trace = False
+            return
+        # get_distribution's logits are normalised (log-softmax); compare like with like
+        logits = logits - th.logsumexp(logits, dim=-1, keepdim=True)
+        if not th.allclose(logits, eager_logits, rtol=1e-4, atol=1e-5):
+            warnings.warn("policy: the traced step disagrees with the eager one; acting eagerly",
+                          stacklevel=3)
+            self.trace = False
+            return
+        self._traced = traced
+
+    def act(self, obs: Mapping[str, Any], deterministic: bool = False) -> int:
+        """The action for observation ``obs`` (a dict of arrays of one env); advances the LSTM.
+
+        Sampling draws from torch's global generator as ``policy.predict`` does.
+        """
+        starts = self._start if self._first else self._continue
+        with th.no_grad():
+            obs_t = self._obs_tensors(obs)
+            if self.trace and self._traced is not None:
+                logits, h, c = self._call(self._traced, (*obs_t, *self._states, starts))
+                states = (h, c)
+                dist = self.policy.action_dist.proba_distribution(action_logits=logits)
+            else:
+                args = (*obs_t, self._states[0], self._states[1], starts)
+                dist, states = self.policy.get_distribution(dict(zip(self.keys, obs_t)), self._states, starts)
+                if self.trace and self._traced is None:
+                    self._make_trace(args, dist.distribution.logits)
+            action = dist.get_actions(deterministic=deterministic)
+        self._states = states
+        self._first = False
+        return int(action.reshape(-1)[0])

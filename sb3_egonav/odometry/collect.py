@@ -8,6 +8,12 @@ trajectory (``pairs_per_episode`` of them, by reservoir sampling), and balance t
 houses (``pairs_per_scene`` each). STOP is never a sampled pair: when the agent would STOP,
 the trajectory ends and a new episode starts.
 
+Multi-step pairs (``gaps``, beyond the paper): a pair may instead span ``k > 1`` steps,
+``(t, t+k)``, with the composite egomotion and the action code ``NO_ACTION`` (no single action
+explains it); these train an odometer to register a frame against an older keyframe
+(:class:`~sb3_egonav.odometry.keyframe.KeyframeOdometer`). Each pair's gap is drawn uniformly
+from ``gaps`` (default ``(1,)``: the paper's consecutive pairs only).
+
 Splits: ``train`` (train houses), ``val-seen`` (train houses, disjoint episodes: train uses the
 even-indexed episodes of each house, val-seen the odd ones, and independent random streams),
 ``val-unseen`` (val houses). Each house's pairs go to one shard (or several, of at most
@@ -31,9 +37,10 @@ from typing import Any
 
 import numpy as np
 
-from sb3_egonav.actions import ACTION_NAMES, MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
+from sb3_egonav.actions import MOVE_FORWARD, NO_ACTION, STOP, TURN_LEFT, TURN_RIGHT
 from sb3_egonav.odometry.dataset import (
     DEPTH_ENCODINGS,
+    PAIR_KINDS,
     SPLITS,
     add_shard,
     encode_depth,
@@ -217,12 +224,20 @@ class _Collector:
         return [*res, t]
 
     def _trajectory_fast(
-        self, obs: Any, want: int, exploration: float, rng: np.random.Generator
+        self,
+        obs: Any,
+        want: int,
+        exploration: float,
+        rng: np.random.Generator,
+        gaps: Sequence[int] = (1,),
     ) -> list[Any]:
         """Unroll one trajectory without rendering, then render only the sampled pairs.
 
-        Uses :class:`_RenderSwitch` (rendering off while stepping, observations at poses).
+        Uses :class:`_RenderSwitch` (rendering off while stepping, observations at poses). A pair
+        starting at step ``t`` spans a gap drawn from ``gaps`` (cut at the trajectory's end).
         """
+        from sb3_egonav.geometry import egomotion
+
         base = self.base
         switch = self.render_switch
         assert switch is not None
@@ -244,9 +259,16 @@ class _Collector:
         chosen = np.sort(rng.choice(len(steps), size=min(want, len(steps)), replace=False))
         res: list[Any] = []
         for t in chosen.tolist():
+            k = 1 if len(gaps) == 1 and gaps[0] == 1 else int(gaps[int(rng.integers(len(gaps)))])
+            k = min(k, len(steps) - t)
             src = switch.observation_at(poses[t])
-            tgt = switch.observation_at(poses[t + 1])
-            a, ego, col = steps[t]
+            tgt = switch.observation_at(poses[t + k])
+            if k == 1:
+                a, ego, col = steps[t]
+            else:
+                a = NO_ACTION
+                ego = np.asarray(egomotion(poses[t][:3], poses[t + k][:3]), dtype=np.float32)
+                col = any(c for _a, _e, c in steps[t : t + k])
             res.append((src["depth"], tgt["depth"], src.get("rgb"), tgt.get("rgb"), a, ego, col, t))
         return [*res, len(steps)]
 
@@ -294,7 +316,9 @@ class _Collector:
             n_episodes += 1
             want = min(k, n - filled)
             if self.fast:
-                res = self._trajectory_fast(obs, want, exploration, rng)
+                res = self._trajectory_fast(obs, want, exploration, rng, task.get("gaps", (1,)))
+            elif task.get("gaps", (1,)) != (1,):
+                raise ValueError("multi-step pairs (gaps > 1) need a blind agent ('expert' or 'random')")
             else:
                 res = self._trajectory_slow(obs, want, exploration, rng)
             n_steps += res.pop()
@@ -385,6 +409,7 @@ def collect_egomotion(
     depth_encoding: str = "uint16_mm",
     shard_size: int = 2000,
     progress: bool = True,
+    gaps: Sequence[int] = (1,),
     **env_overrides: Any,
 ) -> Path:
     """Collect (or resume collecting) one split of an egomotion dataset.
@@ -408,6 +433,10 @@ def collect_egomotion(
         depth_encoding: ``"uint16_mm"`` or ``"float16"``.
         shard_size: Maximum pairs per shard.
         progress: Show a tqdm progress bar and print the action distribution.
+        gaps: Step gaps of the pairs, each pair's drawn uniformly from this list (repeat a value
+            to weight it): ``1`` a consecutive pair, ``k > 1`` a pair ``(t, t+k)`` stored with
+            action ``NO_ACTION`` and the composite egomotion (for keyframe odometers; needs a
+            blind agent, ``None`` / ``"expert"`` / ``"random"``).
         **env_overrides: Env configuration overrides (``width``, ``height``, ``rgb``, ...).
 
     Returns:
@@ -424,6 +453,11 @@ def collect_egomotion(
         raise ValueError("pairs_per_scene, pairs_per_episode and shard_size must be >= 1")
     if not 0.0 <= exploration <= 1.0:
         raise ValueError(f"exploration must be in [0, 1], got {exploration}")
+    gap_list = [int(g) for g in gaps]
+    if not gap_list or any(g < 1 or g != float(h) for g, h in zip(gap_list, gaps)):
+        raise ValueError(f"gaps must be a non-empty list of integers >= 1, got {list(gaps)!r}")
+    if max(gap_list) > 1 and not (agent is None or agent in ("expert", "random")):
+        raise ValueError("multi-step pairs (gaps > 1) need a blind agent: None, 'expert' or 'random'")
     for bad in ("localization", "odometer", "seed", "split"):
         if bad in env_overrides:
             raise ValueError(f"{bad!r} is not an env override for collection")
@@ -454,6 +488,8 @@ def collect_egomotion(
         "shard_size": int(shard_size),
         "rgb": bool(cfg.rgb),
     }
+    if gap_list != [1]:  # absent for consecutive pairs, so older datasets still resume
+        settings["gaps"] = gap_list
     settings = json.loads(json.dumps(settings))
     parity = None if split == "val-unseen" else (0 if split == "train" else 1)
     tasks: list[dict[str, Any]] = []
@@ -472,6 +508,7 @@ def collect_egomotion(
                     "rgb": bool(cfg.rgb),
                     "path": str(split_dir / f"shard-{si:04d}-{part:02d}.npz"),
                     "key": key,
+                    "gaps": tuple(gap_list),
                 }
             )
 
@@ -574,7 +611,11 @@ def collect_egomotion(
     if progress:
         counts = manifest["action_counts"]
         n = max(1, manifest["n_pairs"])
-        dist = ", ".join(f"{a} {100.0 * counts[a] / n:.1f}%" for a in ACTION_NAMES if a != "STOP")
+        dist = ", ".join(
+            f"{a} {100.0 * counts.get(a, 0) / n:.1f}%"
+            for a in PAIR_KINDS
+            if a != "STOP" and (a in ("MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT") or counts.get(a, 0))
+        )
         print(
             f"{split}: {manifest['n_pairs']} pairs from {len(scene_list)} houses in "
             f"{elapsed:.1f} s; actions: {dist}; collisions {100.0 * manifest['n_collisions'] / n:.1f}%"
@@ -588,6 +629,7 @@ def collect_splits(
     pairs_per_scene: int = 1000,
     val_pairs_per_scene: int | None = None,
     splits: Sequence[str] = SPLITS,
+    train_gaps: Sequence[int] = (1,),
     **kwargs: Any,
 ) -> Path:
     """Collect ``train``, ``val-seen`` and ``val-unseen`` (see :func:`collect_egomotion`).
@@ -598,6 +640,8 @@ def collect_splits(
         pairs_per_scene: Pairs per house of the train split.
         val_pairs_per_scene: Pairs per house of the val splits (default: a fifth of train's).
         splits: Which splits to collect.
+        train_gaps: ``gaps`` of the train split (the val splits keep consecutive pairs, so
+            their per-step errors compare with any other odometer's).
         **kwargs: Further :func:`collect_egomotion` arguments (shared by all splits; pass
             ``scenes`` / ``env_split`` only when collecting a single split).
 
@@ -607,7 +651,8 @@ def collect_splits(
     val_n = val_pairs_per_scene or max(1, pairs_per_scene // 5)
     for split in splits:
         n = pairs_per_scene if split == "train" else val_n
-        collect_egomotion(out_dir, preset=preset, split=split, pairs_per_scene=n, **kwargs)
+        gaps = train_gaps if split == "train" else (1,)
+        collect_egomotion(out_dir, preset=preset, split=split, pairs_per_scene=n, gaps=gaps, **kwargs)
     return Path(out_dir)
 
 
@@ -627,6 +672,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--height", type=int, default=None)
     p.add_argument("--rgb", action="store_true")
     p.add_argument("--depth-encoding", default="uint16_mm", choices=list(DEPTH_ENCODINGS))
+    p.add_argument(
+        "--gaps",
+        type=int,
+        nargs="+",
+        default=[1],
+        help="step gaps of the train pairs, each drawn uniformly from this list (e.g. 1 1 2 3 4: "
+        "half consecutive pairs, half multi-step ones for keyframe odometers); the val splits "
+        "keep consecutive pairs",
+    )
     args = p.parse_args(argv)
     overrides: dict[str, Any] = {}
     if args.width:
@@ -646,6 +700,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         exploration=args.exploration,
         seed=args.seed,
         depth_encoding=args.depth_encoding,
+        train_gaps=args.gaps,
         **overrides,
     )
     return 0

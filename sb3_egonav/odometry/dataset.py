@@ -13,7 +13,8 @@ pairs:
 * ``depth_src``, ``depth_tgt``: ``(N, 1, H, W)`` uint16 millimetres (``"uint16_mm"``, default)
   or float16 normalized depth in ``[0, 1]`` (``"float16"``);
 * ``rgb_src``, ``rgb_tgt``: ``(N, 3, H, W)`` uint8 (only when RGB was collected);
-* ``action``: ``(N,)`` int8; ``egomotion``: ``(N, 4)`` float32 ``(dx, dy, dz, dyaw)`` of the
+* ``action``: ``(N,)`` int8 (``NO_ACTION``, 4, for a multi-step pair ``(t, t+k)``, ``k > 1``:
+  see ``collect_egomotion(gaps=...)``); ``egomotion``: ``(N, 4)`` float32 ``(dx, dy, dz, dyaw)`` of the
   target state in the source agent frame; ``collided``: ``(N,)`` bool; ``scene_id``: ``(N,)`` str;
   ``episode_id``: ``(N,)`` str; ``step``: ``(N,)`` int32 (index of the source state in its episode); ``meta``: a 0-d JSON
 string describing the collection task that wrote the shard.
@@ -36,12 +37,14 @@ from typing import Any
 
 import numpy as np
 
+from sb3_egonav.actions import ACTION_NAMES
 from sb3_egonav.fileio import atomic_write_bytes
 
 __all__ = [
     "FORMAT",
     "FORMAT_VERSION",
     "SPLITS",
+    "PAIR_KINDS",
     "DEPTH_ENCODINGS",
     "encode_depth",
     "decode_depth",
@@ -61,6 +64,9 @@ FORMAT_VERSION = 1
 #: Dataset splits: train houses, train houses with disjoint pairs, val houses.
 SPLITS = ("train", "val-seen", "val-unseen")
 DEPTH_ENCODINGS = ("uint16_mm", "float16")
+#: Names of the pair kinds by action code: the four actions, then ``MULTI_STEP`` for code
+#: ``NO_ACTION`` (a pair spanning several steps), as counted in manifests.
+PAIR_KINDS = (*ACTION_NAMES, "MULTI_STEP")
 MANIFEST = "manifest.json"
 _IMAGE_KEYS = ("depth_src", "depth_tgt", "rgb_src", "rgb_tgt")
 _REQUIRED_KEYS = ("depth_src", "depth_tgt", "action", "egomotion", "collided", "scene_id")
@@ -198,8 +204,6 @@ def new_manifest(
         raise ValueError(
             f"unknown depth encoding {depth_encoding!r}; choose one of {DEPTH_ENCODINGS}"
         )
-    from sb3_egonav.actions import ACTION_NAMES
-
     return {
         "format": FORMAT,
         "version": FORMAT_VERSION,
@@ -212,7 +216,7 @@ def new_manifest(
         "collection": dict(collection or {}),
         "n_pairs": 0,
         "n_collisions": 0,
-        "action_counts": {name: 0 for name in ACTION_NAMES},
+        "action_counts": {name: 0 for name in PAIR_KINDS},
         "shards": [],
         "complete": False,
     }
@@ -220,27 +224,23 @@ def new_manifest(
 
 def add_shard(manifest: dict[str, Any], record: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
     """Add a written shard's record (from :func:`write_shard`) and its counts to a manifest."""
-    from sb3_egonav.actions import ACTION_NAMES
-
     rec = dict(record)
     scenes = np.unique(np.asarray(arrays["scene_id"]).astype(str)).tolist()
     rec["scene_ids"] = scenes
     manifest["shards"] = [s for s in manifest["shards"] if s["file"] != rec["file"]] + [rec]
     manifest["shards"].sort(key=lambda s: s["file"])
-    counts = np.bincount(np.asarray(arrays["action"], dtype=np.int64), minlength=len(ACTION_NAMES))
-    rec["action_counts"] = {name: int(counts[i]) for i, name in enumerate(ACTION_NAMES)}
+    counts = np.bincount(np.asarray(arrays["action"], dtype=np.int64), minlength=len(PAIR_KINDS))
+    rec["action_counts"] = {name: int(counts[i]) for i, name in enumerate(PAIR_KINDS)}
     rec["n_collisions"] = int(np.count_nonzero(arrays["collided"]))
     _recount(manifest)
 
 
 def _recount(manifest: dict[str, Any]) -> None:
-    from sb3_egonav.actions import ACTION_NAMES
-
     manifest["n_pairs"] = int(sum(s["n"] for s in manifest["shards"]))
     manifest["n_collisions"] = int(sum(s.get("n_collisions", 0) for s in manifest["shards"]))
     manifest["action_counts"] = {
         name: int(sum(s.get("action_counts", {}).get(name, 0) for s in manifest["shards"]))
-        for name in ACTION_NAMES
+        for name in PAIR_KINDS
     }
 
 
@@ -443,11 +443,9 @@ class EgomotionDataset:
 
     def action_distribution(self) -> dict[str, float]:
         """Share of each action name among the pairs."""
-        from sb3_egonav.actions import ACTION_NAMES
-
-        counts = np.bincount(self.actions, minlength=len(ACTION_NAMES))
+        counts = np.bincount(self.actions, minlength=len(PAIR_KINDS))
         total = max(1, int(counts.sum()))
-        return {name: float(counts[i]) / total for i, name in enumerate(ACTION_NAMES)}
+        return {name: float(counts[i]) / total for i, name in enumerate(PAIR_KINDS)}
 
     def __repr__(self) -> str:
         """Short description."""

@@ -201,6 +201,8 @@ def odometry_drift(
         lengths = []
         for e in range(n_eps):
             obs, info = env.reset(seed=seed + e if e == 0 else None, options={"episode_index": e})
+            if callable(getattr(odo, "reset", None)):
+                odo.reset()
             start = np.asarray(info["pose"], dtype=np.float64)
             est = {"ego": (0.0, 0.0, 0.0), "dead_reckoning": (0.0, 0.0, 0.0)}
             t = 0

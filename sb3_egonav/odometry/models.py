@@ -29,7 +29,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from sb3_egonav.actions import TURN_LEFT, TURN_RIGHT
+from sb3_egonav.actions import NO_ACTION, TURN_LEFT, TURN_RIGHT
 
 __all__ = [
     "CHANNELS",
@@ -318,22 +318,29 @@ class GeometricInputVO(nn.Module):
         return ref4 / self.output_scale + out
 
     def forward(
-        self, x: torch.Tensor, actions: torch.Tensor | None = None, reference: torch.Tensor | None = None
+        self,
+        x: torch.Tensor,
+        actions: torch.Tensor | None = None,
+        reference: torch.Tensor | None = None,
+        initial: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Predict ``(B, 4)`` normalized egomotion from ``(B, C, H, W)`` pairs and actions.
 
         Args:
             x: Observation pairs.
-            actions: ``(B,)`` action codes (required).
+            actions: ``(B,)`` action codes (required; ``NO_ACTION`` for a pair spanning several
+                steps, whose motion then comes from ``initial``).
             reference: Optional ``(B, 3)`` reference ``(dx, dy, dyaw)``: one corrective pass
                 from it (training) instead of the iterated refinement from the nominal motion.
+            initial: Optional ``(B, 3)`` first reference of the iterated refinement (default:
+                the actions' nominal motion), e.g. a keyframe's chained estimate.
         """
         _check_input(x, self.in_channels, self.height, self.width)
         if actions is None:
             raise ValueError("a geometric-input odometer needs the actions (their nominal motion)")
         if reference is not None:
             return self._step(x, actions, reference)
-        ref = self.nominal(actions).to(x.dtype)
+        ref = self.nominal(actions).to(x.dtype) if initial is None else initial.to(x.dtype)
         scale3 = self.output_scale[[0, 1, 3]]
         points = self.warp.target_points(x[:, self.tgt_index : self.tgt_index + 1])
         for _ in range(self.iterations):
@@ -345,7 +352,8 @@ class GeometricInputVO(nn.Module):
         self, egomotion: torch.Tensor, actions: torch.Tensor, generator: torch.Generator | None = None
     ) -> torch.Tensor:
         """Training references: the nominal motion for a third of the batch, the true motion
-        plus Gaussian noise (std log-uniform in 2 mm / 0.1 deg .. 8 cm / 5 deg) for the rest."""
+        plus Gaussian noise (std log-uniform in 2 mm / 0.1 deg .. 8 cm / 5 deg) for the rest;
+        multi-step pairs (``NO_ACTION``, no nominal motion) always get the noisy true motion."""
         b = egomotion.shape[0]
         dev, dt = egomotion.device, egomotion.dtype
         true3 = egomotion[:, [0, 1, 3]]
@@ -354,6 +362,7 @@ class GeometricInputVO(nn.Module):
         noise = torch.randn(b, 3, generator=generator, device=dev, dtype=dt) * sigma
         near = true3 + noise
         use_nominal = torch.rand(b, 1, generator=generator, device=dev, dtype=dt) < (1.0 / 3.0)
+        use_nominal = use_nominal & (actions != NO_ACTION).view(-1, 1)
         return torch.where(use_nominal, self.nominal(actions).to(dt), near)
 
 

@@ -240,6 +240,9 @@ class Odometer(BaseOdometer):
         self._traced: Any = None
         self._traced_key: tuple[int, ...] | None = None
         self._traced_tensors: list[torch.Tensor] | None = None
+        self._traced_from: Any = None  # the trace of predict_from's (x, actions, initial) call
+        self._traced_from_key: tuple[int, ...] | None = None
+        self._init1 = torch.zeros((n, 3), dtype=torch.float32)
 
     @property
     def model(self) -> torch.nn.Module:
@@ -250,12 +253,21 @@ class Odometer(BaseOdometer):
     def model(self, value: torch.nn.Module) -> None:
         self._model = value
         self._traced, self._traced_key, self._traced_tensors = None, None, None
+        self._traced_from, self._traced_from_key = None, None
 
     def __getstate__(self) -> dict[str, Any]:
         """Pickle without the traced copy (it is re-made on the first call after loading)."""
         state = self.__dict__.copy()
         state["_traced"], state["_traced_key"], state["_traced_tensors"] = None, None, None
+        state["_traced_from"], state["_traced_from_key"] = None, None
         return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Restore a pickled odometer (older pickles lack the ``predict_from`` buffers)."""
+        self.__dict__.update(state)
+        if "_init1" not in state:
+            self._init1 = torch.zeros((self._x1.shape[0], 3), dtype=torch.float32)
+            self._traced_from, self._traced_from_key = None, None
 
     # ------------------------------------------------------------------ persistence
     def state(self) -> dict[str, Any]:
@@ -453,25 +465,47 @@ class Odometer(BaseOdometer):
         if self._traced is not None and self._traced_key == key:
             return self._traced
         self._traced, self._traced_key, self._traced_tensors = None, None, None
+        self._traced_from, self._traced_from_key = None, None
         key = self._weights_key()
-        args = (x,) if a is None else (x, a)
+        traced = self._make_trace(self.model, (x,) if a is None else (x, a))
+        if traced is None:
+            return self.model
+        self._traced, self._traced_key = traced, key
+        return traced
+
+    def _from_model(self, x: torch.Tensor, a: torch.Tensor, initial: torch.Tensor) -> Any:
+        """The network for :meth:`predict_from` (``(x, actions, initial)``): traced when enabled."""
+        eager = _FromInitial(self.model).eval()
+        if not self.trace:
+            return eager
+        key = self._weights_key()
+        if self._traced_from is not None and self._traced_from_key == key:
+            return self._traced_from
+        traced = self._make_trace(eager, (x, a, initial))
+        if traced is None:
+            return eager
+        self._traced_from, self._traced_from_key = traced, key
+        return traced
+
+    def _make_trace(self, module: torch.nn.Module, args: tuple[torch.Tensor, ...]) -> Any:
+        """A frozen trace of ``module`` for ``args``, checked against it; ``None`` (and eager
+        from now on, with a warning) if tracing fails or disagrees."""
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                traced = torch.jit.freeze(torch.jit.trace(self.model, args, check_trace=False))
+                traced = torch.jit.freeze(torch.jit.trace(module, args, check_trace=False))
                 # the first call of a frozen trace optimises it; compare the second with eager
                 traced(*args)
-                agree = torch.allclose(traced(*args), self.model(*args), rtol=1e-4, atol=1e-5)
+                agree = torch.allclose(traced(*args), module(*args), rtol=1e-4, atol=1e-5)
         except Exception as err:  # noqa: BLE001 - any tracing failure falls back to eager
-            warnings.warn(f"odometer: tracing failed ({err}); running the network eagerly", stacklevel=3)
+            warnings.warn(f"odometer: tracing failed ({err}); running the network eagerly", stacklevel=4)
             self.trace = False
-            return self.model
+            return None
         if not agree:
             warnings.warn("odometer: the traced network disagrees with the eager one; running eagerly",
-                          stacklevel=3)
+                          stacklevel=4)
             self.trace = False
-            return self.model
-        self._traced, self._traced_key = traced, key
+            return None
         return traced
 
     def _run(self, x: torch.Tensor, actions: torch.Tensor, flip: bool, single: bool = False) -> torch.Tensor:
@@ -522,6 +556,49 @@ class Odometer(BaseOdometer):
                 self._x1_dev.copy_(self._x1)
                 self._a1_dev.copy_(self._a1)
             out = self._run(self._x1_dev, self._a1_dev, self.flip_average, single=True)
+            return out[0].double().cpu().numpy()
+
+    def predict_from(
+        self,
+        src: Mapping[str, Any],
+        tgt: Mapping[str, Any],
+        action: int,
+        initial: np.ndarray | tuple[float, float, float],
+    ) -> np.ndarray:
+        """Egomotion ``(dx, dy, dz, dyaw)`` of the pair ``(src, tgt)``, refined from ``initial``.
+
+        The geometric-input network's passes start from ``initial`` (``(dx, dy, dyaw)``, metres /
+        radians) instead of the action's nominal motion: registering a frame against an older
+        keyframe whose motion is known roughly (:class:`~sb3_egonav.odometry.keyframe.KeyframeOdometer`).
+
+        Args:
+            src: Observation dict of the source frame.
+            tgt: Observation dict of the target frame.
+            action: The action code given to the network (``NO_ACTION`` for several steps).
+            initial: The first reference motion.
+
+        Raises:
+            ValueError: Not a geometric-input odometer.
+        """
+        if not hasattr(self.model, "nominal"):
+            raise ValueError(
+                "predict_from needs a geometric-input odometer (train-odometer --geometric-inputs)"
+            )
+        init = np.asarray(initial, dtype=np.float32).reshape(3)
+        with torch.inference_mode():
+            self._fill(self._x1, 0, src["depth"], tgt["depth"], src.get("rgb"), tgt.get("rgb"))
+            self._a1[0] = int(action)
+            self._init1[0] = torch.from_numpy(init)
+            if self.flip_average:
+                self._x1[1].copy_(torch.flip(self._x1[0], dims=[-1]))
+                self._a1[1] = int(flip_actions(self._a1[0:1])[0])
+                self._init1[1] = self._init1[0] * self._sign_t[[0, 1, 3]].cpu()
+            x = self._x1.to(self.device)
+            a = self._a1.to(self.device)
+            i0 = self._init1.to(self.device)
+            out = self._from_model(x, a, i0)(x, a, i0) * self._std_t
+            if self.flip_average:
+                out = 0.5 * (out[:1] + out[1:] * self._sign_t)
             return out[0].double().cpu().numpy()
 
     def predict_batch(
@@ -583,6 +660,17 @@ class Odometer(BaseOdometer):
             f"Odometer(model={self.model_config.get('name')!r}, {self.width}x{self.height} "
             f"{self.channels}{extra}, trained_on={self.trained_on.get('preset')!r}, device={self.device})"
         )
+
+
+class _FromInitial(torch.nn.Module):
+    """``(x, actions, initial) -> model(x, actions, initial=initial)``, a traceable call."""
+
+    def __init__(self, model: torch.nn.Module) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, x: torch.Tensor, actions: torch.Tensor, initial: torch.Tensor) -> torch.Tensor:
+        return self.model(x, actions, initial=initial)
 
 
 def _resolve_device(device: str | torch.device) -> torch.device:

@@ -24,6 +24,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from sb3_egonav.actions import NO_ACTION
 from sb3_egonav.odometry.dataset import EgomotionDataset, atomic_write_bytes
 from sb3_egonav.odometry.models import build_model, default_model_config, flip_batch
 from sb3_egonav.odometry.odometer import Odometer, _resolve_device
@@ -76,12 +77,22 @@ def _validate(
     model.eval()
     tot_norm, tot_raw, n = 0.0, 0.0, 0
     abs_err = torch.zeros(4, dtype=torch.float64)
-    for idx in _iterate(len(data), batch_size, None):
+    refines = hasattr(model, "sample_reference")
+    for batch_no, idx in enumerate(_iterate(len(data), batch_size, None)):
         b = data.get_batch(idx)
         x = torch.from_numpy(b["x"]).to(device)
         a = torch.from_numpy(b["action"]).to(device)
         y = torch.from_numpy(b["egomotion"]).to(device)
-        pred = model(x, a if action_conditioning else None)
+        multi = a == NO_ACTION
+        if refines and bool(multi.any()):
+            # a multi-step pair has no nominal motion: refine from its true motion perturbed by
+            # 1 cm / 1 deg (seeded), like a keyframe's chained estimate at inference
+            gen = torch.Generator().manual_seed(10_007 + batch_no)
+            noise = torch.randn(len(idx), 3, generator=gen) * torch.tensor([0.01, 0.01, math.radians(1.0)])
+            init = torch.where(multi.view(-1, 1), y[:, [0, 1, 3]] + noise.to(device), model.nominal(a))
+            pred = model(x, a, initial=init)
+        else:
+            pred = model(x, a if action_conditioning else None)
         tot_norm += float(F.smooth_l1_loss(pred, y / std_t, reduction="sum")) / 4.0
         raw = pred * std_t
         tot_raw += float(F.smooth_l1_loss(raw, y, reduction="sum")) / 4.0
@@ -310,6 +321,7 @@ def train_odometer(
         "depth_noise": sc.get("depth_noise"),
         "dataset": str(dataset_dir),
         "n_train_pairs": len(train),
+        "gaps": list(train.manifest.get("collection", {}).get("gaps", [1])),
     }
 
     from tqdm.auto import tqdm

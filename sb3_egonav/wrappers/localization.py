@@ -81,7 +81,10 @@ def resolve_odometer(odometer: Any, env: gym.Env | None = None, device: str = "c
             ``"gicp"`` is depth-registration odometry from the nominal motion and
             ``"<any of these>+gicp"`` (e.g. ``"pretrained:noisy+gicp"``) refines that
             odometer's estimate by registering the depth frames
-            (:class:`~sb3_egonav.agents.classic.geometric_odometry.GeometricOdometer`).
+            (:class:`~sb3_egonav.agents.classic.geometric_odometry.GeometricOdometer`);
+            ``"<odometer>+keyframe"`` (e.g. ``"pretrained:noisy+keyframe"``) registers each frame
+            against a keyframe a few steps back with that geometric-input odometer
+            (:class:`~sb3_egonav.odometry.keyframe.KeyframeOdometer`).
         env: The env (for the nominal motion of ``"dead_reckoning"``; the camera for ``gicp``).
         device: Device of a loaded checkpoint.
 
@@ -94,6 +97,13 @@ def resolve_odometer(odometer: Any, env: gym.Env | None = None, device: str = "c
             "localization='ego' needs an odometer: a checkpoint path, an Odometer, "
             "'oracle' or 'dead_reckoning'"
         )
+    if isinstance(odometer, str) and odometer.endswith("+keyframe"):
+        from sb3_egonav.odometry.keyframe import KeyframeOdometer
+
+        inner_spec = odometer[: -len("+keyframe")]
+        if not inner_spec:
+            raise ValueError("'+keyframe' needs an odometer before it, e.g. 'pretrained:noisy+keyframe'")
+        return KeyframeOdometer(resolve_odometer(inner_spec, env, device=device))
     if isinstance(odometer, str) and (odometer == "gicp" or odometer.endswith("+gicp")):
         if env is None:
             raise ValueError(f"odometer {odometer!r} needs the env (its camera) to be built")
@@ -121,7 +131,8 @@ def resolve_odometer(odometer: Any, env: gym.Env | None = None, device: str = "c
         return odometer
     raise ValueError(
         f"cannot use {odometer!r} as an odometer: pass an Odometer, a checkpoint path, "
-        "checkpoint bytes, 'oracle', 'dead_reckoning', 'gicp' or '<odometer>+gicp'"
+        "checkpoint bytes, 'oracle', 'dead_reckoning', 'gicp', '<odometer>+gicp' or "
+        "'<odometer>+keyframe'"
     )
 
 

@@ -109,3 +109,36 @@ def test_collect_argument_errors(tmp_path: Path) -> None:
         collect_egomotion(tmp_path, exploration=1.5)
     with pytest.raises(ValueError, match="not an env override"):
         collect_egomotion(tmp_path, localization="ego")
+
+
+def test_multi_step_pairs(tmp_path: Path) -> None:
+    from sb3_egonav.actions import NO_ACTION
+
+    kw = {**KW, "pairs_per_scene": 12, "pairs_per_episode": 4}
+    collect_egomotion(tmp_path, split="train", n_workers=0, seed=1, gaps=[2, 3], **kw)
+    ds = EgomotionDataset(tmp_path, "train")
+    multi = ds.actions == NO_ACTION
+    assert multi.sum() >= 0.8 * len(ds)  # only pairs cut at a trajectory's end are single steps
+    assert ds.manifest["collection"]["gaps"] == [2, 3]
+    assert ds.manifest["action_counts"]["MULTI_STEP"] == int(multi.sum())
+    assert ds.action_distribution()["MULTI_STEP"] == pytest.approx(multi.mean())
+    turn = math.radians(10.0)
+    ok = multi & ~ds.collided
+    assert ok.sum() > 5
+    for e in ds.egomotion[ok]:  # noiseless: k nominal steps compose to multiples of 10 deg ...
+        k_turns = e[3] / turn
+        assert abs(k_turns - round(k_turns)) < 1e-3 and abs(round(k_turns)) <= 3
+        assert math.hypot(e[0], e[1]) <= 3 * 0.25 + 1e-4  # ... and at most 3 forward steps
+    assert np.abs(ds.egomotion[ok, 3]).max() > 0 and np.hypot(*ds.egomotion[ok, :2].T).max() > 0.3
+    # consecutive-pair datasets keep their settings (and resume) as before: no "gaps" entry
+    collect_egomotion(tmp_path / "plain", split="train", n_workers=0, seed=1, **kw)
+    assert "gaps" not in EgomotionDataset(tmp_path / "plain", "train").manifest["collection"]
+
+
+def test_multi_step_pair_errors(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="gaps"):
+        collect_egomotion(tmp_path, gaps=[0], **KW)
+    with pytest.raises(ValueError, match="gaps"):
+        collect_egomotion(tmp_path, gaps=[], **KW)
+    with pytest.raises(ValueError, match="blind agent"):
+        collect_egomotion(tmp_path, gaps=[1, 2], agent=lambda obs: 1, **KW)

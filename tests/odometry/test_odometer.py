@@ -173,3 +173,34 @@ def test_oracle_and_dead_reckoning() -> None:
     assert dr.predict(None, None, STOP).tolist() == [0.0] * 4
     with pytest.raises(ValueError, match="unknown action"):
         dr.predict(None, None, 7)
+
+
+def test_predict_from_the_nominal_motion_equals_predict() -> None:
+    import pickle
+
+    from sb3_egonav.actions import NO_ACTION
+
+    odo, eager = _geometric_odometer(), _geometric_odometer()
+    eager.trace = False
+    rng = np.random.default_rng(3)
+    a = {"depth": rng.random((1, 64, 64), dtype=np.float32) * 0.5 + 0.1}
+    b = {"depth": np.clip(a["depth"] + 0.02 * rng.standard_normal((1, 64, 64)).astype(np.float32), 0, 1)}
+    nominal = {MOVE_FORWARD: (0.25, 0.0, 0.0), TURN_LEFT: (0.0, 0.0, math.radians(10)),
+               TURN_RIGHT: (0.0, 0.0, -math.radians(10))}
+    for action, init in nominal.items():
+        np.testing.assert_allclose(odo.predict_from(a, b, action, init), odo.predict(a, b, action),
+                                   atol=1e-6)
+    guess = (0.3, -0.05, math.radians(25))
+    got = odo.predict_from(a, b, NO_ACTION, guess)
+    assert odo._traced_from is not None
+    np.testing.assert_allclose(got, eager.predict_from(a, b, NO_ACTION, guess), atol=1e-6)
+    # mirror-equivariant like predict (flip-averaged)
+    mirrored = odo.predict_from({"depth": a["depth"][..., ::-1].copy()},
+                                {"depth": b["depth"][..., ::-1].copy()}, NO_ACTION,
+                                (guess[0], -guess[1], -guess[2]))
+    np.testing.assert_allclose(mirrored, got * np.array([1, -1, 1, -1]), atol=1e-5)
+    again = pickle.loads(pickle.dumps(odo))
+    assert again._traced_from is None
+    np.testing.assert_allclose(again.predict_from(a, b, NO_ACTION, guess), got, atol=1e-6)
+    with pytest.raises(ValueError, match="geometric-input"):
+        _odometer().predict_from(a, b, NO_ACTION, guess)

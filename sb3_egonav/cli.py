@@ -227,7 +227,12 @@ def _build_parser() -> argparse.ArgumentParser:
     e.add_argument("--preset", default="habitat2019")
     e.add_argument("--split", default="val")
     e.add_argument("--localization", default="gt", choices=("gt", "none", "dead_reckoning", "ego"))
-    e.add_argument("--odometer", default=None, help="checkpoint path or pretrained:<name> (for ego)")
+    e.add_argument(
+        "--odometer",
+        default=None,
+        help="for ego: a checkpoint path or pretrained:<name> (or oracle, dead_reckoning, gicp); "
+        "a '+gicp' suffix refines it by depth registration, '+keyframe' registers against keyframes",
+    )
     e.add_argument("--episodes", type=int, default=None)
     e.add_argument("--size", type=int, default=None)
     e.add_argument("--seed", type=int, default=0)

@@ -91,6 +91,28 @@ def test_bundled_noisy_odometer_drifts_far_less_than_dead_reckoning():
     assert drift["ego"]["position_error"] < drift["dead_reckoning"]["position_error"] / 3, drift
 
 
+def test_bundled_keyframe_odometer_registers_against_keyframes():
+    """Trained with multi-step pairs (no warning when wrapped), it localizes along noisy expert
+    steps far better than dead reckoning with keyframes and frame to frame; the keyframe path
+    really registers against older frames (its estimates differ from frame-to-frame ones)."""
+    import warnings
+
+    from sb3_egonav.odometry.evaluate import odometry_drift
+    from sb3_egonav.odometry.keyframe import KeyframeOdometer
+
+    odo = load_pretrained("noisy_keyframe")
+    assert max(odo.trained_on["gaps"]) == 4 and odo.flip_average and odo.refine_iterations == 4
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        kf = KeyframeOdometer(odo)
+    assert (kf.max_steps, kf.max_distance) == (3, 0.5)
+    drift = {name: odometry_drift(o, preset="noisy", n_episodes=3, steps=60, seed=5, exploration=0.2)
+             for name, o in (("keyframe", kf), ("frame", odo))}
+    for d in drift.values():
+        assert d["ego"]["position_error"] < d["dead_reckoning"]["position_error"] / 3, drift
+    assert drift["keyframe"]["ego"]["position_error"] != drift["frame"]["ego"]["position_error"]
+
+
 def test_bundled_noisy_policy_navigates_under_noisy_actuation():
     """The re-trained odometer + policy agent of the noisy preset, with the bundled noisy odometer,
     on 2 unseen-house episodes (measured SoftSPL 0.78 and 0.35; 600 episodes: MODELS.json)."""

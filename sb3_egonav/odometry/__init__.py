@@ -29,6 +29,8 @@ _EXPORTS = {
     "Odometer": "odometer",
     "OracleOdometer": "odometer",
     "DeadReckoningOdometer": "odometer",
+    "KeyframeOdometer": "keyframe",
+    "PAIR_KINDS": "dataset",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -2,7 +2,8 @@
 
 The checkpoint written by ``train-odometer`` records where its dataset lay on the training
 machine and uses no test-time options. An exported copy holds the same weights and contract,
-the dataset's folder name instead of its absolute path, and the inference defaults that
+the dataset's folder name instead of its absolute path (and the file name of the checkpoint it
+was fine-tuned from, ``--init-from``), and the inference defaults that
 :meth:`~sb3_egonav.odometry.odometer.Odometer.load` applies (flip averaging, refinement passes
 of a geometric-input model). The bundled odometers are exported this way.
 
@@ -16,6 +17,13 @@ from collections.abc import Sequence
 from pathlib import Path, PureWindowsPath
 
 __all__ = ["export_odometer", "main"]
+
+
+def _file_name(path: object) -> object:
+    """The last component of a path string (``pretrained:<name>`` and non-strings unchanged)."""
+    if not isinstance(path, str) or not path or path.startswith("pretrained:"):
+        return path
+    return PureWindowsPath(path).name if "\\" in path else Path(path).name
 
 
 def export_odometer(
@@ -43,9 +51,12 @@ def export_odometer(
     from sb3_egonav.odometry.odometer import Odometer
 
     odo = Odometer.load(src, flip_average=flip_average, refine_iterations=refine_iterations)
-    dataset = odo.trained_on.get("dataset")
-    if isinstance(dataset, str) and dataset:
-        odo.trained_on["dataset"] = PureWindowsPath(dataset).name if "\\" in dataset else Path(dataset).name
+    odo.trained_on = dict(odo.trained_on)
+    if odo.trained_on.get("dataset"):
+        odo.trained_on["dataset"] = _file_name(odo.trained_on["dataset"])
+    hparams = (odo.train_info or {}).get("hparams")
+    if isinstance(hparams, dict) and hparams.get("init_from"):
+        odo.train_info = {**odo.train_info, "hparams": {**hparams, "init_from": _file_name(hparams["init_from"])}}
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
     return odo.save(dst)

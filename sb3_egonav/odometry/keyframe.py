@@ -54,7 +54,7 @@ class KeyframeOdometer(BaseOdometer):
     """
 
     def __init__(
-        self, odometer: Any, max_yaw: float = 30.0, max_distance: float = 0.75, max_steps: int = 4
+        self, odometer: Any, max_yaw: float = 15.0, max_distance: float = 0.5, max_steps: int = 3
     ) -> None:
         if not callable(getattr(odometer, "predict_from", None)) or not hasattr(
             getattr(odometer, "model", None), "nominal"

@@ -20,6 +20,7 @@ from sb3_egonav.policies.fast_recurrent import (
     fast_process_sequence,
 )
 from sb3_egonav.policies.policies import EgoNavLstmPolicy, EgoNavResNetLstmPolicy
+from sb3_egonav.policies.traced import TracedPolicyStep
 
 __all__ = [
     "EgoNavExtractor",
@@ -33,6 +34,7 @@ __all__ = [
     "FastMultiInputLstmPolicy",
     "fast_process_sequence",
     "AuxLossRecurrentPPO",
+    "TracedPolicyStep",
     "behaviour_cloning",
     "BCResult",
     "train_policy",

@@ -81,3 +81,14 @@ def test_export_errors(trained: tuple[Path, Path, Path], tmp_path: Path) -> None
         main([str(bad), str(tmp_path / "x.pt")])
     assert main([str(geo), str(tmp_path / "cli.pt"), "--flip-average", "--refine-iterations", "4"]) == 0
     assert Odometer.load(tmp_path / "cli.pt").refine_iterations == 4
+
+
+def test_export_drops_the_path_of_a_fine_tuning_start(trained: tuple[Path, Path, Path],
+                                                      tmp_path: Path) -> None:
+    data, _geo, plain = trained
+    tuned = train_odometer(data, tmp_path / "tuned.pt", epochs=1, batch_size=50, progress=False,
+                           device="cpu", init_from=plain)
+    assert Odometer.load(tuned).train_info["hparams"]["init_from"] == str(plain)
+    out = Odometer.load(export_odometer(tuned, tmp_path / "tuned_export.pt"))
+    assert out.train_info["hparams"]["init_from"] == Path(plain).name
+    assert out.train_info["history"] == Odometer.load(tuned).train_info["history"]

@@ -147,6 +147,11 @@ def test_resolved_from_a_spec_string() -> None:
         with pytest.warns(UserWarning):
             odo = resolve_odometer("pretrained:noisy+keyframe", env)
         assert isinstance(odo, KeyframeOdometer)
+        import warnings
+
+        with warnings.catch_warnings():  # trained with multi-step pairs: no warning
+            warnings.simplefilter("error")
+            assert isinstance(resolve_odometer("pretrained:noisy_keyframe+keyframe", env), KeyframeOdometer)
         with pytest.raises(ValueError, match="needs an odometer before it"):
             resolve_odometer("+keyframe", env)
         with pytest.raises(ValueError, match="geometric-input"):

@@ -3,7 +3,9 @@
 All three train the same network (EgoNavExtractor; an LSTM for the recurrent two) on the same
 envs with the same PPO settings (the paper's: n_steps 128, 4 epochs, 2 minibatches), and the
 script prints environment steps per second overall and the time spent in the rollout phase
-(acting) and in the train() phase (PPO updates) separately, with ratios against stock::
+(acting) and in the train() phase (PPO updates) separately, with ratios against stock. The fast
+path collects rollouts with oneDNN off (``FastRecurrentPPO.rollouts_without_onednn``); a fourth
+row collects them with oneDNN on, for comparison::
 
     python benchmarks/train_throughput.py --timesteps 2048 --width 64 --height 64
 
@@ -43,6 +45,12 @@ def _timed(model: Any) -> dict[str, float]:
 
     model.collect_rollouts, model.train = timed_collect, timed_train
     return times
+
+
+def _onednn_rollouts(model: FastRecurrentPPO) -> FastRecurrentPPO:
+    """The fast path with rollouts collected with oneDNN on (as before it was switched off)."""
+    model.rollouts_without_onednn = False
+    return model
 
 
 def _make_envs(args: argparse.Namespace) -> Callable[[], VecEnv]:
@@ -99,6 +107,8 @@ def main() -> None:
             EgoNavLstmPolicy, env, policy_kwargs=dict(fast_lstm=False, **lstm), **common)),
         ("FastRecurrentPPO (fast path)", lambda env: FastRecurrentPPO(
             EgoNavLstmPolicy, env, policy_kwargs=dict(fast_lstm=True, **lstm), **common)),
+        ("FastRecurrentPPO, oneDNN in rollouts", lambda env: _onednn_rollouts(FastRecurrentPPO(
+            EgoNavLstmPolicy, env, policy_kwargs=dict(fast_lstm=True, **lstm), **common))),
         ("PPO (no LSTM, reference)", lambda env: PPO(
             "MultiInputPolicy", env, policy_kwargs=dict(
                 features_extractor_class=EgoNavExtractor, normalize_images=False, net_arch=[]),
@@ -120,10 +130,10 @@ def main() -> None:
         rows.append((name, steps / total, times["rollout"], times["train"], steps))
     stock = rows[0]
     print(f"{'variant':36s} {'steps/s':>8s} {'rollout s':>10s} {'train s':>8s} "
-          f"{'x stock (all)':>13s} {'x stock (train)':>15s}")
+          f"{'x stock (all)':>13s} {'x stock (rollout)':>17s} {'x stock (train)':>15s}")
     for name, sps, roll, train, _ in rows:
         print(f"{name:36s} {sps:8.1f} {roll:10.2f} {train:8.2f} {sps / stock[1]:13.2f} "
-              f"{stock[3] / max(train, 1e-9):15.2f}")
+              f"{stock[2] / max(roll, 1e-9):17.2f} {stock[3] / max(train, 1e-9):15.2f}")
 
 
 if __name__ == "__main__":

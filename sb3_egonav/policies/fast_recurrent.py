@@ -234,6 +234,27 @@ class FastRecurrentPPO(RecurrentPPO):
         "MultiInputLstmPolicy": FastMultiInputLstmPolicy,
     }
 
+    #: Collect rollouts with oneDNN (``torch.backends.mkldnn``) off on the CPU: its LSTM steps a
+    #: batch of a few envs far slower than ATen's kernels (one run of
+    #: ``benchmarks/train_throughput.py``, 2 envs at 64x64: the rollout phase 14.2 s against
+    #: 15.9 s, the env's own cost included). The setting is restored afterwards; the PPO updates
+    #: keep it (oneDNN is faster on whole sequences there). Set to ``False`` on a model to
+    #: collect with the process's own setting.
+    rollouts_without_onednn: bool = True
+
+    def collect_rollouts(self, *args: Any, **kwargs: Any) -> bool:
+        """sb3-contrib's rollout collection, with oneDNN off on the CPU (see
+        :attr:`rollouts_without_onednn`)."""
+        if not getattr(self, "rollouts_without_onednn", True) or self.device.type != "cpu":
+            return super().collect_rollouts(*args, **kwargs)
+        mkldnn = th.backends.mkldnn
+        enabled = mkldnn.enabled
+        mkldnn.enabled = False
+        try:
+            return super().collect_rollouts(*args, **kwargs)
+        finally:
+            mkldnn.enabled = enabled
+
     def train(self) -> None:
         """Update the policy from the rollout buffer (sb3-contrib's loop, with the mask passed)."""
         self.policy.set_training_mode(True)

@@ -129,3 +129,34 @@ def test_fast_recurrent_ppo_learns_and_reloads(tmp_path) -> None:
     a1, _ = model.predict(obs, deterministic=True)
     a2, _ = loaded.predict(obs, deterministic=True)
     np.testing.assert_array_equal(a1, a2)
+
+
+def _rollout(without_onednn: bool):
+    env = make_vec_env(lambda: FakePointNavEnv(24, 24, max_steps=9), n_envs=2, seed=0)
+    model = FastRecurrentPPO(EgoNavLstmPolicy, env, n_steps=32, batch_size=64, seed=0, device="cpu",
+                             policy_kwargs=dict(lstm_hidden_size=32))
+    model.rollouts_without_onednn = without_onednn
+    seen = []
+    forward = model.policy.forward
+
+    def spy(*args, **kwargs):
+        seen.append(th.backends.mkldnn.enabled)
+        return forward(*args, **kwargs)
+
+    model.policy.forward = spy
+    _, callback = model._setup_learn(64, callback=None)
+    model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=32)
+    return model.rollout_buffer, seen
+
+
+def test_rollouts_are_collected_without_onednn_and_the_setting_restored() -> None:
+    assert th.backends.mkldnn.enabled
+    buf_off, seen_off = _rollout(True)
+    assert seen_off and not any(seen_off)
+    assert th.backends.mkldnn.enabled  # restored
+    buf_on, seen_on = _rollout(False)
+    assert all(seen_on)
+    # the same rollouts up to float rounding
+    np.testing.assert_array_equal(buf_off.actions, buf_on.actions)
+    np.testing.assert_allclose(buf_off.values, buf_on.values, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(buf_off.log_probs, buf_on.log_probs, rtol=1e-4, atol=1e-5)

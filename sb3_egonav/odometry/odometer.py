@@ -475,12 +475,12 @@ class Odometer(BaseOdometer):
 
     def _from_model(self, x: torch.Tensor, a: torch.Tensor, initial: torch.Tensor) -> Any:
         """The network for :meth:`predict_from` (``(x, actions, initial)``): traced when enabled."""
-        eager = _FromInitial(self.model).eval()
         if not self.trace:
-            return eager
+            return _FromInitial(self.model).eval()
         key = self._weights_key()
         if self._traced_from is not None and self._traced_from_key == key:
             return self._traced_from
+        eager = _FromInitial(self.model).eval()
         traced = self._make_trace(eager, (x, a, initial))
         if traced is None:
             return eager
@@ -511,11 +511,32 @@ class Odometer(BaseOdometer):
     def _run(self, x: torch.Tensor, actions: torch.Tensor, flip: bool, single: bool = False) -> torch.Tensor:
         a = actions if self.action_conditioning else None
         model = self._single_step_model(x, a) if single else self.model
-        out = (model(x) if a is None else model(x, a)) * self._std_t
+        return self._unflip((model(x) if a is None else model(x, a)) * self._std_t, flip)
+
+    def _unflip(self, out: torch.Tensor, flip: bool) -> torch.Tensor:
+        """Average each prediction with its mirrored pair's (the second half of ``out``)."""
         if not flip:
             return out
-        b = x.shape[0] // 2
+        b = out.shape[0] // 2
         return 0.5 * (out[:b] + out[b:] * self._sign_t)
+
+    def _load_single(
+        self,
+        depth_src: np.ndarray,
+        depth_tgt: np.ndarray,
+        rgb_src: np.ndarray | None,
+        rgb_tgt: np.ndarray | None,
+        action: int,
+    ) -> None:
+        """Fill the single-step input buffers (and their mirrored row) on the device."""
+        self._fill(self._x1, 0, depth_src, depth_tgt, rgb_src, rgb_tgt)
+        self._a1[0] = int(action)
+        if self.flip_average:
+            self._x1[1].copy_(torch.flip(self._x1[0], dims=[-1]))
+            self._a1[1] = int(flip_actions(self._a1[0:1])[0])
+        if self._x1_dev is not self._x1:
+            self._x1_dev.copy_(self._x1)
+            self._a1_dev.copy_(self._a1)
 
     def predict(  # type: ignore[override]
         self,
@@ -547,14 +568,7 @@ class Odometer(BaseOdometer):
         if int(action) == STOP:
             return np.zeros(4)
         with torch.inference_mode():
-            self._fill(self._x1, 0, depth_src, depth_tgt, rgb_src, rgb_tgt)  # type: ignore[arg-type]
-            self._a1[0] = int(action)
-            if self.flip_average:
-                self._x1[1].copy_(torch.flip(self._x1[0], dims=[-1]))
-                self._a1[1] = int(flip_actions(self._a1[0:1])[0])
-            if self._x1_dev is not self._x1:
-                self._x1_dev.copy_(self._x1)
-                self._a1_dev.copy_(self._a1)
+            self._load_single(depth_src, depth_tgt, rgb_src, rgb_tgt, action)  # type: ignore[arg-type]
             out = self._run(self._x1_dev, self._a1_dev, self.flip_average, single=True)
             return out[0].double().cpu().numpy()
 
@@ -586,20 +600,13 @@ class Odometer(BaseOdometer):
             )
         init = np.asarray(initial, dtype=np.float32).reshape(3)
         with torch.inference_mode():
-            self._fill(self._x1, 0, src["depth"], tgt["depth"], src.get("rgb"), tgt.get("rgb"))
-            self._a1[0] = int(action)
+            self._load_single(src["depth"], tgt["depth"], src.get("rgb"), tgt.get("rgb"), action)
             self._init1[0] = torch.from_numpy(init)
             if self.flip_average:
-                self._x1[1].copy_(torch.flip(self._x1[0], dims=[-1]))
-                self._a1[1] = int(flip_actions(self._a1[0:1])[0])
                 self._init1[1] = self._init1[0] * self._sign_t[[0, 1, 3]].cpu()
-            x = self._x1.to(self.device)
-            a = self._a1.to(self.device)
-            i0 = self._init1.to(self.device)
+            x, a, i0 = self._x1_dev, self._a1_dev, self._init1.to(self.device)
             out = self._from_model(x, a, i0)(x, a, i0) * self._std_t
-            if self.flip_average:
-                out = 0.5 * (out[:1] + out[1:] * self._sign_t)
-            return out[0].double().cpu().numpy()
+            return self._unflip(out, self.flip_average)[0].double().cpu().numpy()
 
     def predict_batch(
         self,

@@ -35,6 +35,8 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.utils import explained_variance
 from torch import nn
 
+from sb3_egonav.policies.traced import onednn_off
+
 __all__ = [
     "fast_process_sequence",
     "FastLstmMixin",
@@ -247,13 +249,8 @@ class FastRecurrentPPO(RecurrentPPO):
         :attr:`rollouts_without_onednn`)."""
         if not getattr(self, "rollouts_without_onednn", True) or self.device.type != "cpu":
             return super().collect_rollouts(*args, **kwargs)
-        mkldnn = th.backends.mkldnn
-        enabled = mkldnn.enabled
-        mkldnn.enabled = False
-        try:
+        with onednn_off():
             return super().collect_rollouts(*args, **kwargs)
-        finally:
-            mkldnn.enabled = enabled
 
     def train(self) -> None:
         """Update the policy from the rollout buffer (sb3-contrib's loop, with the mask passed)."""

@@ -23,14 +23,31 @@ convolutions, training) keeps its setting.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
 import torch as th
 from torch import nn
 
-__all__ = ["TracedPolicyStep", "policy_input_keys"]
+__all__ = ["TracedPolicyStep", "policy_input_keys", "onednn_off"]
+
+
+@contextmanager
+def onednn_off() -> Iterator[None]:
+    """Run the block with oneDNN (``torch.backends.mkldnn``) off, then restore the setting.
+
+    oneDNN's LSTM is slow for the small batches of acting (one step of a 576-to-256 LSTM at
+    batch 1: 0.56 ms against 0.22 ms for ATen's kernels).
+    """
+    mkldnn = th.backends.mkldnn
+    enabled = mkldnn.enabled
+    mkldnn.enabled = False
+    try:
+        yield
+    finally:
+        mkldnn.enabled = enabled
 
 
 def policy_input_keys(policy: Any) -> tuple[str, ...]:
@@ -124,13 +141,8 @@ class TracedPolicyStep:
     @staticmethod
     def _call(traced: Any, args: tuple[th.Tensor, ...]) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """Run the traced step with oneDNN off (its batch-1 LSTM is slow), then restore it."""
-        mkldnn = th.backends.mkldnn
-        enabled = mkldnn.enabled
-        mkldnn.enabled = False
-        try:
+        with onednn_off():
             return traced(*args)
-        finally:
-            mkldnn.enabled = enabled
 
     def _make_trace(self, args: tuple[th.Tensor, ...], eager_logits: th.Tensor) -> None:
         try:

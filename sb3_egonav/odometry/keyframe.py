@@ -56,9 +56,8 @@ class KeyframeOdometer(BaseOdometer):
     def __init__(
         self, odometer: Any, max_yaw: float = 15.0, max_distance: float = 0.5, max_steps: int = 3
     ) -> None:
-        if not callable(getattr(odometer, "predict_from", None)) or not hasattr(
-            getattr(odometer, "model", None), "nominal"
-        ):
+        geometry = (getattr(odometer, "model_config", None) or {}).get("geometry")
+        if not callable(getattr(odometer, "predict_from", None)) or not geometry:
             raise ValueError(
                 "KeyframeOdometer needs a geometric-input Odometer (train-odometer "
                 f"--geometric-inputs), got {odometer!r}"
@@ -81,11 +80,8 @@ class KeyframeOdometer(BaseOdometer):
         self.max_yaw = math.radians(float(max_yaw))
         self.max_distance = float(max_distance)
         self.max_steps = int(max_steps)
-        motion = dict(getattr(odometer, "motion", {}) or {})
-        geometry = dict(getattr(odometer, "model_config", {}).get("geometry", {}) or {})
-        forward = float(motion.get("forward_step", geometry.get("forward_step", 0.25)))
-        turn = float(motion.get("turn_angle", geometry.get("turn_angle", 10.0)))
-        self._table = nominal_motion_table(forward, turn)
+        # the nominal motion the network's warp was built with (its geometry)
+        self._table = nominal_motion_table(float(geometry["forward_step"]), float(geometry["turn_angle"]))
         self.reset()
 
     def reset(self) -> None:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -21,9 +20,8 @@ class _FakeOdometer:
 
     def __init__(self, poses: list[tuple[float, float, float]], gaps=(1, 2, 3, 4)) -> None:
         self.poses = poses
-        self.model = SimpleNamespace(nominal=None)
+        self.model_config = {"geometry": {"forward_step": 0.25, "turn_angle": 10.0}}
         self.trained_on = {"gaps": list(gaps)}
-        self.motion = {"forward_step": 0.25, "turn_angle": 10.0}
         self.calls: list[tuple] = []
 
     def _pose(self, obs) -> tuple[float, float, float]:

@@ -148,13 +148,12 @@ def _evaluate(args: argparse.Namespace) -> int:
         agent = ClassicAgent.from_env
         env_kwargs["expose_pose"] = True
     elif agent.startswith("pretrained:"):
-        from sb3_egonav.pretrained import available, model_info, pretrained_path
+        from sb3_egonav.pretrained import resolve_spec
 
-        name = agent.split(":", 1)[1]
-        policies = [n for n in available() if model_info(n)["kind"] == "policy"]
-        if name not in policies:
-            raise SystemExit(f"error: no bundled policy {name!r}; bundled policies: {', '.join(policies)}")
-        agent = str(pretrained_path(name))
+        try:
+            agent = str(resolve_spec(agent, kind="policy"))
+        except (ValueError, FileNotFoundError) as exc:
+            raise SystemExit(f"error: {exc}") from None
     elif agent not in ("expert", "random") and not Path(agent).exists():
         raise SystemExit(
             f"error: agent {agent!r} is neither expert/random/classic, pretrained:<policy> nor an "

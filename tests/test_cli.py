@@ -55,7 +55,7 @@ def test_demo_expert_and_bad_arguments(tmp_path, capsys) -> None:
 def test_evaluate_takes_a_bundled_policy_by_name(tmp_path, capsys) -> None:
     from sb3_egonav.pretrained import available
 
-    with pytest.raises(SystemExit, match="no bundled policy 'noisy'"):
+    with pytest.raises(SystemExit, match="'pretrained:noisy' is a bundled odometer, not a policy; bundled policies: "):
         main(["evaluate", "pretrained:noisy", "--episodes", "1"])
     if "gt_policy" not in available():
         pytest.skip("gt_policy is not bundled")

@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import sb3_egonav
 from sb3_egonav.actions import STOP
 from sb3_egonav.agents import ShortestPathExpert
-from sb3_egonav.pretrained import available, load_pretrained, model_info, pretrained_path
+from sb3_egonav.pretrained import (
+    available,
+    load_pretrained,
+    model_info,
+    pretrained_path,
+    resolve_spec,
+)
 
 
 def test_registry_lists_bundled_files_with_provenance():
@@ -26,6 +34,22 @@ def test_unknown_name_is_a_clear_error():
         load_pretrained("nope")
     with pytest.raises(ValueError, match="unknown pretrained model"):
         sb3_egonav.make_env(split="tiny", localization="ego", odometer="pretrained:nope")
+
+
+def test_resolve_spec_maps_bundled_names_and_checks_their_kind(tmp_path):
+    assert resolve_spec("pretrained:noiseless") == pretrained_path("noiseless")
+    assert resolve_spec("pretrained:noiseless", kind="odometer") == pretrained_path("noiseless")
+    assert resolve_spec(tmp_path / "mine.pt", kind="odometer") == tmp_path / "mine.pt"
+    assert resolve_spec("runs/x.zip") == Path("runs/x.zip")
+    with pytest.raises(ValueError, match="'pretrained:noiseless' is a bundled odometer, not a policy"):
+        resolve_spec("pretrained:noiseless", kind="policy")
+    with pytest.raises(ValueError, match="unknown pretrained model 'nope'"):
+        resolve_spec("pretrained:nope", kind="odometer")
+    with pytest.raises(ValueError, match="unknown model kind 'net'"):
+        resolve_spec("pretrained:noiseless", kind="net")
+    if "gt_policy" in available():
+        with pytest.raises(ValueError, match="bundled policy, not an odometer; bundled odometers: .*noiseless"):
+            sb3_egonav.make_env(split="tiny", localization="ego", odometer="pretrained:gt_policy")
 
 
 def test_bundled_noiseless_odometer_matches_its_env_and_rejects_others():

@@ -126,14 +126,10 @@ def _initial_odometer(
 ) -> tuple[Odometer, dict[str, Any]]:
     """The odometer to fine-tune from and the network configuration to train (its own)."""
     from sb3_egonav.odometry.odometer import check_contract
+    from sb3_egonav.pretrained import resolve_spec
 
     spec = str(init_from)
-    if spec.startswith("pretrained:"):
-        from sb3_egonav.pretrained import pretrained_path
-
-        path: Path = pretrained_path(spec.split(":", 1)[1])
-    else:
-        path = Path(spec)
+    path = resolve_spec(spec, kind="odometer")
     init = Odometer.load(path)
     problems = check_contract(init.contract, train.manifest["sensor_contract"])
     if problems:

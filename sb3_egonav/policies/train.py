@@ -412,12 +412,9 @@ def _parse_kv(items: Sequence[str]) -> dict[str, Any]:
 
 def _init_policy(model: RecurrentPPO, source: str | Path) -> None:
     """Copy the policy weights of a saved model into ``model`` (clear errors on a mismatch)."""
-    src = str(source)
-    if src.startswith("pretrained:"):
-        from sb3_egonav.pretrained import pretrained_path
+    from sb3_egonav.pretrained import resolve_spec
 
-        src = str(pretrained_path(src.split(":", 1)[1]))
-    path = Path(src)
+    path = resolve_spec(source, kind="policy")
     if not path.is_file():
         raise FileNotFoundError(f"init_from: no saved model at {path}")
     from stable_baselines3.common.save_util import load_from_zip_file

@@ -12,10 +12,15 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-__all__ = ["available", "model_info", "pretrained_path", "load_pretrained", "PRETRAINED_DIR"]
+__all__ = [
+    "available", "model_info", "pretrained_path", "resolve_spec", "load_pretrained", "PRETRAINED_DIR", "PREFIX",
+]
 
 PRETRAINED_DIR = Path(__file__).resolve().parent
 _KINDS = ("odometer", "policy")
+#: Prefix naming a bundled model wherever a file is expected: ``"pretrained:<name>"``.
+PREFIX = "pretrained:"
+_PLURAL = {"odometer": "odometers", "policy": "policies"}
 
 
 @lru_cache(maxsize=1)
@@ -60,6 +65,33 @@ def pretrained_path(name: str) -> Path:
     if not path.exists():
         raise FileNotFoundError(f"pretrained model {name!r}: file {path} is missing")
     return path
+
+
+def resolve_spec(spec: str | Path, kind: str | None = None) -> Path:
+    """The file a model argument names: ``"pretrained:<name>"`` is a bundled model, anything else a path.
+
+    Args:
+        spec: ``"pretrained:<name>"`` or a file path.
+        kind: ``"odometer"`` or ``"policy"`` to require a bundled model of that kind.
+
+    Raises:
+        ValueError: unknown bundled name, or a bundled model of another kind (the message lists
+            the bundled models of the wanted kind). FileNotFoundError: its file is missing.
+    """
+    if kind is not None and kind not in _KINDS:
+        raise ValueError(f"unknown model kind {kind!r}; expected one of {_KINDS}")
+    text = str(spec)
+    if not text.startswith(PREFIX):
+        return Path(spec)
+    name = text[len(PREFIX):]
+    info = model_info(name)
+    if kind is not None and info.get("kind") != kind:
+        same = [n for n in available() if _manifest()[n].get("kind") == kind]
+        raise ValueError(
+            f"{text!r} is a bundled {info.get('kind')}, not a{'n' if kind == 'odometer' else ''} {kind}; "
+            f"bundled {_PLURAL[kind]}: {', '.join(same) or 'none'}"
+        )
+    return pretrained_path(name)
 
 
 def load_pretrained(name: str, device: str = "cpu") -> Any:

@@ -113,9 +113,9 @@ def resolve_odometer(odometer: Any, env: gym.Env | None = None, device: str = "c
         initial = resolve_odometer(inner, env, device=device) if inner else None
         return GeometricOdometer.from_env(env, initial=initial)
     if isinstance(odometer, str) and odometer.startswith("pretrained:"):
-        from sb3_egonav.pretrained import pretrained_path
+        from sb3_egonav.pretrained import resolve_spec
 
-        odometer = str(pretrained_path(odometer.split(":", 1)[1]))
+        odometer = str(resolve_spec(odometer, kind="odometer"))
     if isinstance(odometer, str) and odometer in ("oracle", "dead_reckoning"):
         from sb3_egonav.odometry.odometer import DeadReckoningOdometer, OracleOdometer
 

@@ -230,7 +230,8 @@ def _build_parser() -> argparse.ArgumentParser:
         "--odometer",
         default=None,
         help="for ego: a checkpoint path or pretrained:<name> (or oracle, dead_reckoning, gicp); "
-        "a '+gicp' suffix refines it by depth registration, '+keyframe' registers against keyframes",
+        "a '+gicp' suffix refines it by depth registration, '+keyframe' registers against keyframes, "
+        "'+manhattan' corrects it by the walls (e.g. pretrained:noisy_keyframe+keyframe+manhattan)",
     )
     e.add_argument("--episodes", type=int, default=None)
     e.add_argument("--size", type=int, default=None)

@@ -137,6 +137,18 @@ def test_bundled_keyframe_odometer_registers_against_keyframes():
     assert drift["keyframe"]["ego"]["position_error"] != drift["frame"]["ego"]["position_error"]
 
 
+def test_walls_correct_the_bundled_noisy_odometer():
+    """The Manhattan correction (no training) cuts the bundled noisy odometer's drift along noisy
+    expert episodes on the val houses: heading and position."""
+    from sb3_egonav.odometry.evaluate import odometry_drift
+
+    drift = {spec: odometry_drift(spec, preset="noisy", n_episodes=4, steps=100, seed=5, exploration=0.3)
+             for spec in ("pretrained:noisy", "pretrained:noisy+manhattan")}  # fmt: skip
+    plain, walls = drift["pretrained:noisy"]["ego"], drift["pretrained:noisy+manhattan"]["ego"]
+    assert walls["heading_error"] < 0.5 * plain["heading_error"], drift
+    assert walls["position_error"] < 0.5 * plain["position_error"], drift
+
+
 def test_bundled_noisy_policy_navigates_under_noisy_actuation():
     """The re-trained odometer + policy agent of the noisy preset, with the bundled noisy odometer,
     on 2 unseen-house episodes (measured SoftSPL 0.78 and 0.35; 600 episodes: MODELS.json)."""

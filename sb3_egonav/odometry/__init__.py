@@ -30,6 +30,7 @@ _EXPORTS = {
     "OracleOdometer": "odometer",
     "DeadReckoningOdometer": "odometer",
     "KeyframeOdometer": "keyframe",
+    "ManhattanOdometer": "manhattan",
     "PAIR_KINDS": "dataset",
 }
 

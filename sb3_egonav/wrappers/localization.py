@@ -84,8 +84,11 @@ def resolve_odometer(odometer: Any, env: gym.Env | None = None, device: str = "c
             (:class:`~sb3_egonav.agents.classic.geometric_odometry.GeometricOdometer`);
             ``"<odometer>+keyframe"`` (e.g. ``"pretrained:noisy+keyframe"``) registers each frame
             against a keyframe a few steps back with that geometric-input odometer
-            (:class:`~sb3_egonav.odometry.keyframe.KeyframeOdometer`).
-        env: The env (for the nominal motion of ``"dead_reckoning"``; the camera for ``gicp``).
+            (:class:`~sb3_egonav.odometry.keyframe.KeyframeOdometer`); ``"<odometer>+manhattan"``
+            (e.g. ``"pretrained:noisy+keyframe+manhattan"``) corrects that odometer's heading by
+            the walls' directions (:class:`~sb3_egonav.odometry.manhattan.ManhattanOdometer`).
+        env: The env (for the nominal motion of ``"dead_reckoning"``; the camera for ``gicp``
+            and ``manhattan``).
         device: Device of a loaded checkpoint.
 
     Raises:
@@ -97,6 +100,16 @@ def resolve_odometer(odometer: Any, env: gym.Env | None = None, device: str = "c
             "localization='ego' needs an odometer: a checkpoint path, an Odometer, "
             "'oracle' or 'dead_reckoning'"
         )
+    if isinstance(odometer, str) and odometer.endswith("+manhattan"):
+        from sb3_egonav.odometry.manhattan import ManhattanOdometer
+
+        inner_spec = odometer[: -len("+manhattan")]
+        if not inner_spec:
+            raise ValueError("'+manhattan' needs an odometer before it, e.g. 'pretrained:noisy+manhattan'")
+        inner = resolve_odometer(inner_spec, env, device=device)
+        if env is not None:
+            return ManhattanOdometer.from_env(env, inner)
+        return ManhattanOdometer(inner)
     if isinstance(odometer, str) and odometer.endswith("+keyframe"):
         from sb3_egonav.odometry.keyframe import KeyframeOdometer
 
@@ -132,7 +145,7 @@ def resolve_odometer(odometer: Any, env: gym.Env | None = None, device: str = "c
     raise ValueError(
         f"cannot use {odometer!r} as an odometer: pass an Odometer, a checkpoint path, "
         "checkpoint bytes, 'oracle', 'dead_reckoning', 'gicp', '<odometer>+gicp' or "
-        "'<odometer>+keyframe'"
+        "'<odometer>+keyframe' or '<odometer>+manhattan'"
     )
 
 

@@ -1,0 +1,367 @@
+"""Manhattan-world correction: walls on a rectilinear grid as a drift-free compass and landmarks.
+
+Integrated odometry drifts, in heading most of all, and a heading error turns every later step
+the wrong way. Most buildings, and every procedural house here, have their walls on a
+rectilinear grid (a *Manhattan world*). The direction of a wall seen in a depth image then
+fixes the agent's heading modulo 90° without drift, and a wall plane seen again fixes the
+position across it.
+
+:class:`ManhattanOdometer` wraps any odometer and integrates its estimate along the episode.
+From each depth frame it takes the horizontal tangents of vertical surfaces in a height band
+(:func:`wall_directions`, folded modulo 90°):
+
+* *Heading.* The first frame whose tangents mostly agree fixes the grid's direction in the
+  episode's start frame. In every later frame the densest ``gate``-wide bundle of tangents
+  within ``reach`` of the direction the integrated heading predicts (at least ``min_support``
+  tangents, and ``init_fraction`` of those near it, so that clutter does not count) pulls the
+  heading back by ``gain`` times the difference; a single step's large error (up to ``reach``)
+  is caught the same way.
+* *Planes.* The points of that bundle, placed with the corrected heading, are grouped into
+  wall planes by axis, facing side and offset. A plane within ``match_distance`` of one seen
+  before pulls the position across it back by ``gain`` times the difference; a plane further
+  than twice that from every known one becomes a landmark (the two faces of a wall are told
+  apart by the side they face).
+
+Translation along walls is left to the wrapped odometer. The correction assumes what it says:
+in a scene whose walls are not on one rectilinear grid (curved or angled walls) fewer frames
+agree and it corrects less, and a surface at another angle within the gate, or a plane within
+the matching distance of another, pulls wrongly. Use it as ``make_env(...,
+localization="ego", odometer="pretrained:noisy+manhattan")`` or wrap an odometer yourself. No
+training is involved: a policy trained with the wrapped odometer is evaluated with it as it is
+(a hot-swap).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from sb3_egonav.actions import STOP
+from sb3_egonav.geometry import compose, egomotion, wrap_angle
+from sb3_egonav.odometry.odometer import BaseOdometer
+
+__all__ = ["ManhattanOdometer", "wall_directions", "fold90"]
+
+_QUARTER = math.pi / 2.0
+
+
+def fold90(angle: np.ndarray | float) -> np.ndarray | float:
+    """An angle (radians) folded into ``[-45°, 45°)``: a direction on a rectilinear grid."""
+    folded = np.mod(np.asarray(angle, dtype=np.float64) + math.pi / 4.0, _QUARTER) - math.pi / 4.0
+    return float(folded) if folded.ndim == 0 else folded
+
+
+def _tangents(
+    points: np.ndarray, valid: np.ndarray, offset: int, planarity: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Raw horizontal tangent directions (radians) and their middle points ``(N, 2)``."""
+    if points.ndim != 3 or points.shape[2] != 3 or valid.shape != points.shape[:2]:
+        raise ValueError(f"need (H, W, 3) points and (H, W) valid, got {points.shape} and {valid.shape}")
+    k = int(offset)
+    if k < 1 or 2 * k >= points.shape[1]:
+        raise ValueError(f"offset must be in [1, width / 2), got {offset}")
+    left, mid, right = points[:, : -2 * k, :2], points[:, k:-k, :2], points[:, 2 * k :, :2]
+    ok = valid[:, : -2 * k] & valid[:, k:-k] & valid[:, 2 * k :]
+    t = right - left
+    length = np.hypot(t[..., 0], t[..., 1])
+    ok &= length > 1e-6
+    # distance of the middle point from the line through the outer two
+    rel = mid - left
+    off = np.abs(t[..., 0] * rel[..., 1] - t[..., 1] * rel[..., 0]) / np.maximum(length, 1e-9)
+    dist = np.hypot(mid[..., 0], mid[..., 1])
+    ok &= off <= planarity + 0.01 * dist
+    return np.arctan2(t[..., 1][ok], t[..., 0][ok]), mid[ok].astype(np.float64)
+
+
+def wall_directions(
+    points: np.ndarray,
+    valid: np.ndarray,
+    offset: int = 3,
+    planarity: float = 0.01,
+) -> np.ndarray:
+    """Directions (radians, agent frame, folded by :func:`fold90`) of vertical surfaces.
+
+    Along every image row, the points ``offset`` pixels left and right of a pixel give the
+    surface's horizontal tangent there; a tangent counts when all three points are valid and
+    the middle one lies on the line through the outer two (within ``planarity`` metres plus
+    1% of its distance), which drops corners and depth edges.
+
+    Args:
+        points: ``(H, W, 3)`` points in the agent frame (x forward, y left, z up), metres.
+        valid: ``(H, W)`` bool, the pixels to use (e.g. a height band that holds walls only).
+        offset: Pixel offset of the tangent's end points (>= 1).
+        planarity: Off-line tolerance in metres.
+
+    Returns:
+        float64 ``(N,)`` tangent directions in ``[-45°, 45°)`` (radians).
+    """
+    angles, _ = _tangents(points, valid, offset, planarity)
+    return np.asarray(fold90(angles), dtype=np.float64)
+
+
+def _planes(values: np.ndarray, gap: float, min_points: int) -> list[tuple[float, int]]:
+    """Clusters of 1-D wall offsets split at gaps wider than ``gap``: ``(median, count)`` each."""
+    if values.size < min_points:
+        return []
+    v = np.sort(values)
+    cuts = np.flatnonzero(np.diff(v) > gap) + 1
+    return [(float(np.median(c)), int(c.size)) for c in np.split(v, cuts) if c.size >= min_points]
+
+
+def _circular_mean90(angles: np.ndarray) -> float:
+    """Mean of folded directions (the circular mean of 4 x angle, folded back)."""
+    return float(math.atan2(np.sin(4.0 * angles).sum(), np.cos(4.0 * angles).sum()) / 4.0)
+
+
+class ManhattanOdometer(BaseOdometer):
+    """Heading and position corrected by the walls around any odometer (see the module docstring).
+
+    Args:
+        odometer: The odometer whose motion is integrated (anything with ``predict``).
+        sensor_contract: The camera (``width``, ``height``, ``hfov``, ``camera_height``,
+            ``camera_tilt``, ``min_depth``, ``max_depth``); default: the wrapped odometer's
+            ``contract`` (a learned checkpoint's camera).
+        gain: Fraction of the measured heading difference corrected per frame (0 < gain <= 1).
+        gate: Frames whose walls differ from the integrated heading by more than this many
+            degrees are ignored (0 < gate < 45).
+        band: Height band ``(low, high)`` in metres above the floor whose points are used:
+            above the floor and below the ceiling, where the walls are.
+        depth_range: Depth band in metres whose pixels are used.
+        min_support: Tangents a frame needs within the gate to count.
+        init_fraction: A frame counts when its densest gate-wide bundle holds this fraction of
+            the tangents near it (walls, not clutter).
+        planes: Also correct the position from wall planes seen again.
+        match_distance: A plane within this many metres of a known one is that one.
+        reach: Search this many degrees around the predicted direction (catches a single
+            step's large heading error; 0 <= reach < 45 - gate).
+
+    ``stats`` counts the frames ``"corrected"``, ``"ignored"`` and ``"reference"`` and the
+    matched ``"planes"`` since construction; :meth:`reset` (every episode start) forgets the
+    grid's direction and the planes.
+
+    Raises:
+        ValueError: Out-of-range settings, or no camera (no ``sensor_contract`` and none on
+            the odometer).
+    """
+
+    def __init__(
+        self,
+        odometer: Any,
+        sensor_contract: Mapping[str, Any] | None = None,
+        gain: float = 0.5,
+        gate: float = 3.0,
+        band: tuple[float, float] = (0.3, 2.3),
+        depth_range: tuple[float, float] = (0.2, 6.0),
+        min_support: int = 40,
+        init_fraction: float = 0.6,
+        planes: bool = True,
+        match_distance: float = 0.15,
+        reach: float = 10.0,
+    ) -> None:
+        if not callable(getattr(odometer, "predict", None)):
+            raise TypeError(f"odometer must have a predict() method, got {odometer!r}")
+        contract = sensor_contract if sensor_contract is not None else getattr(odometer, "contract", None)
+        need = ("width", "height", "hfov", "camera_height", "camera_tilt", "min_depth", "max_depth")
+        if not isinstance(contract, Mapping) or any(k not in contract for k in need):
+            raise ValueError(
+                "ManhattanOdometer needs the camera: pass sensor_contract=env.unwrapped."
+                f"sensor_contract() (it must hold {', '.join(need)}), or wrap a learned Odometer"
+            )
+        if not 0.0 < float(gain) <= 1.0:
+            raise ValueError(f"gain must be in (0, 1], got {gain}")
+        if not 0.0 < float(gate) < 45.0:
+            raise ValueError(f"gate must be in (0, 45) degrees, got {gate}")
+        lo, hi = (float(v) for v in band)
+        if not lo < hi:
+            raise ValueError(f"band must be (low, high) with low < high metres, got {band}")
+        dlo, dhi = (float(v) for v in depth_range)
+        if not 0.0 <= dlo < dhi:
+            raise ValueError(f"depth_range must be (near, far) with 0 <= near < far metres, got {depth_range}")
+        if isinstance(min_support, bool) or int(min_support) != min_support or int(min_support) < 1:
+            raise ValueError(f"min_support must be an integer >= 1, got {min_support!r}")
+        if not 0.0 < float(init_fraction) <= 1.0:
+            raise ValueError(f"init_fraction must be in (0, 1], got {init_fraction}")
+        from sb3_egonav.agents.classic.mapper import camera_rays
+
+        self.odometer = odometer
+        self.width, self.height = int(contract["width"]), int(contract["height"])
+        fx = (self.width / 2.0) / math.tan(math.radians(float(contract["hfov"])) / 2.0)
+        intrinsics = (fx, fx, (self.width - 1) / 2.0, (self.height - 1) / 2.0)
+        self._rays = camera_rays(self.width, self.height, intrinsics, float(contract["camera_tilt"]))
+        self.camera_height = float(contract["camera_height"])
+        self.min_depth, self.max_depth = float(contract["min_depth"]), float(contract["max_depth"])
+        self.gain = float(gain)
+        self.gate = math.radians(float(gate))
+        self.band = (lo, hi)
+        # saturated pixels (at the clip range) carry no geometry
+        self.depth_range = (max(dlo, self.min_depth + 1e-3), min(dhi, self.max_depth - 1e-3))
+        self.min_support = int(min_support)
+        self.init_fraction = float(init_fraction)
+        if not float(match_distance) > 0.0:
+            raise ValueError(f"match_distance must be > 0 metres, got {match_distance}")
+        if not 0.0 <= float(reach) < 45.0 - float(gate):
+            raise ValueError(f"reach must be in [0, 45 - gate) degrees, got {reach}")
+        self.reach = math.radians(float(reach))
+        self.planes = bool(planes)
+        self.match_distance = float(match_distance)
+        self.stats = {"corrected": 0, "ignored": 0, "reference": 0, "planes": 0}
+        self.reset()
+
+    @classmethod
+    def from_env(cls, env: Any, odometer: Any, **kwargs: Any) -> ManhattanOdometer:
+        """Wrap ``odometer`` for an env's camera."""
+        base = getattr(env, "unwrapped", env)
+        return cls(odometer, sensor_contract=base.sensor_contract(), **kwargs)
+
+    def reset(self) -> None:
+        """Forget the episode: the integrated pose, the grid's direction and the wall planes."""
+        self._pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._grid: float | None = None
+        # wall planes seen so far: (axis 0 = u / 1 = v, facing side) -> offsets along that axis
+        self._landmarks: dict[tuple[int, int], list[float]] = {(a, s): [] for a in (0, 1) for s in (1, -1)}
+        self._innovations: tuple[list[tuple[float, int]], list[tuple[float, int]]] = ([], [])
+        reset = getattr(self.odometer, "reset", None)
+        if callable(reset):
+            reset()
+
+    def check_compatible(self, sensor_contract: Mapping[str, Any]) -> None:
+        """The image size must be the one built for; the wrapped odometer is checked too."""
+        w, h = sensor_contract.get("width"), sensor_contract.get("height")
+        if w is not None and h is not None and (int(w), int(h)) != (self.width, self.height):
+            raise ValueError(
+                f"ManhattanOdometer was built for {self.width}x{self.height} depth, env gives {w}x{h}"
+            )
+        check = getattr(self.odometer, "check_compatible", None)
+        if callable(check):
+            check(sensor_contract)
+
+    def directions(self, depth: np.ndarray) -> np.ndarray:
+        """Folded wall-tangent directions (radians, agent frame) of one depth frame."""
+        return np.asarray(fold90(self._frame_tangents(depth)[0]), dtype=np.float64)
+
+    def _frame_tangents(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Raw tangent directions and middle points (agent frame) of one depth frame."""
+        d = np.asarray(depth, dtype=np.float64).reshape(-1)
+        if d.size != self.width * self.height:
+            raise ValueError(f"depth has {d.size} pixels, expected {self.width}x{self.height}")
+        metres = self.min_depth + d * (self.max_depth - self.min_depth)
+        pts = self._rays * metres[:, None]
+        pts[:, 2] += self.camera_height
+        valid = (
+            (metres >= self.depth_range[0]) & (metres <= self.depth_range[1])
+            & (pts[:, 2] >= self.band[0]) & (pts[:, 2] <= self.band[1])
+        )  # fmt: skip
+        shape = (self.height, self.width)
+        return _tangents(pts.reshape(*shape, 3), valid.reshape(shape), 3, 0.01)
+
+    def _densest(self, offsets: np.ndarray, reach: float) -> tuple[float, np.ndarray] | None:
+        """The gate-wide window within ``reach`` holding most of the folded ``offsets``.
+
+        Returns its mean and the mask of the offsets inside it, if it holds at least
+        ``min_support`` of them and ``init_fraction`` of those within ``reach`` (walls, not clutter).
+        """
+        near = np.abs(offsets) <= reach + self.gate
+        if near.sum() < self.min_support:
+            return None
+        step = math.radians(0.5)
+        centres = np.arange(-reach, reach + step / 2, step)
+        inside = np.abs(np.asarray(fold90(offsets[None, :] - centres[:, None]))) <= self.gate
+        counts = (inside & near[None, :]).sum(axis=1)
+        best = int(counts.argmax())
+        mask = inside[best] & near
+        if counts[best] < self.min_support or counts[best] < self.init_fraction * near.sum():
+            return None
+        mean = centres[best] + _circular_mean90(np.asarray(fold90(offsets[mask] - centres[best])))
+        return float(fold90(mean)), mask
+
+    def predict(
+        self,
+        src_obs: Mapping[str, Any],
+        tgt_obs: Mapping[str, Any],
+        action: int,
+        *,
+        info: Mapping[str, Any] | None = None,
+    ) -> np.ndarray:
+        """The wrapped odometer's egomotion, corrected towards the walls' heading (and planes)."""
+        step = np.asarray(self.odometer.predict(src_obs, tgt_obs, action, info=info), dtype=np.float64)
+        step = step.reshape(4).copy()
+        if int(action) == STOP:
+            return step
+        x, y, heading = compose(self._pose, step)
+        angles, mids = self._frame_tangents(np.asarray(tgt_obs["depth"]))
+        folded = np.asarray(fold90(angles), dtype=np.float64)
+        if self._grid is None:
+            found = self._densest(folded, math.pi / 4.0)
+            if found is not None:
+                # a wall at direction ``ref`` in the agent frame lies at heading + ref in the start frame
+                self._grid = float(fold90(heading + found[0]))
+                self.stats["reference"] += 1
+        else:
+            # the walls' directions relative to where the heading puts them
+            found = self._densest(np.asarray(fold90(folded - fold90(self._grid - heading))), self.reach)
+            if found is not None:
+                # the walls appear rotated by e from where the heading puts them: it is e too small
+                heading = wrap_angle(heading - self.gain * found[0])
+                self.stats["corrected"] += 1
+                if self.planes:
+                    x, y = self._correct_position(x, y, heading, angles[found[1]], mids[found[1]])
+            else:
+                self.stats["ignored"] += 1
+        out = np.asarray(egomotion(self._pose, (x, y, heading)), dtype=np.float64)
+        out[2] = step[2]
+        self._pose = (x, y, heading)
+        return out
+
+    def _correct_position(
+        self, x: float, y: float, heading: float, angles: np.ndarray, mids: np.ndarray
+    ) -> tuple[float, float]:
+        """Position pulled towards the wall planes seen before (new planes become landmarks)."""
+        assert self._grid is not None
+        cg, sg = math.cos(self._grid), math.sin(self._grid)
+        c, s = math.cos(heading), math.sin(heading)
+        # the points in the start frame, then in grid coordinates (u along the grid, v across)
+        px = x + c * mids[:, 0] - s * mids[:, 1]
+        py = y + s * mids[:, 0] + c * mids[:, 1]
+        coords = (cg * px + sg * py, -sg * px + cg * py)
+        robot = (cg * x + sg * y, -sg * x + cg * y)
+        # a wall along u (a multiple of 180° from the grid) has its offset in v, and vice versa
+        along_u = np.rint((heading + angles - self._grid) / _QUARTER).astype(np.int64) % 2 == 0
+        shift = [0.0, 0.0]
+        observed: list[tuple[int, int, float]] = []
+        for axis, mask in ((1, along_u), (0, ~along_u)):
+            values = coords[axis][mask]
+            for side in (1, -1):
+                facing = values[np.sign(robot[axis] - values) == side]
+                for offset, count in _planes(facing, 0.05, self.min_support):
+                    observed.append((axis, side, offset))
+                    known = self._landmarks[(axis, side)]
+                    if not known:
+                        continue
+                    nearest = min(known, key=lambda v: abs(v - offset))
+                    if abs(nearest - offset) <= self.match_distance:
+                        self._innovations[axis].append((offset - nearest, count))
+        for axis in (0, 1):
+            found = self._innovations[axis]
+            if found:
+                delta = np.array([d for d, _ in found])
+                weight = np.array([w for _, w in found], dtype=np.float64)
+                # the walls appear shifted by the position error: move the other way
+                shift[axis] = -self.gain * float((delta * weight).sum() / weight.sum())
+                self.stats["planes"] += len(found)
+            found.clear()
+        for axis, side, offset in observed:
+            offset += shift[axis]
+            known = self._landmarks[(axis, side)]
+            if all(abs(v - offset) > 2 * self.match_distance for v in known):
+                known.append(offset)
+        du, dv = shift
+        return x + cg * du - sg * dv, y + sg * du + cg * dv
+
+    def __repr__(self) -> str:
+        return (
+            f"ManhattanOdometer({self.odometer!r}, gain={self.gain:g}, "
+            f"gate={math.degrees(self.gate):g})"
+        )

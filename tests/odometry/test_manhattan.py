@@ -1,0 +1,162 @@
+"""Manhattan-world correction: wall directions, the heading lock, wall planes, and its errors."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sb3_egonav.actions import STOP
+from sb3_egonav.odometry.manhattan import ManhattanOdometer, fold90, wall_directions
+from sb3_egonav.odometry.odometer import BaseOdometer, OracleOdometer
+
+CONTRACT = dict(width=32, height=32, hfov=90.0, camera_height=1.25, camera_tilt=0.0, min_depth=0.0,
+                max_depth=10.0)  # fmt: skip
+
+
+class _Biased(BaseOdometer):
+    """The true egomotion with a constant yaw error per step and a scaled translation."""
+
+    def __init__(self, yaw_bias: float = 0.0, scale: float = 1.0) -> None:
+        self.oracle, self.yaw_bias, self.scale = OracleOdometer(), yaw_bias, scale
+        self.resets = 0
+
+    def predict(self, src_obs, tgt_obs, action, info=None):
+        e = self.oracle.predict(src_obs, tgt_obs, action, info=info)
+        if action == STOP:
+            return e
+        e[:2] *= self.scale
+        e[3] += self.yaw_bias
+        return e
+
+    def reset(self) -> None:
+        self.resets += 1
+
+
+def _wall_points(angle: float, offset: float, n: int = 40) -> np.ndarray:
+    """(rows, n, 3) points on a vertical wall at ``offset`` m, its direction ``angle`` rad."""
+    s = np.linspace(-1.0, 1.0, n)
+    x = offset + s * math.cos(angle)
+    y = s * math.sin(angle)
+    rows = [np.stack([x, y, np.full(n, z)], axis=1) for z in np.linspace(0.5, 2.0, 6)]
+    return np.stack(rows)
+
+
+def test_fold90_maps_angles_onto_a_quarter_turn():
+    assert fold90(0.0) == 0.0
+    assert fold90(math.radians(100.0)) == pytest.approx(math.radians(10.0))
+    assert fold90(math.radians(-50.0)) == pytest.approx(math.radians(40.0))
+    assert fold90(math.radians(45.0)) == pytest.approx(math.radians(-45.0))
+    out = fold90(np.radians([10.0, 190.0, -80.0]))
+    assert isinstance(out, np.ndarray) and np.allclose(out, math.radians(10.0))
+
+
+def test_wall_directions_of_a_wall_and_a_corner():
+    pts = _wall_points(math.radians(70.0), 2.0)
+    got = wall_directions(pts, np.ones(pts.shape[:2], bool))
+    assert got.size > 100 and np.allclose(got, math.radians(-20.0), atol=1e-9)  # 70° folds to -20°
+    # a corner: two perpendicular walls fold to one direction; the tangents across the corner drop
+    a = _wall_points(math.radians(30.0), 2.0, 20)
+    b = _wall_points(math.radians(120.0), 2.0, 20)
+    corner = np.concatenate([a[:, ::-1], b], axis=1)
+    got = wall_directions(corner, np.ones(corner.shape[:2], bool))
+    assert np.allclose(got, math.radians(30.0), atol=1e-6)
+    assert got.size < corner.shape[0] * (corner.shape[1] - 6)
+    # invalid pixels are not used
+    valid = np.ones(pts.shape[:2], bool)
+    valid[:, ::2] = False
+    assert wall_directions(pts, valid).size == 0
+    with pytest.raises(ValueError, match="offset"):
+        wall_directions(pts, np.ones(pts.shape[:2], bool), offset=0)
+    with pytest.raises(ValueError, match=r"\(H, W, 3\)"):
+        wall_directions(pts[..., :2], np.ones(pts.shape[:2], bool))
+
+
+def test_frames_without_walls_leave_the_wrapped_estimate_alone():
+    odo = ManhattanOdometer(_Biased(yaw_bias=0.01), sensor_contract=CONTRACT)
+    far = {"depth": np.ones((32, 32), np.float32)}  # saturated: no geometry
+    info = {"egomotion": [0.25, 0.0, 0.0, 0.0]}
+    for _ in range(3):
+        assert np.allclose(odo.predict(far, far, 1, info=info), [0.25, 0.0, 0.0, 0.01])
+    assert odo.stats == {"corrected": 0, "ignored": 0, "reference": 0, "planes": 0}
+    assert np.array_equal(odo.predict(far, far, STOP, info={"egomotion": [0, 0, 0, 0]}), np.zeros(4))
+    odo.reset()
+    assert odo.odometer.resets == 2  # construction and reset() both reset the wrapped odometer
+
+
+def _drift(odometer, episodes=4, steps=80, seed=3):
+    from sb3_egonav.odometry.evaluate import odometry_drift
+
+    return odometry_drift(odometer, preset="habitat2019", split="tiny", n_episodes=episodes, steps=steps,
+                          seed=seed, exploration=0.3, width=32, height=32)  # fmt: skip
+
+
+def test_walls_lock_a_biased_heading_and_planes_a_biased_step_length():
+    from sb3_egonav.envs.factory import make_env
+
+    env = make_env("habitat2019", "tiny", width=32, height=32)
+    contract = env.unwrapped.sensor_contract()
+    env.close()
+    biased = _drift(_Biased(yaw_bias=math.radians(0.3)))
+    locked = ManhattanOdometer(_Biased(yaw_bias=math.radians(0.3)), sensor_contract=contract, planes=False)
+    heading = _drift(locked)
+    assert biased["ego"]["heading_error"] > math.radians(8.0), biased["ego"]
+    assert heading["ego"]["heading_error"] < math.radians(0.7), heading["ego"]  # 15.7° unlocked
+    assert heading["ego"]["position_error"] < 0.5 * biased["ego"]["position_error"]
+    assert locked.stats["reference"] == 4 and locked.stats["corrected"] > 100 and locked.stats["planes"] == 0
+    # a 10% long step: the heading alone cannot help, the wall planes do
+    scaled = {p: _drift(ManhattanOdometer(_Biased(scale=1.1), sensor_contract=contract, planes=p))
+              for p in (False, True)}  # fmt: skip
+    assert scaled[True]["ego"]["position_error"] < 0.5 * scaled[False]["ego"]["position_error"], scaled
+    # exact odometry stays exact (to the walls' measurement)
+    exact = _drift(ManhattanOdometer(_Biased(), sensor_contract=contract))
+    assert exact["ego"]["position_error"] < 0.02 and exact["ego"]["heading_error"] < math.radians(0.3)
+
+
+def test_settings_and_camera_are_checked():
+    inner = _Biased()
+    with pytest.raises(ValueError, match="needs the camera"):
+        ManhattanOdometer(inner)
+    with pytest.raises(ValueError, match="needs the camera"):
+        ManhattanOdometer(inner, sensor_contract={"width": 32})
+    with pytest.raises(TypeError, match="predict"):
+        ManhattanOdometer(object(), sensor_contract=CONTRACT)
+    for kwargs, match in (
+        (dict(gain=0.0), "gain"), (dict(gain=1.5), "gain"), (dict(gate=0.0), "gate"), (dict(gate=50), "gate"),
+        (dict(reach=43.0), "reach"), (dict(reach=-1.0), "reach"), (dict(band=(2.0, 1.0)), "band"), (dict(depth_range=(3.0, 1.0)), "depth_range"),
+        (dict(min_support=0), "min_support"), (dict(min_support=2.5), "min_support"),
+        (dict(init_fraction=0.0), "init_fraction"), (dict(match_distance=0.0), "match_distance"),
+    ):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            ManhattanOdometer(inner, sensor_contract=CONTRACT, **kwargs)
+    odo = ManhattanOdometer(inner, sensor_contract=CONTRACT)
+    odo.check_compatible(CONTRACT)
+    with pytest.raises(ValueError, match="built for 32x32 depth, env gives 64x64"):
+        odo.check_compatible(dict(CONTRACT, width=64, height=64))
+    with pytest.raises(ValueError, match="pixels"):
+        odo.directions(np.zeros((16, 16)))
+    assert "gain=0.5" in repr(odo)
+
+
+def test_spec_wraps_any_odometer_for_the_env_camera():
+    import sb3_egonav
+    from sb3_egonav.odometry.odometer import DeadReckoningOdometer
+    from sb3_egonav.wrappers.localization import resolve_odometer
+
+    env = sb3_egonav.make_env(split="tiny", localization="ego", odometer="dead_reckoning+manhattan",
+                              width=32, height=32)  # fmt: skip
+    try:
+        odo = env.get_wrapper_attr("odometer")
+        assert isinstance(odo, ManhattanOdometer) and isinstance(odo.odometer, DeadReckoningOdometer)
+        assert (odo.width, odo.height) == (32, 32)
+        env.reset(seed=0)
+        for a in (2, 2, 1, 3, 1):
+            env.step(a)
+        assert odo.stats["reference"] == 1 and odo.stats["corrected"] >= 1, odo.stats
+        env.reset()
+        assert odo._grid is None  # a new episode forgets the walls
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="'\\+manhattan' needs an odometer before it"):
+        resolve_odometer("+manhattan")

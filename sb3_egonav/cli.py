@@ -33,6 +33,11 @@ def _demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     agent, localization, odometer, name = _demo_agent(args)
+    if args.walls:
+        if odometer is None:
+            raise SystemExit("error: --walls corrects the agent's odometer, and the shortest-path expert uses GT "
+                             "localization; use --agent ego or classic")
+        odometer, name = f"{odometer}+manhattan", f"{name}, corrected by the walls"
     if isinstance(agent, str) and agent.endswith(".zip") and args.size != 64:
         raise SystemExit(f"error: the bundled policy sees 64x64 depth; --size {args.size} cannot be used with it "
                          "(use --size 64, or --agent classic / expert)")
@@ -205,6 +210,8 @@ def _build_parser() -> argparse.ArgumentParser:
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--workers", type=int, default=2)
     d.add_argument("--out", default="egonav_demo", help="output folder")
+    d.add_argument("--walls", action="store_true",
+                   help="correct the odometer by the walls it sees (odometer '<name>+manhattan')")
     d.add_argument("--no-video", action="store_true")
     d.add_argument("--quiet", action="store_true")
     d.set_defaults(func=_demo)

@@ -20,6 +20,23 @@ def test_demo_runs_the_bundled_agent(tmp_path, capsys) -> None:
     assert (out / "records.jsonl").stat().st_size > 0 and (out / "trajectory.png").exists()
 
 
+def test_demo_walls_wraps_the_odometer(tmp_path, capsys) -> None:
+    import json
+
+    from sb3_egonav.pretrained import available
+
+    with pytest.raises(SystemExit, match="--walls corrects the agent's odometer"):
+        main(["demo", "--agent", "expert", "--walls", "--episodes", "1", "--out", str(tmp_path / "e")])
+    if "noisy" not in available():
+        pytest.skip("bundled models not installed")
+    out = tmp_path / "walls"
+    assert main(["demo", "--preset", "noisy", "--walls", "--episodes", "1", "--workers", "1", "--no-video",
+                 "--quiet", "--out", str(out)]) == 0
+    assert "corrected by the walls" in capsys.readouterr().out
+    rec = json.loads((out / "records.jsonl").read_text().splitlines()[0])
+    assert rec["localization"] == "ego" and "corrected by the walls" in rec["agent"]
+
+
 def test_demo_pairs_the_noisy_preset_with_its_retrained_models() -> None:
     import argparse
 

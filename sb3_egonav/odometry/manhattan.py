@@ -10,8 +10,8 @@ position across it.
 From each depth frame it takes the horizontal tangents of vertical surfaces in a height band
 (:func:`wall_directions`, folded modulo 90°):
 
-* *Heading.* The first frame whose tangents mostly agree fixes the grid's direction in the
-  episode's start frame. In every later frame the densest ``gate``-wide bundle of tangents
+* *Heading.* The first ``reference_frames`` consecutive frames whose tangents mostly agree,
+  and agree with each other, fix the grid's direction in the episode's start frame. In every later frame the densest ``gate``-wide bundle of tangents
   within ``reach`` of the direction the integrated heading predicts (at least ``min_support``
   tangents, and ``init_fraction`` of those near it, so that clutter does not count) pulls the
   heading back by ``gain`` times the difference; a single step's large error (up to ``reach``)
@@ -137,6 +137,8 @@ class ManhattanOdometer(BaseOdometer):
         match_distance: A plane within this many metres of a known one is that one.
         reach: Search this many degrees around the predicted direction (catches a single
             step's large heading error; 0 <= reach < 45 - gate).
+        reference_frames: Consecutive frames that must agree (within the gate) on the grid's
+            direction before it is fixed (noisy depth can mislead one frame).
 
     ``stats`` counts the frames ``"corrected"``, ``"ignored"`` and ``"reference"`` and the
     matched ``"planes"`` since construction; :meth:`reset` (every episode start) forgets the
@@ -160,6 +162,7 @@ class ManhattanOdometer(BaseOdometer):
         planes: bool = True,
         match_distance: float = 0.15,
         reach: float = 10.0,
+        reference_frames: int = 2,
     ) -> None:
         if not callable(getattr(odometer, "predict", None)):
             raise TypeError(f"odometer must have a predict() method, got {odometer!r}")
@@ -205,6 +208,9 @@ class ManhattanOdometer(BaseOdometer):
         if not 0.0 <= float(reach) < 45.0 - float(gate):
             raise ValueError(f"reach must be in [0, 45 - gate) degrees, got {reach}")
         self.reach = math.radians(float(reach))
+        if isinstance(reference_frames, bool) or int(reference_frames) != reference_frames or reference_frames < 1:
+            raise ValueError(f"reference_frames must be an integer >= 1, got {reference_frames!r}")
+        self.reference_frames = int(reference_frames)
         self.planes = bool(planes)
         self.match_distance = float(match_distance)
         self.stats = {"corrected": 0, "ignored": 0, "reference": 0, "planes": 0}
@@ -220,6 +226,7 @@ class ManhattanOdometer(BaseOdometer):
         """Forget the episode: the integrated pose, the grid's direction and the wall planes."""
         self._pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._grid: float | None = None
+        self._candidates: list[float] = []
         # wall planes seen so far: (axis 0 = u / 1 = v, facing side) -> offsets along that axis
         self._landmarks: dict[tuple[int, int], list[float]] = {(a, s): [] for a in (0, 1) for s in (1, -1)}
         self._innovations: tuple[list[tuple[float, int]], list[tuple[float, int]]] = ([], [])
@@ -295,10 +302,20 @@ class ManhattanOdometer(BaseOdometer):
         folded = np.asarray(fold90(angles), dtype=np.float64)
         if self._grid is None:
             found = self._densest(folded, math.pi / 4.0)
-            if found is not None:
-                # a wall at direction ``ref`` in the agent frame lies at heading + ref in the start frame
-                self._grid = float(fold90(heading + found[0]))
-                self.stats["reference"] += 1
+            if found is None:
+                self._candidates.clear()
+            else:
+                # a wall at direction ``d`` in the agent frame lies at heading + d in the start frame
+                grid = float(fold90(heading + found[0]))
+                if self._candidates and abs(fold90(grid - self._candidates[0])) > self.gate:
+                    self._candidates.clear()  # consecutive frames must agree on the grid
+                self._candidates.append(grid)
+                if len(self._candidates) >= self.reference_frames:
+                    first = self._candidates[0]
+                    self._grid = float(fold90(first + _circular_mean90(
+                        np.asarray(fold90(np.asarray(self._candidates) - first))
+                    )))  # fmt: skip
+                    self.stats["reference"] += 1
         else:
             # the walls' directions relative to where the heading puts them
             found = self._densest(np.asarray(fold90(folded - fold90(self._grid - heading))), self.reach)

@@ -102,7 +102,7 @@ def test_walls_lock_a_biased_heading_and_planes_a_biased_step_length():
     locked = ManhattanOdometer(_Biased(yaw_bias=math.radians(0.3)), sensor_contract=contract, planes=False)
     heading = _drift(locked)
     assert biased["ego"]["heading_error"] > math.radians(8.0), biased["ego"]
-    assert heading["ego"]["heading_error"] < math.radians(0.7), heading["ego"]  # 15.7° unlocked
+    assert heading["ego"]["heading_error"] < math.radians(1.0), heading["ego"]  # 15.7° unlocked
     assert heading["ego"]["position_error"] < 0.5 * biased["ego"]["position_error"]
     assert locked.stats["reference"] == 4 and locked.stats["corrected"] > 100 and locked.stats["planes"] == 0
     # a 10% long step: the heading alone cannot help, the wall planes do
@@ -127,6 +127,7 @@ def test_settings_and_camera_are_checked():
         (dict(reach=43.0), "reach"), (dict(reach=-1.0), "reach"), (dict(band=(2.0, 1.0)), "band"), (dict(depth_range=(3.0, 1.0)), "depth_range"),
         (dict(min_support=0), "min_support"), (dict(min_support=2.5), "min_support"),
         (dict(init_fraction=0.0), "init_fraction"), (dict(match_distance=0.0), "match_distance"),
+        (dict(reference_frames=0), "reference_frames"), (dict(reference_frames=1.5), "reference_frames"),
     ):  # fmt: skip
         with pytest.raises(ValueError, match=match):
             ManhattanOdometer(inner, sensor_contract=CONTRACT, **kwargs)

@@ -190,6 +190,7 @@ class ManhattanOdometer(BaseOdometer):
         from sb3_egonav.agents.classic.mapper import camera_rays
 
         self.odometer = odometer
+        self.camera = {k: contract[k] for k in need}
         self.width, self.height = int(contract["width"]), int(contract["height"])
         fx = (self.width / 2.0) / math.tan(math.radians(float(contract["hfov"])) / 2.0)
         intrinsics = (fx, fx, (self.width - 1) / 2.0, (self.height - 1) / 2.0)
@@ -229,18 +230,24 @@ class ManhattanOdometer(BaseOdometer):
         self._candidates: list[float] = []
         # wall planes seen so far: (axis 0 = u / 1 = v, facing side) -> offsets along that axis
         self._landmarks: dict[tuple[int, int], list[float]] = {(a, s): [] for a in (0, 1) for s in (1, -1)}
-        self._innovations: tuple[list[tuple[float, int]], list[tuple[float, int]]] = ([], [])
         reset = getattr(self.odometer, "reset", None)
         if callable(reset):
             reset()
 
     def check_compatible(self, sensor_contract: Mapping[str, Any]) -> None:
-        """The image size must be the one built for; the wrapped odometer is checked too."""
+        """The env's camera must be the one built for; the wrapped odometer is checked too."""
         w, h = sensor_contract.get("width"), sensor_contract.get("height")
         if w is not None and h is not None and (int(w), int(h)) != (self.width, self.height):
             raise ValueError(
                 f"ManhattanOdometer was built for {self.width}x{self.height} depth, env gives {w}x{h}"
             )
+        differ = [
+            f"{k} {self.camera[k]} (env: {sensor_contract[k]})"
+            for k in self.camera
+            if k in sensor_contract and not math.isclose(float(self.camera[k]), float(sensor_contract[k]))
+        ]
+        if differ:
+            raise ValueError("ManhattanOdometer was built for another camera: " + ", ".join(differ))
         check = getattr(self.odometer, "check_compatible", None)
         if callable(check):
             check(sensor_contract)
@@ -348,6 +355,7 @@ class ManhattanOdometer(BaseOdometer):
         along_u = np.rint((heading + angles - self._grid) / _QUARTER).astype(np.int64) % 2 == 0
         shift = [0.0, 0.0]
         observed: list[tuple[int, int, float]] = []
+        innovations: tuple[list[tuple[float, int]], ...] = ([], [])  # (offset - landmark, points) by axis
         for axis, mask in ((1, along_u), (0, ~along_u)):
             values = coords[axis][mask]
             for side in (1, -1):
@@ -359,16 +367,15 @@ class ManhattanOdometer(BaseOdometer):
                         continue
                     nearest = min(known, key=lambda v: abs(v - offset))
                     if abs(nearest - offset) <= self.match_distance:
-                        self._innovations[axis].append((offset - nearest, count))
+                        innovations[axis].append((offset - nearest, count))
         for axis in (0, 1):
-            found = self._innovations[axis]
+            found = innovations[axis]
             if found:
                 delta = np.array([d for d, _ in found])
                 weight = np.array([w for _, w in found], dtype=np.float64)
                 # the walls appear shifted by the position error: move the other way
                 shift[axis] = -self.gain * float((delta * weight).sum() / weight.sum())
                 self.stats["planes"] += len(found)
-            found.clear()
         for axis, side, offset in observed:
             offset += shift[axis]
             known = self._landmarks[(axis, side)]

@@ -135,6 +135,8 @@ def test_settings_and_camera_are_checked():
     odo.check_compatible(CONTRACT)
     with pytest.raises(ValueError, match="built for 32x32 depth, env gives 64x64"):
         odo.check_compatible(dict(CONTRACT, width=64, height=64))
+    with pytest.raises(ValueError, match="another camera: hfov 90.0 \\(env: 70.0\\), camera_tilt"):
+        odo.check_compatible(dict(CONTRACT, hfov=70.0, camera_tilt=-20.0))
     with pytest.raises(ValueError, match="pixels"):
         odo.directions(np.zeros((16, 16)))
     assert "gain=0.5" in repr(odo)

@@ -282,11 +282,16 @@ class ManhattanOdometer(BaseOdometer):
             return None
         step = math.radians(0.5)
         centres = np.arange(-reach, reach + step / 2, step)
-        inside = np.abs(np.asarray(fold90(offsets[None, :] - centres[:, None]))) <= self.gate
-        counts = (inside & near[None, :]).sum(axis=1)
+        # offsets within the gate of each centre, counted on the sorted offsets repeated a quarter
+        # turn either side (a folded direction is that close to a centre at most once)
+        ordered = np.sort(offsets[near])
+        ring = np.concatenate([ordered - _QUARTER, ordered, ordered + _QUARTER])
+        counts = np.searchsorted(ring, centres + self.gate, side="right") - np.searchsorted(
+            ring, centres - self.gate, side="left"
+        )
         best = int(counts.argmax())
-        mask = inside[best] & near
-        if counts[best] < self.min_support or counts[best] < self.init_fraction * near.sum():
+        mask = (np.abs(np.asarray(fold90(offsets - centres[best]))) <= self.gate) & near
+        if mask.sum() < self.min_support or mask.sum() < self.init_fraction * near.sum():
             return None
         mean = centres[best] + _circular_mean90(np.asarray(fold90(offsets[mask] - centres[best])))
         return float(fold90(mean)), mask

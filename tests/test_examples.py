@@ -163,6 +163,7 @@ def test_hot_swap(tmp_path: Path, kernel_spec_manager: object, kernel_env: None)
     # both tables (evaluate, then the live VecEnv swap) have a row per odometer
     assert text.count("| old odometer (noiseless)") == 2
     assert text.count("| re-trained odometer (noisy)") == 2
+    assert "| re-trained odometer + walls" in text
     assert "| GT localization" in text
     assert "swapped the odometer of 1 env(s)" in text
     assert "final localization error" in text

@@ -163,3 +163,63 @@ def test_spec_wraps_any_odometer_for_the_env_camera():
         env.close()
     with pytest.raises(ValueError, match="'\\+manhattan' needs an odometer before it"):
         resolve_odometer("+manhattan")
+
+
+def _polygon_depth(pose, corners, contract) -> np.ndarray:
+    """Normalized z-depth of a room bounded by vertical walls along ``corners`` (a closed polygon),
+    seen from ``pose`` ``(x, y, yaw)``: a tiny ray caster."""
+    from sb3_egonav.agents.classic.mapper import camera_rays
+
+    w, h = contract["width"], contract["height"]
+    fx = (w / 2.0) / math.tan(math.radians(contract["hfov"]) / 2.0)
+    rays = camera_rays(w, h, (fx, fx, (w - 1) / 2.0, (h - 1) / 2.0), 0.0)
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    dirs = np.stack([c * rays[:, 0] - s * rays[:, 1], s * rays[:, 0] + c * rays[:, 1]], axis=1)
+    best = np.full(len(rays), np.inf)
+    pts = np.asarray(corners, dtype=np.float64)
+    for a, b in zip(pts, np.roll(pts, -1, axis=0)):
+        e = b - a
+        den = dirs[:, 0] * (-e[1]) - dirs[:, 1] * (-e[0])
+        ok = np.abs(den) > 1e-12
+        rx, ry = a[0] - pose[0], a[1] - pose[1]
+        t = np.where(ok, (rx * (-e[1]) - ry * (-e[0])) / np.where(ok, den, 1.0), np.inf)
+        u = np.where(ok, (dirs[:, 0] * ry - dirs[:, 1] * rx) / np.where(ok, den, 1.0), -1.0)
+        hit = ok & (t > 1e-9) & (u >= 0.0) & (u <= 1.0)
+        best = np.where(hit & (t < best), t, best)
+    return (np.minimum(best, contract["max_depth"]) / contract["max_depth"]).reshape(h, w).astype(np.float32)
+
+
+def _room_run(corners, walls: bool, steps: int = 60, bias: float = math.radians(0.4)):
+    """Turn and walk inside a polygonal room with a yaw-biased odometer; final heading error."""
+    from sb3_egonav.geometry import compose, egomotion
+
+    class Exact(BaseOdometer):
+        def predict(self, src_obs, tgt_obs, action, info=None):
+            e = np.asarray(egomotion(src_obs["pose"], tgt_obs["pose"]), dtype=np.float64)
+            e[3] += bias
+            return e
+
+    odo = ManhattanOdometer(Exact(), sensor_contract=CONTRACT) if walls else Exact()
+    pose, est = (0.0, 0.0, 0.3), (0.0, 0.0, 0.0)
+    obs = {"pose": pose, "depth": _polygon_depth(pose, corners, CONTRACT)}
+    for k in range(steps):
+        move = (0.0, 0.0, math.radians(10.0)) if k % 3 else (0.15 * (1 if (k // 9) % 2 else -1), 0.0, 0.0)
+        pose = compose(pose, move)
+        nxt = {"pose": pose, "depth": _polygon_depth(pose, corners, CONTRACT)}
+        est = compose(est, odo.predict(obs, nxt, 1))
+        obs = nxt
+    truth = pose[2] - 0.3
+    return abs(math.remainder(est[2] - truth, 2 * math.pi)), odo
+
+
+def test_a_grid_at_any_angle_locks_and_angled_walls_do_no_harm():
+    square = [(math.cos(a) * 2.5, math.sin(a) * 2.5) for a in np.radians([17.0, 107.0, 197.0, 287.0])]
+    hexagon = [(math.cos(a) * 2.5, math.sin(a) * 2.5) for a in np.radians(np.arange(0.0, 360.0, 60.0))]
+    drift, _ = _room_run(square, walls=False)
+    assert drift > math.radians(15.0)  # 60 steps x 0.4°
+    locked, odo = _room_run(square, walls=True)
+    assert locked < math.radians(1.5) and odo.stats["corrected"] > 40, (math.degrees(locked), odo.stats)
+    # a hexagonal room is not on one grid: only the walls parallel or perpendicular to the first
+    # reference agree, the others (folded to ±30°) are ignored, and the heading still locks
+    hexed, odo = _room_run(hexagon, walls=True)
+    assert odo.stats["ignored"] > 0 and hexed < math.radians(3.0), (math.degrees(hexed), odo.stats)

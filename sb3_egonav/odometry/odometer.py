@@ -263,11 +263,24 @@ class Odometer(BaseOdometer):
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        """Restore a pickled odometer (older pickles lack the ``predict_from`` buffers)."""
+        """Restore a pickled odometer (older pickles lack the ``predict_from`` buffers).
+
+        The per-call input buffers are made afresh: a multiprocessing pickler hands torch
+        tensors over as shared memory, and two worker processes given the same odometer would
+        otherwise write their inputs into one buffer.
+        """
         self.__dict__.update(state)
+        same = self._x1_dev is self._x1
+        self._x1 = self._x1.detach().clone()
+        self._x1_dev = self._x1 if same else self._x1_dev.detach().clone()
+        same = self._a1_dev is self._a1
+        self._a1 = self._a1.detach().clone()
+        self._a1_dev = self._a1 if same else self._a1_dev.detach().clone()
         if "_init1" not in state:
             self._init1 = torch.zeros((self._x1.shape[0], 3), dtype=torch.float32)
             self._traced_from, self._traced_from_key = None, None
+        else:
+            self._init1 = self._init1.detach().clone()
 
     # ------------------------------------------------------------------ persistence
     def state(self) -> dict[str, Any]:

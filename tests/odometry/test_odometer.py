@@ -46,6 +46,29 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
     assert batch[1].tolist() == [0.0] * 4
 
 
+def test_an_odometer_sent_to_worker_processes_owns_its_input_buffers() -> None:
+    """multiprocessing's pickler hands torch tensors over as shared memory: two evaluation
+    workers given one Odometer object used to write their inputs into one buffer (a race that
+    gave wrong egomotion and wrong traces). Each unpickled copy now has buffers of its own."""
+    import pickle
+    from multiprocessing.reduction import ForkingPickler
+
+    import torch.multiprocessing  # noqa: F401 - registers the shared-memory tensor reductions
+
+    odo = _odometer(flip_average=True)
+    first, second = (pickle.loads(bytes(ForkingPickler.dumps(odo))) for _ in range(2))  # one per worker
+    for buf in ("_x1", "_a1", "_init1"):
+        assert not getattr(first, buf).is_shared(), buf
+        getattr(first, buf).fill_(1)  # written in one copy, seen in no other
+        assert float(getattr(second, buf).abs().sum()) == 0.0 and float(getattr(odo, buf).abs().sum()) == 0.0
+    assert first._x1_dev is first._x1  # on the CPU the device buffer stays the same tensor
+    rng = np.random.default_rng(1)
+    a, b = rng.random((1, 64, 64), dtype=np.float32), rng.random((1, 64, 64), dtype=np.float32)
+    want = odo.predict(a, b, MOVE_FORWARD)
+    first.predict(b, a, TURN_LEFT)  # another input in one copy leaves the other's alone
+    np.testing.assert_allclose(second.predict(a, b, MOVE_FORWARD), want, rtol=1e-5, atol=1e-7)
+
+
 def test_flip_averaging_is_mirror_symmetric() -> None:
     odo = _odometer(flip_average=True)
     rng = np.random.default_rng(1)

@@ -188,12 +188,12 @@ class ManhattanOdometer(BaseOdometer):
         if not 0.0 < float(init_fraction) <= 1.0:
             raise ValueError(f"init_fraction must be in (0, 1], got {init_fraction}")
         from sb3_egonav.agents.classic.mapper import camera_rays
+        from sb3_egonav.sim.camera import CameraSpec
 
         self.odometer = odometer
         self.camera = {k: contract[k] for k in need}
         self.width, self.height = int(contract["width"]), int(contract["height"])
-        fx = (self.width / 2.0) / math.tan(math.radians(float(contract["hfov"])) / 2.0)
-        intrinsics = (fx, fx, (self.width - 1) / 2.0, (self.height - 1) / 2.0)
+        intrinsics = CameraSpec(width=self.width, height=self.height, hfov=float(contract["hfov"])).intrinsics()
         self._rays = camera_rays(self.width, self.height, intrinsics, float(contract["camera_tilt"]))
         self.camera_height = float(contract["camera_height"])
         self.min_depth, self.max_depth = float(contract["min_depth"]), float(contract["max_depth"])

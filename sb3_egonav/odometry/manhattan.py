@@ -21,11 +21,20 @@ From each depth frame it takes the horizontal tangents of vertical surfaces in a
   before pulls the position across it back by ``gain`` times the difference; a plane further
   than twice that from every known one becomes a landmark (the two faces of a wall are told
   apart by the side they face).
+* *Slides.* A wall filling the view (the agent pushed against it, or turning in front of it)
+  shows no motion along it, and the base can slide along it unseen. For each grid axis the
+  correction counts the steps whose frames show no surface across that axis, each of which may
+  have moved ``slip`` (one standard deviation) unseen along it, and widens the matching
+  distance on that axis by three standard deviations of their sum (at most 0.5 m), so that
+  the walls around, when they come into view again, take the slide back. Only a landmark
+  alone in that widened reach is matched (two would leave it unsure which one it sees); a
+  match narrows it again.
 
-Translation along walls is left to the wrapped odometer. The correction assumes what it says:
-in a scene whose walls are not on one rectilinear grid (curved or angled walls) fewer frames
+Translation along walls is otherwise left to the wrapped odometer. The correction assumes what
+it says: in a scene whose walls are not on one rectilinear grid (curved or angled walls) fewer frames
 agree and it corrects less, and a surface at another angle within the gate, or a plane within
-the matching distance of another, pulls wrongly. Use it as ``make_env(...,
+the matching distance of another (after a slide, a plane never seen before within the widened
+reach of a known one), pulls wrongly. Use it as ``make_env(...,
 localization="ego", odometer="pretrained:noisy+manhattan")`` or wrap an odometer yourself. No
 training is involved: a policy trained with the wrapped odometer is evaluated with it as it is
 (a hot-swap).
@@ -46,6 +55,8 @@ from sb3_egonav.odometry.odometer import BaseOdometer
 __all__ = ["ManhattanOdometer", "wall_directions", "fold90"]
 
 _QUARTER = math.pi / 2.0
+#: Most a plane's matching distance widens by (metres), however long the walls were out of view.
+_MAX_SLACK = 0.5
 
 
 def fold90(angle: np.ndarray | float) -> np.ndarray | float:
@@ -139,6 +150,11 @@ class ManhattanOdometer(BaseOdometer):
             step's large heading error; 0 <= reach < 45 - gate).
         reference_frames: Consecutive frames that must agree (within the gate) on the grid's
             direction before it is fixed (noisy depth can mislead one frame).
+        slip: Metres (one standard deviation) a step may have moved unseen along an axis when
+            one of its two frames shows no surface across that axis (a wall filling the view):
+            the planes' matching distance on that axis widens by three standard deviations of
+            the steps since a plane was matched on it, so a slide along a wall is taken back
+            when the walls around come into view (0 keeps the matching distance fixed).
 
     ``stats`` counts the frames ``"corrected"``, ``"ignored"`` and ``"reference"`` and the
     matched ``"planes"`` since construction; :meth:`reset` (every episode start) forgets the
@@ -163,6 +179,7 @@ class ManhattanOdometer(BaseOdometer):
         match_distance: float = 0.15,
         reach: float = 10.0,
         reference_frames: int = 2,
+        slip: float = 0.035,
     ) -> None:
         if not callable(getattr(odometer, "predict", None)):
             raise TypeError(f"odometer must have a predict() method, got {odometer!r}")
@@ -214,6 +231,9 @@ class ManhattanOdometer(BaseOdometer):
         self.reference_frames = int(reference_frames)
         self.planes = bool(planes)
         self.match_distance = float(match_distance)
+        if not 0.0 <= float(slip) <= 1.0:
+            raise ValueError(f"slip must be in [0, 1] metres, got {slip}")
+        self.slip = float(slip)
         self.stats = {"corrected": 0, "ignored": 0, "reference": 0, "planes": 0}
         self.reset()
 
@@ -230,6 +250,10 @@ class ManhattanOdometer(BaseOdometer):
         self._candidates: list[float] = []
         # wall planes seen so far: (axis 0 = u / 1 = v, facing side) -> offsets along that axis
         self._landmarks: dict[tuple[int, int], list[float]] = {(a, s): [] for a in (0, 1) for s in (1, -1)}
+        # metres the position may have moved unseen along each grid axis since a plane was matched
+        self._slack = [0.0, 0.0]
+        self._slack_var = [0.0, 0.0]  # the variance behind it (m^2)
+        self._seen: tuple[bool, bool] | None = None  # the previous frame's view across each axis
         reset = getattr(self.odometer, "reset", None)
         if callable(reset):
             reset()
@@ -331,6 +355,7 @@ class ManhattanOdometer(BaseOdometer):
         else:
             # the walls' directions relative to where the heading puts them
             found = self._densest(np.asarray(fold90(folded - fold90(self._grid - heading))), self.reach)
+            self._grow_slack(angles, heading, math.hypot(step[0], step[1]))
             if found is not None:
                 # the walls appear rotated by e from where the heading puts them: it is e too small
                 heading = wrap_angle(heading - self.gain * found[0])
@@ -343,6 +368,27 @@ class ManhattanOdometer(BaseOdometer):
         out[2] = step[2]
         self._pose = (x, y, heading)
         return out
+
+    def _grow_slack(self, angles: np.ndarray, heading: float, moved: float) -> None:
+        """Widen each axis's matching distance by what the step may have moved unseen along it.
+
+        A frame sees across a grid axis when its surfaces' tangents hold ``min_support`` worth of
+        direction across it. A step whose two frames do not both see across an axis may have
+        moved along it by about ``slip`` (one standard deviation) unseen, any other step by 2%
+        of its estimated translation ``moved``; the variances add up, and the matching distance
+        widens by three standard deviations of the sum (at most ``_MAX_SLACK``).
+        """
+        assert self._grid is not None
+        phi = heading + angles - self._grid
+        # a tangent along u (phi = 0) shows the position across u, i.e. on axis v (1)
+        seen = (float(np.abs(np.sin(phi)).sum()) >= self.min_support,
+                float(np.abs(np.cos(phi)).sum()) >= self.min_support)  # fmt: skip
+        before = self._seen if self._seen is not None else seen
+        for axis in (0, 1):
+            sigma = 0.02 * moved if seen[axis] and before[axis] else self.slip
+            self._slack_var[axis] += sigma * sigma
+            self._slack[axis] = min(3.0 * math.sqrt(self._slack_var[axis]), _MAX_SLACK)
+        self._seen = seen
 
     def _correct_position(
         self, x: float, y: float, heading: float, angles: np.ndarray, mids: np.ndarray
@@ -367,12 +413,13 @@ class ManhattanOdometer(BaseOdometer):
                 facing = values[np.sign(robot[axis] - values) == side]
                 for offset, count in _planes(facing, 0.05, self.min_support):
                     observed.append((axis, side, offset))
-                    known = self._landmarks[(axis, side)]
-                    if not known:
+                    gaps = sorted((abs(v - offset), v) for v in self._landmarks[(axis, side)])
+                    reach = self.match_distance + self._slack[axis]
+                    if not gaps or gaps[0][0] > reach:
                         continue
-                    nearest = min(known, key=lambda v: abs(v - offset))
-                    if abs(nearest - offset) <= self.match_distance:
-                        innovations[axis].append((offset - nearest, count))
+                    if len(gaps) > 1 and gaps[1][0] <= reach:
+                        continue  # two known planes are in reach: not sure which one this is
+                    innovations[axis].append((offset - gaps[0][1], count))
         for axis in (0, 1):
             found = innovations[axis]
             if found:
@@ -384,8 +431,11 @@ class ManhattanOdometer(BaseOdometer):
         for axis, side, offset in observed:
             offset += shift[axis]
             known = self._landmarks[(axis, side)]
-            if all(abs(v - offset) > 2 * self.match_distance for v in known):
+            if all(abs(v - offset) > 2 * self.match_distance + self._slack[axis] for v in known):
                 known.append(offset)
+        for axis in (0, 1):
+            if innovations[axis]:
+                self._slack[axis] = self._slack_var[axis] = 0.0
         du, dv = shift
         return x + cg * du - sg * dv, y + sg * du + cg * dv
 

@@ -223,3 +223,64 @@ def test_a_grid_at_any_angle_locks_and_angled_walls_do_no_harm():
     # reference agree, the others (folded to ±30°) are ignored, and the heading still locks
     hexed, odo = _room_run(hexagon, walls=True)
     assert odo.stats["ignored"] > 0 and hexed < math.radians(3.0), (math.degrees(hexed), odo.stats)
+
+
+class _Blindfolded(BaseOdometer):
+    """The true egomotion, less its lateral part on steps whose target frame says ``blind``."""
+
+    def predict(self, src_obs, tgt_obs, action, info=None):
+        from sb3_egonav.geometry import egomotion
+
+        e = np.asarray(egomotion(src_obs["pose"], tgt_obs["pose"]), dtype=np.float64)
+        if tgt_obs.get("blind"):
+            e[1] = 0.0  # a wall filling the view shows no motion along it
+        return e
+
+
+_ROOM = [(-2.0, -1.5), (2.0, -1.5), (2.0, 1.5), (-2.0, 1.5)]
+
+
+def _stepped(x: float) -> list[tuple[float, float]]:
+    """The same room with a 0.4 m step at ``x`` in its far wall: two planes facing the same way."""
+    return [(-2.0, -1.5), (2.0, -1.5), (2.0, 1.9), (x, 1.9), (x, 1.5), (-2.0, 1.5)]
+
+
+def _slide_run(slip: float | None, room=_ROOM):
+    """Look round a 4 x 3 m room, walk up to a wall, slide 0.3 m along it unseen, turn away."""
+    from sb3_egonav.geometry import compose
+
+    kwargs = {} if slip is None else {"slip": slip}
+    odo = ManhattanOdometer(_Blindfolded(), sensor_contract=CONTRACT, **kwargs)
+    moves = [(0.0, 0.0, math.radians(10.0))] * 36 + [(0.25, 0.0, 0.0)] * 7 + [(0.13, 0.0, 0.0)]
+    moves += [(0.0, 0.1, 0.0)] * 3 + [(0.0, 0.0, math.radians(10.0))] * 9 + [(-0.0, 0.0, 0.0)] * 6
+    pose = est = (0.0, 0.0, 0.0)
+    obs = {"pose": pose, "depth": _polygon_depth(pose, room, CONTRACT)}
+    errors = []
+    for k, move in enumerate(moves):
+        pose = compose(pose, move)
+        nxt = {"pose": pose, "depth": _polygon_depth(pose, room, CONTRACT), "blind": 44 <= k < 47}
+        est = compose(est, odo.predict(obs, nxt, 1))
+        obs = nxt
+        errors.append(math.hypot(est[0] - pose[0], est[1] - pose[1]))
+    return errors, odo
+
+
+def test_a_slide_along_a_wall_is_taken_back_when_the_walls_around_come_into_view():
+    fixed, _ = _slide_run(slip=0.0)
+    widened, odo = _slide_run(slip=None)  # the default
+    # the unseen slide: 0.3 m off either way
+    assert fixed[46] > 0.25 and widened[46] > 0.25, (fixed[46], widened[46])
+    # facing the side wall 1.2 m away, its plane shows the slide: with a fixed matching distance
+    # it is too far from the landmark to be that wall; with the widened one it is taken back
+    assert fixed[-1] > 0.25, fixed[-1]
+    assert widened[-1] < 0.05, widened[-1]
+    # and the side wall is still one landmark, not a second one where the slide put it
+    assert len(odo._landmarks[(1, -1)]) == 1, odo._landmarks
+    # a stepped far wall, both of its planes known: the one in view at 1.9 m has both in its
+    # widened reach, so it is not matched (the nearer landmark would pull the wrong way)
+    for step_at in (0.0, 0.7):
+        unsure, odo = _slide_run(slip=None, room=_stepped(step_at))
+        assert 0.29 < unsure[-1] < 0.31, (step_at, unsure[-1])
+        assert sorted(round(v, 1) for v in odo._landmarks[(1, -1)]) == [1.5, 1.9], odo._landmarks
+    with pytest.raises(ValueError, match="slip must be in"):
+        ManhattanOdometer(_Blindfolded(), sensor_contract=CONTRACT, slip=-0.1)

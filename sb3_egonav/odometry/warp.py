@@ -40,6 +40,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sb3_egonav.actions import nominal_motion_table
+from sb3_egonav.sim.camera import CameraSpec
 
 __all__ = ["GEOMETRY_KEYS", "N_WARP_CHANNELS", "NominalWarp", "check_geometry"]
 
@@ -122,8 +123,7 @@ class NominalWarp(nn.Module):
         self.max_residual = float(max_residual)
         self.max_gradient = float(max_gradient)
         self.min_depth, self.max_depth = g["min_depth"], g["max_depth"]
-        fx = (self.width / 2.0) / math.tan(math.radians(g["hfov"]) / 2.0)
-        cx, cy = (self.width - 1) / 2.0, (self.height - 1) / 2.0
+        fx, _, cx, cy = CameraSpec(width=self.width, height=self.height, hfov=float(g["hfov"])).intrinsics()
         t = math.radians(g["camera_tilt"])
         forward = torch.tensor([math.cos(t), 0.0, math.sin(t)])
         right = torch.tensor([0.0, -1.0, 0.0])

@@ -384,11 +384,13 @@ class ManhattanOdometer(BaseOdometer):
         seen = (float(np.abs(np.sin(phi)).sum()) >= self.min_support,
                 float(np.abs(np.cos(phi)).sum()) >= self.min_support)  # fmt: skip
         before = self._seen if self._seen is not None else seen
+        self._seen = seen
+        if self.slip == 0.0:
+            return  # the matching distance stays fixed
         for axis in (0, 1):
             sigma = 0.02 * moved if seen[axis] and before[axis] else self.slip
             self._slack_var[axis] += sigma * sigma
             self._slack[axis] = min(3.0 * math.sqrt(self._slack_var[axis]), _MAX_SLACK)
-        self._seen = seen
 
     def _correct_position(
         self, x: float, y: float, heading: float, angles: np.ndarray, mids: np.ndarray

@@ -250,9 +250,9 @@ class ManhattanOdometer(BaseOdometer):
         self._candidates: list[float] = []
         # wall planes seen so far: (axis 0 = u / 1 = v, facing side) -> offsets along that axis
         self._landmarks: dict[tuple[int, int], list[float]] = {(a, s): [] for a in (0, 1) for s in (1, -1)}
-        # metres the position may have moved unseen along each grid axis since a plane was matched
-        self._slack = [0.0, 0.0]
-        self._slack_var = [0.0, 0.0]  # the variance behind it (m^2)
+        # variance (m^2) of how far the position may have moved unseen along each grid axis since
+        # a plane was matched on it (see _slack)
+        self._slack_var = [0.0, 0.0]
         self._seen: tuple[bool, bool] | None = None  # the previous frame's view across each axis
         reset = getattr(self.odometer, "reset", None)
         if callable(reset):
@@ -379,18 +379,21 @@ class ManhattanOdometer(BaseOdometer):
         widens by three standard deviations of the sum (at most ``_MAX_SLACK``).
         """
         assert self._grid is not None
+        if self.slip == 0.0 or not self.planes:
+            return  # the matching distance stays fixed (or there are no planes to match)
         phi = heading + angles - self._grid
         # a tangent along u (phi = 0) shows the position across u, i.e. on axis v (1)
         seen = (float(np.abs(np.sin(phi)).sum()) >= self.min_support,
                 float(np.abs(np.cos(phi)).sum()) >= self.min_support)  # fmt: skip
         before = self._seen if self._seen is not None else seen
         self._seen = seen
-        if self.slip == 0.0:
-            return  # the matching distance stays fixed
         for axis in (0, 1):
             sigma = 0.02 * moved if seen[axis] and before[axis] else self.slip
             self._slack_var[axis] += sigma * sigma
-            self._slack[axis] = min(3.0 * math.sqrt(self._slack_var[axis]), _MAX_SLACK)
+
+    def _slack(self, axis: int) -> float:
+        """Metres the matching distance on ``axis`` is widened by: three deviations, at most 0.5."""
+        return min(3.0 * math.sqrt(self._slack_var[axis]), _MAX_SLACK)
 
     def _correct_position(
         self, x: float, y: float, heading: float, angles: np.ndarray, mids: np.ndarray
@@ -416,7 +419,7 @@ class ManhattanOdometer(BaseOdometer):
                 for offset, count in _planes(facing, 0.05, self.min_support):
                     observed.append((axis, side, offset))
                     gaps = sorted((abs(v - offset), v) for v in self._landmarks[(axis, side)])
-                    reach = self.match_distance + self._slack[axis]
+                    reach = self.match_distance + self._slack(axis)
                     if not gaps or gaps[0][0] > reach:
                         continue
                     if len(gaps) > 1 and gaps[1][0] <= reach:
@@ -433,11 +436,11 @@ class ManhattanOdometer(BaseOdometer):
         for axis, side, offset in observed:
             offset += shift[axis]
             known = self._landmarks[(axis, side)]
-            if all(abs(v - offset) > 2 * self.match_distance + self._slack[axis] for v in known):
+            if all(abs(v - offset) > 2 * self.match_distance + self._slack(axis) for v in known):
                 known.append(offset)
         for axis in (0, 1):
             if innovations[axis]:
-                self._slack[axis] = self._slack_var[axis] = 0.0
+                self._slack_var[axis] = 0.0
         du, dv = shift
         return x + cg * du - sg * dv, y + sg * du + cg * dv
 

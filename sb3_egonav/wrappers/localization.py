@@ -85,8 +85,8 @@ def resolve_odometer(odometer: Any, env: gym.Env | None = None, device: str = "c
             ``"<odometer>+keyframe"`` (e.g. ``"pretrained:noisy+keyframe"``) registers each frame
             against a keyframe a few steps back with that geometric-input odometer
             (:class:`~sb3_egonav.odometry.keyframe.KeyframeOdometer`); ``"<odometer>+manhattan"``
-            (e.g. ``"pretrained:noisy+keyframe+manhattan"``) corrects that odometer's heading by
-            the walls' directions (:class:`~sb3_egonav.odometry.manhattan.ManhattanOdometer`).
+            (e.g. ``"pretrained:noisy+keyframe+manhattan"``) corrects that odometer's heading and
+            position by the walls it sees (:class:`~sb3_egonav.odometry.manhattan.ManhattanOdometer`).
         env: The env (for the nominal motion of ``"dead_reckoning"``; the camera for ``gicp``
             and ``manhattan``).
         device: Device of a loaded checkpoint.

@@ -267,7 +267,7 @@ def _slide_run(slip: float | None, room=_ROOM):
 
 def test_a_slide_along_a_wall_is_taken_back_when_the_walls_around_come_into_view():
     fixed, odo = _slide_run(slip=0.0)
-    assert odo._slack == [0.0, 0.0]  # slip 0: the matching distance stays fixed
+    assert odo._slack(0) == odo._slack(1) == 0.0  # slip 0: the matching distance stays fixed
     widened, odo = _slide_run(slip=None)  # the default
     # the unseen slide: 0.3 m off either way
     assert fixed[46] > 0.25 and widened[46] > 0.25, (fixed[46], widened[46])

@@ -18,11 +18,14 @@ import importlib
 from typing import Any
 
 from sb3_egonav.evaluation.evaluate import (
+    AGENT_HELP,
+    EvaluationInterrupted,
     EvaluationResult,
     episode_seed,
     evaluate,
     load_sb3_model,
     make_runner,
+    resolve_agent,
     run_episode,
 )
 from sb3_egonav.evaluation.records import (
@@ -44,7 +47,9 @@ _EXPORTS: dict[str, str] = {
 }
 
 __all__ = [
+    "AGENT_HELP",
     "EpisodeRecord",
+    "EvaluationInterrupted",
     "EvaluationResult",
     "episode_seed",
     "evaluate",
@@ -53,6 +58,7 @@ __all__ = [
     "make_runner",
     "read_records",
     "records_to_csv",
+    "resolve_agent",
     "run_episode",
     "write_records",
     *sorted(_EXPORTS),

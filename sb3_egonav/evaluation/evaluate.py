@@ -7,28 +7,43 @@ episode indices are split over worker processes (``spawn`` context), each buildi
 on the number of workers. Scripts that use workers need the usual
 ``if __name__ == "__main__":`` guard.
 
-Agents accepted by :func:`evaluate` (and :func:`make_runner`):
+Agents accepted by :func:`evaluate` (and :func:`make_runner`); the strings are the same ones
+the ``sb3-egonav evaluate`` command takes (:data:`AGENT_HELP`, resolved by
+:func:`resolve_agent`):
 
-* an SB3 model, or any object with ``predict(obs, state, episode_start, deterministic)``
-  (recurrent state and episode starts are handled as in SB3's ``evaluate_policy``);
 * ``"expert"`` / ``"random"``, or the classes :class:`sb3_egonav.agents.ShortestPathExpert` /
   :class:`sb3_egonav.agents.RandomAgent` — built per env as ``cls(env)`` and driven by ``.act()``;
-* a factory ``agent_factory(env) -> agent`` returning either kind above;
+* ``"classic"``: mapping + planning on the estimated pose
+  (:meth:`sb3_egonav.agents.classic.ClassicAgent.from_env`; the env then exposes the pose);
+* ``"pretrained:<name>"``: a bundled policy (e.g. ``"pretrained:gt_policy"``);
 * a path to an SB3 ``.zip`` (loaded with :class:`sb3_contrib.RecurrentPPO`, falling back to
-  :class:`stable_baselines3.PPO`).
+  :class:`stable_baselines3.PPO`);
+* an SB3 model, or any object with ``predict(obs, state, episode_start, deterministic)``
+  (recurrent state and episode starts are handled as in SB3's ``evaluate_policy``);
+* a factory ``agent_factory(env) -> agent`` returning either kind above.
+
+Records are kept as they are made: with ``records_path``, each finished episode is appended to
+the file (and flushed to disk) at once, also when workers play it. An interrupted evaluation
+(Ctrl-C) raises :class:`EvaluationInterrupted` saying how many episodes were kept; calling
+:func:`evaluate` again with the same arguments and ``records_path`` plays only the missing
+episodes and returns exactly the result of an uninterrupted run (every episode's seeds depend
+only on the evaluation seed and its index).
 """
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import inspect
 import multiprocessing as mp
 import os
 import queue
+import signal
 import sys
 import tempfile
+import threading
 import traceback
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -36,12 +51,20 @@ from typing import Any, Protocol
 import numpy as np
 
 from sb3_egonav import metrics as _metrics
-from sb3_egonav.evaluation.records import EpisodeRecord, format_table, write_records
+from sb3_egonav.evaluation.records import (
+    EpisodeRecord,
+    format_table,
+    read_records,
+    write_records,
+)
 
 __all__ = [
+    "AGENT_HELP",
+    "EvaluationInterrupted",
     "EvaluationResult",
     "AgentRunner",
     "evaluate",
+    "resolve_agent",
     "episode_seed",
     "make_runner",
     "load_sb3_model",
@@ -49,6 +72,15 @@ __all__ = [
 ]
 
 BUILTIN_AGENTS = ("expert", "random")
+#: The agent names :func:`evaluate` and the command line take, in one line.
+AGENT_SPEC = "expert | random | classic | pretrained:<policy> | path/to/model.zip"
+#: What each agent name means (the command line's help text).
+AGENT_HELP = (
+    "expert: the shortest-path expert (reads the true shortest path); random: uniform random "
+    "actions; classic: mapping + planning on the estimated pose; pretrained:<name>: a bundled "
+    "policy (e.g. pretrained:gt_policy); or the path of a Stable-Baselines3 .zip "
+    "(RecurrentPPO or PPO)"
+)
 
 #: Hard bound on the steps of one episode when the env reports no step limit.
 _FALLBACK_STEP_LIMIT = 10_000
@@ -274,13 +306,54 @@ def _is_model_path(agent: Any) -> bool:
     return isinstance(agent, str) and agent not in BUILTIN_AGENTS
 
 
+def resolve_agent(agent: Any) -> Any:
+    """What an agent name stands for (other agents are returned unchanged).
+
+    ``"expert"`` and ``"random"`` stay names, ``"classic"`` becomes
+    :meth:`ClassicAgent.from_env <sb3_egonav.agents.classic.ClassicAgent.from_env>`,
+    ``"pretrained:<name>"`` the path of the bundled policy and a path an existing ``.zip`` (the
+    suffix may be left out).
+
+    Raises:
+        ValueError: an unknown name, a bundled model that is not a policy, or no such file (the
+            message lists what is accepted).
+    """
+    if isinstance(agent, os.PathLike):
+        agent = os.fspath(agent)
+    if not isinstance(agent, str):
+        return agent
+    if agent in BUILTIN_AGENTS:
+        return agent
+    if agent == "classic":
+        from sb3_egonav.agents.classic import ClassicAgent
+
+        return ClassicAgent.from_env
+    if agent.startswith("pretrained:"):
+        from sb3_egonav.pretrained import resolve_spec
+
+        try:
+            return str(resolve_spec(agent, kind="policy"))
+        except FileNotFoundError as exc:
+            raise ValueError(str(exc)) from None
+    p = Path(agent)
+    if p.is_file():
+        return agent
+    if p.suffix != ".zip" and p.with_suffix(".zip").is_file():
+        return str(p.with_suffix(".zip"))
+    raise ValueError(
+        f"unknown agent {agent!r}: neither expert, random, classic, pretrained:<policy> nor an "
+        "existing .zip file"
+    )
+
+
 def make_runner(
     agent: Any, env: Any, deterministic: bool = True, device: str = "auto"
 ) -> AgentRunner:
     """Bind ``agent`` (any kind :func:`evaluate` accepts) to ``env``.
 
     Args:
-        agent: model, predict-object, ``"expert"``/``"random"``, agent class, factory or ``.zip``.
+        agent: model, predict-object, an agent name (see :func:`resolve_agent`), agent class,
+            factory or ``.zip`` path.
         env: the env the agent acts in (privileged agents and factories receive it).
         deterministic: passed to ``predict``.
         device: torch device for a model loaded from a path.
@@ -292,6 +365,7 @@ def make_runner(
         ValueError: unknown agent name or unloadable file.
         TypeError: an object that has neither ``predict`` nor ``act``.
     """
+    agent = resolve_agent(agent)
     if isinstance(agent, str) and agent in BUILTIN_AGENTS:
         cls = _builtin_agent_class(agent)
         agent = cls(env.action_space) if agent == "random" else cls(env)
@@ -299,12 +373,6 @@ def make_runner(
         agent = agent.load(device)
     elif _is_model_path(agent):
         p = Path(agent)
-        if not p.is_file() and not str(p).endswith(".zip") and p.with_suffix(".zip").is_file():
-            p = p.with_suffix(".zip")
-        if not p.is_file():
-            raise ValueError(
-                f"unknown agent {str(agent)!r}: not one of {BUILTIN_AGENTS} and no such model file"
-            )
         agent = load_sb3_model(p, device=device)
     elif isinstance(agent, type) and issubclass(agent, _builtin_agent_class("random")):
         agent = agent(env.action_space)
@@ -327,8 +395,10 @@ def make_runner(
 
 def _default_agent_name(agent: Any) -> str:
     """A readable row name for ``agent``."""
-    if isinstance(agent, str) and agent in BUILTIN_AGENTS:
+    if isinstance(agent, str) and (agent in BUILTIN_AGENTS or agent == "classic"):
         return agent
+    if isinstance(agent, str) and agent.startswith("pretrained:"):
+        return agent.partition(":")[2]
     if _is_model_path(agent):
         return Path(agent).stem
     if isinstance(agent, type):
@@ -506,9 +576,15 @@ def _make_env(env_args: Mapping[str, Any]) -> Any:
 
 def _worker_main(job: _Job, tasks: Any, out: Any) -> None:
     """Worker process: play the episode indices taken from ``tasks`` (until a ``None``) and send
-    each record to the ``out`` queue. Pulling one episode at a time keeps the workers equally
-    busy however the episode lengths vary (an episode's record does not depend on the worker)."""
+    each record to the ``out`` queue as soon as it is made. Pulling one episode at a time keeps
+    the workers equally busy however the episode lengths vary (an episode's record does not
+    depend on the worker). Ctrl-C is left to the parent, which keeps the finished episodes and
+    ends the workers; a worker whose parent has gone stops at its next episode."""
     try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        from sb3_egonav.console import silence_pybullet_banner
+
+        silence_pybullet_banner()
         if (
             "torch" in sys.modules
             or _is_model_path(job.agent)
@@ -517,10 +593,13 @@ def _worker_main(job: _Job, tasks: Any, out: Any) -> None:
             import torch
 
             torch.set_num_threads(1)
+        parent = mp.parent_process()
         env = _make_env(job.env_args)
         try:
             runner = make_runner(job.agent, env, job.deterministic, device=job.device)
             while (i := tasks.get()) is not None:
+                if parent is not None and not parent.is_alive():
+                    return
                 rec = run_episode(
                     env,
                     runner,
@@ -537,11 +616,30 @@ def _worker_main(job: _Job, tasks: Any, out: Any) -> None:
         out.put(("error", traceback.format_exc()))
 
 
+@contextlib.contextmanager
+def _children_ignore_sigint() -> Iterator[None]:
+    """Processes started inside the block inherit an ignored SIGINT (Ctrl-C reaches the whole
+    process group; the parent alone handles it). The parent's own handler is restored after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is None:  # installed outside Python: leave it alone
+        yield
+        return
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _run_parallel(
-    jobs: list[_Job], indices: Sequence[int], bar: Any
-) -> list[EpisodeRecord]:
+    jobs: list[_Job], indices: Sequence[int], keep: Callable[[EpisodeRecord], None]
+) -> None:
     """Run one spawned process per job; they share the episode ``indices`` through a task queue.
-    Records are collected as they arrive."""
+    Each record is handed to ``keep`` as it arrives; on Ctrl-C the records already sent are kept
+    too, then the workers are ended."""
     ctx = mp.get_context("spawn")
     out = ctx.Queue()
     tasks = ctx.Queue()
@@ -551,10 +649,12 @@ def _run_parallel(
         tasks.put(None)
     total = len(indices)
     procs = [ctx.Process(target=_worker_main, args=(job, tasks, out), daemon=True) for job in jobs]
-    for p in procs:
-        p.start()
-    records: list[EpisodeRecord] = []
+    with _children_ignore_sigint():
+        for p in procs:
+            p.start()
+    received = 0
     finished = 0
+    completed = False
     try:
         while finished < len(procs):
             try:
@@ -567,23 +667,149 @@ def _run_parallel(
                     ) from None
                 continue
             if kind == "record":
-                records.append(EpisodeRecord.from_dict(payload))
-                bar.update(1)
+                keep(EpisodeRecord.from_dict(payload))
+                received += 1
             elif kind == "done":
                 finished += 1
             else:
                 raise RuntimeError(f"evaluation worker failed:\n{payload}")
+        completed = True
+    except KeyboardInterrupt:
+        while True:  # the episodes that finished before the interrupt
+            try:
+                kind, payload = out.get(timeout=0.05)
+            except (queue.Empty, OSError, EOFError, ValueError):
+                break
+            if kind == "record":
+                keep(EpisodeRecord.from_dict(payload))
+        raise
     finally:
         for p in procs:
-            p.join(timeout=10.0)
+            if completed:
+                p.join(timeout=10.0)
             if p.is_alive():
                 p.terminate()
                 p.join()
-    if len(records) != total:
-        raise RuntimeError(f"workers returned {len(records)} of {total} episodes")
-    return records
+    if received != total:
+        raise RuntimeError(f"workers returned {received} of {total} episodes")
 
 
+# --------------------------------------------------------------------------- records file
+class EvaluationInterrupted(KeyboardInterrupt):
+    """Raised by :func:`evaluate` on Ctrl-C (a :class:`KeyboardInterrupt`), after the finished
+    episodes were kept.
+
+    Attributes:
+        kept: episodes of this evaluation in the records file (finished before the interrupt,
+            and any resumed from the file).
+        total: episodes the evaluation was asked for.
+        records_path: the records file, or ``None`` when none was given (nothing was kept).
+    """
+
+    def __init__(self, kept: int, total: int, records_path: Path | None) -> None:
+        self.kept = int(kept)
+        self.total = int(total)
+        self.records_path = records_path
+        super().__init__(self.summary)
+
+    @property
+    def summary(self) -> str:
+        """One line: what was kept and how to resume."""
+        if self.records_path is None:
+            return (
+                f"interrupted: {self.kept} of {self.total} episodes had finished but none were "
+                "kept (give a records file to keep them and resume)"
+            )
+        return (
+            f"interrupted: {self.kept} of {self.total} episodes kept in {self.records_path}; "
+            "evaluate again with the same records file to resume"
+        )
+
+
+def _describe(value: Any) -> Any:
+    """A JSON value standing for an evaluation setting (objects by their type's name)."""
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    if isinstance(value, Mapping):
+        return {str(k): _describe(v) for k, v in sorted(value.items(), key=lambda kv: str(kv[0]))}
+    if isinstance(value, (list, tuple)):
+        return [_describe(v) for v in value]
+    name = getattr(value, "__qualname__", None) or type(value).__qualname__
+    return f"<{name}>"
+
+
+class _RecordsFile:
+    """The finished episodes of one evaluation, appended (and flushed) to the records file as
+    each one is kept. Opening it resumes from the records already there, after checking that
+    they come from the same evaluation."""
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str] | None,
+        labels: Mapping[str, str],
+        seed: int,
+        settings: dict[str, Any],
+        resume: bool,
+    ) -> None:
+        self.path = None if path is None else Path(path)
+        self.labels = dict(labels)
+        self.seed = int(seed)
+        self.settings = settings
+        self.kept: dict[int, EpisodeRecord] = {}
+        if self.path is None:
+            return
+        if resume and self.path.exists():
+            for rec in read_records(self.path, skip_partial_last=True):
+                self._check(rec)
+                self.kept.setdefault(rec.episode_index, rec)
+        # rewritten at once (atomically): drops a line cut short, so appends start on a clean line
+        write_records(self.path, self.sorted())
+
+    def _check(self, rec: EpisodeRecord) -> None:
+        """Raise ``ValueError`` unless ``rec`` was made by this evaluation."""
+        want = {
+            "agent": self.labels["agent_name"],
+            "preset": self.labels["preset"],
+            "split": self.labels["split"],
+            "localization": self.labels["localization"],
+            "seed": episode_seed(self.seed, rec.episode_index),
+            "settings": self.settings,
+        }
+        have = {
+            "agent": rec.agent,
+            "preset": rec.preset,
+            "split": rec.split,
+            "localization": rec.localization,
+            "seed": rec.seed,
+            "settings": rec.extra.get("evaluation"),
+        }
+        for key, value in want.items():
+            if have[key] != value:
+                what = "evaluation seed" if key == "seed" else key
+                detail = f"{have[key]!r} there, {value!r} now" if key != "seed" else "another"
+                raise ValueError(
+                    f"{self.path} holds episode {rec.episode_index} of another evaluation "
+                    f"({what}: {detail}); give another records file, or start over "
+                    "(resume=False, on the command line --no-resume) to replace it"
+                )
+
+    def keep(self, rec: EpisodeRecord) -> None:
+        """Add a finished episode (written to the file at once)."""
+        rec.extra = {**rec.extra, "evaluation": self.settings}
+        self.kept[rec.episode_index] = rec
+        if self.path is not None:
+            write_records(self.path, [rec], append=True)
+
+    def sorted(self) -> list[EpisodeRecord]:
+        """Every kept record, in episode order."""
+        return [self.kept[i] for i in sorted(self.kept)]
+
+
+# --------------------------------------------------------------------------- API
 # --------------------------------------------------------------------------- API
 @dataclass
 class EvaluationResult:
@@ -640,22 +866,28 @@ def evaluate(
     record_shortest_path: bool = True,
     n_boot: int = 1000,
     device: str = "auto",
+    resume: bool = True,
 ) -> EvaluationResult:
     """Evaluate an agent on the first ``n_episodes`` episodes of a split.
 
     Args:
-        agent: an SB3 model or predict-object, ``"expert"``, ``"random"``, an agent class, a
-            factory ``agent_factory(env) -> agent``, or a path to an SB3 ``.zip``.
+        agent: ``"expert"``, ``"random"``, ``"classic"``, ``"pretrained:<policy>"``, a path to
+            an SB3 ``.zip``, an SB3 model or predict-object, an agent class, or a factory
+            ``agent_factory(env) -> agent`` (see the module docstring).
         preset: env preset (``habitat2019``, ``noisy``, ``challenge2020``, ``challenge2021``).
         split: episode split (``train``, ``val``, ``test``, ``tiny``).
         localization: ``gt``, ``none``, ``dead_reckoning`` or ``ego``.
-        odometer: odometer (checkpoint path or object) for ``localization="ego"``.
+        odometer: odometer for ``localization="ego"`` (checkpoint path, ``"pretrained:<name>"``
+            or object).
         n_episodes: how many episodes, from the start of the split; ``None``: all of them.
         seed: evaluation seed (env construction, and per-episode reset seeds).
         n_workers: worker processes (1: in this process). With workers, an in-memory model is
             saved to a temporary ``.zip`` and reloaded in each worker; other objects must be
             picklable.
-        records_path: if given, the records are written there as JSON lines (atomically).
+        records_path: if given, each finished episode is appended to this JSON-lines file at
+            once (flushed to disk), so an interrupted evaluation keeps it; at the end the file is
+            rewritten (atomically) in episode order. Records of the same evaluation already in it
+            are reused (see ``resume``).
         progress: show a tqdm progress bar.
         deterministic: argmax actions for predict-style agents (SB3 models). The default samples
             from the policy, as habitat-baselines evaluates its agents: a cloned or trained
@@ -667,13 +899,18 @@ def evaluate(
         record_shortest_path: store the geodesic shortest path in each record.
         n_boot: bootstrap resamples for the confidence intervals.
         device: torch device for models loaded from a path.
+        resume: reuse the episodes already in ``records_path`` (only those missing are played;
+            the result is that of an uninterrupted run). ``False`` replaces the file.
 
     Returns:
-        An :class:`EvaluationResult`.
+        An :class:`EvaluationResult` (``extra["resumed"]``: episodes taken from the file).
 
     Raises:
-        ValueError: bad ``n_episodes``/``n_workers``/``seed``, or more episodes than the split has.
+        ValueError: bad ``n_episodes``/``n_workers``/``seed``, an unknown agent name, more
+            episodes than the split has, or a records file holding another evaluation's episodes.
         RuntimeError: a worker failed (its traceback is in the message).
+        EvaluationInterrupted: Ctrl-C (a ``KeyboardInterrupt``); the finished episodes are in
+            ``records_path``.
     """
     if int(n_workers) < 1:
         raise ValueError(f"n_workers must be >= 1, got {n_workers}")
@@ -684,6 +921,14 @@ def evaluate(
     if agent_name is None:
         agent_name = _default_agent_name(agent)
     env_args: dict[str, Any] = dict(env_kwargs or {})
+    if isinstance(agent, str) and agent == "classic":
+        env_args.setdefault("expose_pose", True)  # the classic agent plans on the estimated pose
+    agent = resolve_agent(agent)
+    settings = {
+        "odometer": _describe(odometer),
+        "deterministic": bool(deterministic),
+        "env": _describe(env_args),
+    }
     env_args.update(
         preset=preset, split=split, seed=int(seed), localization=localization, odometer=odometer
     )
@@ -701,15 +946,24 @@ def evaluate(
         n = size if n_episodes is None else int(n_episodes)
         if n > size:
             raise ValueError(f"n_episodes={n} but split {split!r} has only {size} episodes")
-        indices = list(range(n))
-        workers = min(int(n_workers), n)
-        with tqdm(total=n, desc=f"eval {agent_name}", disable=not progress) as bar:
-            if workers == 1:
-                runner = make_runner(agent, env, deterministic, device=device)
-                records = []
-                for i in indices:
-                    records.append(
-                        run_episode(
+        store = _RecordsFile(records_path, labels, int(seed), settings, resume)
+        todo = [i for i in range(n) if i not in store.kept]
+        resumed = n - len(todo)
+        if resumed and progress:
+            print(f"resuming from {store.path}: {resumed} of {n} episodes already there",
+                  file=sys.stderr, flush=True)
+        workers = min(int(n_workers), max(len(todo), 1))
+        with tqdm(total=n, initial=resumed, desc=f"eval {agent_name}", disable=not progress) as bar:
+
+            def keep(rec: EpisodeRecord) -> None:
+                store.keep(rec)
+                bar.update(1)
+
+            try:
+                if todo and workers == 1:
+                    runner = make_runner(agent, env, deterministic, device=device)
+                    for i in todo:
+                        rec = run_episode(
                             env,
                             runner,
                             i,
@@ -717,29 +971,31 @@ def evaluate(
                             record_shortest_path=record_shortest_path,
                             **labels,
                         )
+                        keep(rec)
+                elif todo:
+                    env.close()
+                    env = None
+                    _evaluate_parallel(
+                        agent,
+                        env_args,
+                        todo,
+                        workers,
+                        seed,
+                        deterministic,
+                        labels,
+                        record_shortest_path,
+                        device,
+                        keep,
                     )
-                    bar.update(1)
-            else:
-                env.close()
-                env = None
-                records = _evaluate_parallel(
-                    agent,
-                    env_args,
-                    indices,
-                    workers,
-                    seed,
-                    deterministic,
-                    labels,
-                    record_shortest_path,
-                    device,
-                    bar,
-                )
+            except KeyboardInterrupt:
+                kept = sum(1 for i in range(n) if i in store.kept)
+                raise EvaluationInterrupted(kept, n, store.path) from None
     finally:
         if env is not None:
             env.close()
-    records.sort(key=lambda r: r.episode_index)
-    if records_path is not None:
-        write_records(records_path, records)
+    if store.path is not None:
+        write_records(store.path, store.sorted())
+    records = [store.kept[i] for i in range(n)]
     return EvaluationResult(
         records=records,
         aggregate=_metrics.aggregate(records, n_boot=n_boot, seed=seed),
@@ -748,6 +1004,7 @@ def evaluate(
         split=split,
         localization=localization,
         seed=int(seed),
+        extra={"resumed": resumed},
     )
 
 
@@ -761,8 +1018,8 @@ def _evaluate_parallel(
     labels: dict[str, str],
     record_shortest_path: bool,
     device: str,
-    bar: Any,
-) -> list[EpisodeRecord]:
+    keep: Callable[[EpisodeRecord], None],
+) -> None:
     """Play ``indices`` in ``workers`` processes (each takes the next episode when it is free)."""
     with tempfile.TemporaryDirectory(prefix="sb3_egonav_eval_") as tmp:
         spec = agent
@@ -794,4 +1051,4 @@ def _evaluate_parallel(
                 f"the agent or env arguments cannot be sent to worker processes ({exc}); "
                 "use n_workers=1, or pass a module-level factory function or class"
             ) from exc
-        return _run_parallel(jobs, indices, bar)
+        _run_parallel(jobs, indices, keep)

@@ -235,10 +235,17 @@ def write_records(
     return atomic_write_bytes(path, payload)
 
 
-def read_records(path: str | os.PathLike[str]) -> list[EpisodeRecord]:
+def read_records(
+    path: str | os.PathLike[str], *, skip_partial_last: bool = False
+) -> list[EpisodeRecord]:
     """Read a JSON-lines records file written by :func:`write_records`.
 
     Blank lines are skipped.
+
+    Args:
+        path: the records file.
+        skip_partial_last: ignore a last line that has no line end and does not parse (a write
+            cut short when the process was killed); any other bad line is still an error.
 
     Raises:
         FileNotFoundError: the file does not exist.
@@ -249,15 +256,18 @@ def read_records(path: str | os.PathLike[str]) -> list[EpisodeRecord]:
     if not path.is_file():
         raise FileNotFoundError(f"records file not found: {path}")
     out: list[EpisodeRecord] = []
-    with open(path, encoding="utf-8") as f:
-        for lineno, line in enumerate(f, start=1):
-            if not line.strip():
-                continue
-            try:
-                data = json.loads(line)
-                out.append(EpisodeRecord.from_dict(data))
-            except (json.JSONDecodeError, TypeError, ValueError) as exc:
-                raise ValueError(f"{path}:{lineno}: corrupted episode record: {exc}") from exc
+    with open(path, encoding="utf-8", errors="replace") as f:
+        lines = f.readlines()
+    for lineno, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            data = json.loads(line)
+            out.append(EpisodeRecord.from_dict(data))
+        except (json.JSONDecodeError, TypeError, ValueError) as exc:
+            if skip_partial_last and lineno == len(lines) and not line.endswith("\n"):
+                break
+            raise ValueError(f"{path}:{lineno}: corrupted episode record: {exc}") from exc
     return out
 
 

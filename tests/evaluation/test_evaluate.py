@@ -180,3 +180,88 @@ def test_package_import_is_light() -> None:
         [sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True
     )
     assert out.stdout.strip() == "[]"
+
+
+# --------------------------------------------------------------------------- resuming
+def _interrupting_expert(at: int):
+    """A factory of shortest-path experts that press Ctrl-C (raise KeyboardInterrupt) when
+    episode number ``at`` (0-based, counted over the factory's agents) starts."""
+    started = [0]
+
+    class Agent:
+        def __init__(self, env) -> None:
+            self.expert = ShortestPathExpert(env)
+
+        def reset(self, seed=None) -> None:
+            if started[0] == at:
+                raise KeyboardInterrupt
+            started[0] += 1
+            _reset = getattr(self.expert, "reset", None)
+            if callable(_reset):
+                _reset()
+
+        def act(self):
+            return self.expert.act()
+
+    return Agent
+
+
+def test_interrupted_evaluation_keeps_its_episodes_and_resumes(tmp_path, expert_result) -> None:
+    from sb3_egonav.evaluation import EvaluationInterrupted
+
+    path = tmp_path / "expert.jsonl"
+    with pytest.raises(EvaluationInterrupted) as info:
+        _eval(_interrupting_expert(at=2), agent_name="expert", records_path=path)
+    assert isinstance(info.value, KeyboardInterrupt)
+    assert (info.value.kept, info.value.total) == (2, 3)
+    assert f"2 of 3 episodes kept in {path}" in info.value.summary
+    kept = read_records(path)
+    assert [r.episode_index for r in kept] == [0, 1]  # written as each episode ended
+    resumed = _eval("expert", records_path=path)
+    assert resumed.extra["resumed"] == 2
+    assert resumed.records == expert_result.records
+    assert resumed.table() == expert_result.table()
+    assert read_records(path) == resumed.records
+    # all there: nothing is played again
+    again = _eval(_interrupting_expert(at=0), agent_name="expert", records_path=path)
+    assert again.extra["resumed"] == 3 and again.table() == expert_result.table()
+
+
+def test_resuming_drops_a_cut_line_and_refuses_another_evaluation(tmp_path, expert_result) -> None:
+    from sb3_egonav.evaluation import write_records
+
+    path = tmp_path / "expert.jsonl"
+    write_records(path, expert_result.records[:1])
+    with open(path, "a") as f:
+        f.write('{"episode_index": 1, "episo')  # killed in the middle of a write
+    resumed = _eval("expert", records_path=path)
+    assert resumed.extra["resumed"] == 1 and resumed.records == expert_result.records
+    with pytest.raises(ValueError, match="another evaluation .*localization"):
+        _eval("expert", records_path=path, localization="dead_reckoning")
+    with pytest.raises(ValueError, match="another evaluation .*evaluation seed"):
+        _eval("expert", records_path=path, seed=1)
+    with pytest.raises(ValueError, match="another evaluation .*settings"):
+        _eval("expert", records_path=path, env_kwargs={"width": 40, "height": 40})
+    fresh = _eval("expert", records_path=path, n_episodes=1, resume=False)
+    assert fresh.extra["resumed"] == 0 and len(read_records(path)) == 1
+    # a longer run before: the first episodes are taken from it, and the file keeps all
+    write_records(path, expert_result.records)
+    short = _eval("expert", records_path=path, n_episodes=2)
+    assert short.records == expert_result.records[:2] and len(read_records(path)) == 3
+
+
+def test_agent_names_are_those_of_the_command_line() -> None:
+    from sb3_egonav.evaluation import resolve_agent
+    from sb3_egonav.pretrained import available
+
+    with pytest.raises(ValueError, match="'pretrained:noisy' is a bundled odometer, not a policy"):
+        resolve_agent("pretrained:noisy")
+    with pytest.raises(ValueError, match="neither expert, random, classic, pretrained:<policy>"):
+        resolve_agent("missing.zip")
+    short = {"max_episode_steps": 20}
+    classic = _eval("classic", n_episodes=1, env_kwargs=short)
+    assert classic.agent_name == "classic" and classic.records[0].metrics["steps"] <= 20
+    if "gt_policy" not in available():
+        pytest.skip("gt_policy is not bundled")
+    res = _eval("pretrained:gt_policy", n_episodes=1, env_kwargs={"width": 64, "height": 64, **short})
+    assert res.agent_name == "gt_policy" and 1 <= res.records[0].metrics["steps"] <= 20

@@ -10,9 +10,11 @@ from gymnasium.utils import seeding
 
 from sb3_egonav.envs.pointnav import PointNavEnv
 
-__all__ = ["make_env", "make_vec_env", "LOCALIZATION_CHOICES"]
+__all__ = ["make_env", "make_vec_env", "LOCALIZATION_CHOICES", "VEC_ENV_CHOICES"]
 
 LOCALIZATION_CHOICES = ("gt", "none", "dead_reckoning", "ego")
+#: The ``vec_env_cls`` values of :func:`make_vec_env`.
+VEC_ENV_CHOICES = ("subproc", "dummy", "batched")
 
 
 def make_env(
@@ -79,15 +81,23 @@ def make_vec_env(
     seed: int = 0,
     vec_env_cls: str = "subproc",
     monitor: bool = True,
+    workers: int | None = None,
     **kwargs: Any,
 ):
     """An SB3 ``VecEnv`` of ``n_envs`` PointNav envs (env ``i`` seeded with ``seed + i``).
 
     Args:
         n_envs: number of environments (>= 1).
-        vec_env_cls: ``"subproc"`` (one process per env) or ``"dummy"`` (in this process).
+        vec_env_cls: ``"subproc"`` (one process per env), ``"dummy"`` (in this process) or
+            ``"batched"`` (:class:`~sb3_egonav.envs.batched.BatchedVecEnv`: ``n_envs // workers``
+            envs in each of ``workers`` processes, observations in shared memory).
         monitor: wrap each env in SB3's ``Monitor`` (episode returns and lengths for logging).
+        workers: for ``"batched"``: worker processes, dividing ``n_envs`` (default: the most that
+            fit the usable cores).
         **kwargs: passed to :func:`make_env` (odometers must be picklable: pass a checkpoint path).
+
+    Whichever ``vec_env_cls``, env ``i`` is built and seeded the same way, so the same actions
+    give the same trajectories.
 
     Subprocess envs run torch (an odometer's network) on one thread each: a batch-1 prediction
     gains nothing from more, and ``n_envs`` processes with torch's default thread count each
@@ -98,13 +108,19 @@ def make_vec_env(
 
     if n_envs < 1:
         raise ValueError(f"n_envs must be >= 1, got {n_envs}")
-    if vec_env_cls not in ("subproc", "dummy"):
-        raise ValueError(f"unknown vec_env_cls {vec_env_cls!r}; choose 'subproc' or 'dummy'")
+    if vec_env_cls not in VEC_ENV_CHOICES:
+        raise ValueError(f"unknown vec_env_cls {vec_env_cls!r}; choose one of {VEC_ENV_CHOICES}")
+    if workers is not None and vec_env_cls != "batched":
+        raise ValueError(f"workers is only used with vec_env_cls='batched', not {vec_env_cls!r}")
     # validate the arguments once here, so errors surface in this process
     from sb3_egonav.envs.config import resolve_config
 
     resolve_config(preset, **{k: v for k, v in kwargs.items() if k not in _MAKE_ENV_KEYS})
 
+    if vec_env_cls == "batched":
+        from sb3_egonav.envs.batched import check_workers
+
+        workers = check_workers(n_envs, workers)
     subproc = vec_env_cls == "subproc" and n_envs > 1
 
     def factory(i: int):
@@ -117,6 +133,12 @@ def make_vec_env(
         return _init
 
     fns = [factory(i) for i in range(n_envs)]
+    if vec_env_cls == "batched":
+        from sb3_egonav.envs.batched import BatchedVecEnv
+
+        if kwargs.get("odometer") is not None:
+            _check_picklable(kwargs["odometer"])
+        return BatchedVecEnv(fns, workers=workers, start_method="forkserver")
     if vec_env_cls == "dummy" or n_envs == 1:
         return DummyVecEnv(fns)
     return SubprocVecEnv(fns, start_method="forkserver")
@@ -124,3 +146,16 @@ def make_vec_env(
 
 _MAKE_ENV_KEYS = {"localization", "odometer", "render_mode", "expose_pose", "privileged", "episodes",
                   "episodes_per_scene"}
+
+
+def _check_picklable(odometer: Any) -> None:
+    """Raise a ValueError naming the odometer if it cannot be sent to a worker process."""
+    import cloudpickle
+
+    try:
+        cloudpickle.dumps(odometer)
+    except Exception as exc:
+        raise ValueError(
+            f"the odometer {type(odometer).__name__} cannot be pickled for a worker process "
+            f"({type(exc).__name__}: {exc}); pass a checkpoint path or 'pretrained:<name>'"
+        ) from exc

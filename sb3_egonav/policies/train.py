@@ -251,6 +251,7 @@ def train_policy(
     bc_kwargs: Mapping[str, Any] | None = None,
     fast: bool = True,
     vec_env_cls: str = "subproc",
+    workers: int | None = None,
     verbose: int = 0,
     init_from: str | Path | None = None,
     critic_warmup_steps: int = 0,
@@ -284,7 +285,9 @@ def train_policy(
         aux_coef: Auxiliary loss weight (with ``aux``).
         bc_kwargs: Extra :func:`~sb3_egonav.policies.bc.behaviour_cloning` arguments.
         fast: Use the fast recurrent training path (False: sb3-contrib's ``RecurrentPPO``).
-        vec_env_cls: ``"subproc"`` or ``"dummy"``.
+        vec_env_cls: ``"subproc"``, ``"dummy"`` or ``"batched"`` (several envs per worker
+            process, see :class:`~sb3_egonav.envs.batched.BatchedVecEnv`).
+        workers: With ``"batched"``: worker processes, dividing ``n_envs`` (default: the cores).
         verbose: SB3 verbosity.
         init_from: A saved model (``.zip``) or ``"pretrained:<name>"`` whose policy weights
             initialise the new policy (same observation and action spaces and architecture),
@@ -338,7 +341,8 @@ def train_policy(
     )
     (out / "config.json").write_text(json.dumps(config, indent=2))
 
-    vec_env = make_vec_env(n_envs, preset, split, seed=seed, vec_env_cls=vec_env_cls, **env_args)
+    vec_env = make_vec_env(n_envs, preset, split, seed=seed, vec_env_cls=vec_env_cls, workers=workers,
+                           **env_args)
     try:
         algo: type[RecurrentPPO] = FastRecurrentPPO if fast else RecurrentPPO
         extra: dict[str, Any] = {}
@@ -459,7 +463,10 @@ def main(argv: Sequence[str] | None = None) -> Path:
     p.add_argument("--bc-kwargs", nargs="*", default=[], metavar="KEY=VALUE",
                    help="behaviour_cloning arguments, e.g. epochs=6 dagger_iters=3 n_workers=2")
     p.add_argument("--init-from", default=None, help="saved model (or pretrained:<name>) to start from")
-    p.add_argument("--vec-env", default="subproc", choices=("subproc", "dummy"))
+    p.add_argument("--vec-env", default="subproc", choices=("subproc", "dummy", "batched"),
+                   help="subproc: a process per env; batched: --workers processes, n_envs/workers envs each")
+    p.add_argument("--workers", type=int, default=None,
+                   help="with --vec-env batched: worker processes, dividing --n-envs (default: the cores)")
     p.add_argument("--checkpoint-freq", type=int, default=100_000, help="checkpoint period in env steps")
     p.add_argument("--critic-warmup-steps", type=int, default=0,
                    help="PPO steps with the actor frozen (only the critic learns) at the start")
@@ -472,7 +479,8 @@ def main(argv: Sequence[str] | None = None) -> Path:
         seed=a.seed, out_dir=a.out_dir, eval_freq=a.eval_freq, eval_episodes=a.eval_episodes,
         resume=not a.no_resume, progress=not a.no_progress, device=a.device,
         env_kwargs=_parse_kv(a.env_kwargs), verbose=1, bc_kwargs=_parse_kv(a.bc_kwargs),
-        init_from=a.init_from, vec_env_cls=a.vec_env, critic_warmup_steps=a.critic_warmup_steps,
+        init_from=a.init_from, vec_env_cls=a.vec_env, workers=a.workers,
+        critic_warmup_steps=a.critic_warmup_steps,
         checkpoint_freq=a.checkpoint_freq, **_parse_kv(a.ppo_kwargs),
     )
     print(path)

@@ -1,0 +1,251 @@
+"""BatchedVecEnv: several PointNav envs per worker process, the same trajectories as DummyVecEnv."""
+
+from __future__ import annotations
+
+import gc
+import multiprocessing as mp
+import threading
+from multiprocessing import shared_memory
+
+import numpy as np
+import pytest
+
+import sb3_egonav
+from sb3_egonav.actions import MOVE_FORWARD, STOP, TURN_LEFT
+from sb3_egonav.envs.batched import BatchedVecEnv, check_workers, default_workers, install_zoo_hook
+from sb3_egonav.geometry import cartesian_to_polar, world_to_agent
+
+KW = dict(width=16, height=16)
+
+
+def _actions(rng: np.random.Generator, n_envs: int) -> np.ndarray:
+    # STOP often enough that every env ends (and auto-resets) several episodes
+    return rng.choice(4, size=n_envs, p=[0.15, 0.45, 0.2, 0.2])
+
+
+def _assert_same_obs(a: dict, b: dict) -> None:
+    assert set(a) == set(b)
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+def _assert_same_info(a: dict, b: dict) -> None:
+    assert set(a) == set(b)
+    for key in a:
+        if key == "terminal_observation":
+            _assert_same_obs(a[key], b[key])
+        elif key == "episode":  # Monitor's: wall-clock time "t" differs, returns and lengths do not
+            assert (a[key]["r"], a[key]["l"]) == (b[key]["r"], b[key]["l"])
+        elif isinstance(a[key], np.ndarray):
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+        else:
+            assert a[key] == b[key], key
+
+
+@pytest.mark.parametrize("preset, env_kwargs", [
+    ("habitat2019", dict(localization="gt")),
+    ("noisy", dict(localization="ego", odometer="dead_reckoning")),
+])
+def test_trajectories_match_dummy_vec_env(preset: str, env_kwargs: dict) -> None:
+    n_envs, steps = 4, 300
+    dummy = sb3_egonav.make_vec_env(n_envs, preset, "tiny", seed=5, vec_env_cls="dummy", **env_kwargs, **KW)
+    batched = sb3_egonav.make_vec_env(n_envs, preset, "tiny", seed=5, vec_env_cls="batched", workers=2,
+                                      **env_kwargs, **KW)
+    try:
+        assert isinstance(batched, BatchedVecEnv) and batched.envs_per_worker == 2
+        assert batched.observation_space == dummy.observation_space
+        assert batched.action_space == dummy.action_space
+        _assert_same_obs(batched.reset(), dummy.reset())
+        for a, b in zip(batched.reset_infos, dummy.reset_infos):
+            _assert_same_info(a, b)
+        rng = np.random.default_rng(0)
+        ends = np.zeros(n_envs, dtype=int)
+        for t in range(steps):
+            if t == steps // 2:  # seeds given through VecEnv.seed apply at the next reset, env i: seed + i
+                assert batched.seed(11) == dummy.seed(11) == [11, 12, 13, 14]
+                _assert_same_obs(batched.reset(), dummy.reset())
+            actions = _actions(rng, n_envs)
+            obs_b, rew_b, done_b, infos_b = batched.step(actions)
+            obs_d, rew_d, done_d, infos_d = dummy.step(actions)
+            _assert_same_obs(obs_b, obs_d)
+            np.testing.assert_array_equal(rew_b, rew_d)
+            np.testing.assert_array_equal(done_b, done_d)
+            assert rew_b.dtype == rew_d.dtype and done_b.dtype == done_d.dtype
+            for a, b in zip(infos_b, infos_d, strict=True):
+                _assert_same_info(a, b)
+            for a, b in zip(batched.reset_infos, dummy.reset_infos):
+                _assert_same_info(a, b)
+            ends += done_d
+        # every env went through several auto-resets, each with its terminal observation checked
+        assert (ends >= 3).all(), ends
+    finally:
+        batched.close()
+        dummy.close()
+
+
+def test_env_method_get_attr_set_attr_reach_the_right_env() -> None:
+    from stable_baselines3.common.monitor import Monitor
+
+    venv = sb3_egonav.make_vec_env(6, "habitat2019", "tiny", seed=0, vec_env_cls="batched", workers=3, **KW)
+    try:
+        venv.reset()
+        venv.step(np.full(6, TURN_LEFT))
+        assert venv.has_attr("set_odometer") is False and venv.has_attr("pointgoal") is True
+        # answers come back in the order asked, across workers
+        seeds = venv.env_method("get_wrapper_attr", "np_random", indices=[5, 0, 3])
+        assert len(seeds) == 3 and all(isinstance(g, np.random.Generator) for g in seeds)
+        goals = venv.env_method("pointgoal")
+        assert [g.shape for g in goals] == [(2,)] * 6
+        np.testing.assert_array_equal(venv.env_method("pointgoal", indices=[4, 1]), [goals[4], goals[1]])
+        venv.set_attr("marker", "x", indices=[1, 4])
+        assert venv.get_attr("marker", indices=[4, 1]) == ["x", "x"]
+        assert venv.has_attr("marker") is False  # only two envs have it
+        assert venv.env_is_wrapped(Monitor) == [True] * 6
+        with pytest.raises(AttributeError, match="no_such_method"):
+            venv.env_method("no_such_method", indices=2)
+        with pytest.raises(IndexError, match="out of range"):
+            venv.get_attr("marker", indices=[6])
+        # an error inside a worker leaves the vector env usable
+        obs, *_ = venv.step(np.full(6, MOVE_FORWARD))
+        assert obs["depth"].shape == (6, 1, 16, 16)
+    finally:
+        venv.close()
+
+
+def _oracle_tracks_the_goal(venv, n_steps: int = 6) -> bool:
+    venv.reset()
+    for i in range(n_steps):
+        obs, _r, _d, infos = venv.step(np.full(venv.num_envs, MOVE_FORWARD if i % 2 else TURN_LEFT))
+        for k, info in enumerate(infos):
+            gt = cartesian_to_polar(*world_to_agent(info["pose"], info["goal"]))
+            if abs(obs["pointgoal"][k][0] - gt[0]) > 1e-5:
+                return False
+    return True
+
+
+def test_swap_odometer_reaches_every_env() -> None:
+    from sb3_egonav.wrappers import swap_odometer
+
+    venv = sb3_egonav.make_vec_env(4, "noisy", "tiny", seed=0, vec_env_cls="batched", workers=2,
+                                   localization="ego", odometer="dead_reckoning", **KW)
+    try:
+        venv.reset()
+        for _ in range(15):  # noisy actuation: dead reckoning drifts from the truth
+            venv.step(np.full(4, MOVE_FORWARD))
+        assert not _oracle_tracks_the_goal(venv, 15)
+        assert swap_odometer(venv, "oracle", indices=[1]) == 1
+        names = [type(o).__name__ for o in venv.get_attr("odometer")]
+        assert names == ["DeadReckoningOdometer", "OracleOdometer", "DeadReckoningOdometer",
+                         "DeadReckoningOdometer"]
+        assert swap_odometer(venv, "oracle") == 4
+        assert _oracle_tracks_the_goal(venv)
+    finally:
+        venv.close()
+
+
+class _LockedOdometer:
+    """An odometer holding a lock: it cannot be pickled."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+
+
+def test_bad_input_is_refused_before_any_worker_starts() -> None:
+    before = set(mp.active_children())
+    with pytest.raises(ValueError, match=r"n_envs \(6\) is not divisible by workers \(4\).*\[1, 2, 3, 6\]"):
+        sb3_egonav.make_vec_env(6, "habitat2019", "tiny", vec_env_cls="batched", workers=4, **KW)
+    with pytest.raises(ValueError, match=r"more workers \(3\) than envs \(2\)"):
+        sb3_egonav.make_vec_env(2, "habitat2019", "tiny", vec_env_cls="batched", workers=3, **KW)
+    with pytest.raises(ValueError, match="workers must be an integer >= 1"):
+        BatchedVecEnv([lambda: None], workers=0)
+    with pytest.raises(ValueError, match="only used with vec_env_cls='batched'"):
+        sb3_egonav.make_vec_env(2, "habitat2019", "tiny", vec_env_cls="subproc", workers=2, **KW)
+    with pytest.raises(ValueError, match="at least one env factory"):
+        BatchedVecEnv([])
+    with pytest.raises(ValueError, match="odometer _LockedOdometer cannot be pickled"):
+        sb3_egonav.make_vec_env(2, "noisy", "tiny", vec_env_cls="batched", localization="ego",
+                                odometer=_LockedOdometer(), **KW)
+    lock = threading.Lock()
+    fns = [lambda: sb3_egonav.make_env("habitat2019", "tiny", **KW)] * 3
+    fns.append(lambda: (lock, sb3_egonav.make_env("habitat2019", "tiny", **KW))[1])
+    with pytest.raises(ValueError, match="env factory 3 cannot be pickled"):
+        BatchedVecEnv(fns, workers=2)
+    assert set(mp.active_children()) == before
+
+
+def test_default_worker_counts() -> None:
+    assert default_workers(4, cores=2) == 2
+    assert default_workers(3, cores=2) == 1  # 3 envs cannot be split over 2 workers evenly
+    assert default_workers(12, cores=8) == 6
+    assert default_workers(1, cores=16) == 1
+    assert check_workers(8, None) == default_workers(8)
+    assert check_workers(8, 4) == 4
+
+
+def _shm_exists(name: str) -> bool:
+    try:
+        shm = shared_memory.SharedMemory(name=name)
+    except FileNotFoundError:
+        return False
+    shm.close()
+    return True
+
+
+def test_workers_stop_on_close_and_on_garbage_collection() -> None:
+    venv = sb3_egonav.make_vec_env(2, "habitat2019", "tiny", vec_env_cls="batched", workers=2, **KW)
+    procs, names = venv.processes, [s.name for s in venv._shms]
+    assert len(procs) == 2 and all(p.is_alive() for p in procs) and all(map(_shm_exists, names))
+    venv.reset()
+    venv.step_async(np.full(2, MOVE_FORWARD))  # close with a step in flight
+    venv.close()
+    venv.close()  # idempotent
+    assert not any(p.is_alive() for p in procs) and all(p.exitcode == 0 for p in procs)
+    assert not any(map(_shm_exists, names))
+
+    venv = sb3_egonav.make_vec_env(2, "habitat2019", "tiny", vec_env_cls="batched", workers=1, **KW)
+    procs, names = venv.processes, [s.name for s in venv._shms]
+    venv.reset()
+    venv.step(np.full(2, STOP))
+    del venv
+    gc.collect()
+    assert not any(p.is_alive() for p in procs) and all(p.exitcode == 0 for p in procs)
+    assert not any(map(_shm_exists, names))
+    assert not [p for p in mp.active_children() if p.name.startswith("BatchedVecEnv")]
+
+
+def test_a_failing_env_factory_is_reported_and_cleaned_up() -> None:
+    def broken():
+        raise KeyError("no such house")
+
+    before = set(mp.active_children())
+    with pytest.raises(KeyError, match="no such house"):
+        BatchedVecEnv([broken, broken], workers=2)
+    assert set(mp.active_children()) == before
+
+
+def test_sb3_make_vec_env_and_the_zoo_hook() -> None:
+    """The ``vec_env_cls`` SB3's ``make_vec_env`` (and so the zoo) calls with its env factories."""
+    from rl_zoo3.exp_manager import ExperimentManager
+    from stable_baselines3.common.env_util import make_vec_env
+
+    venv = make_vec_env(sb3_egonav.make_env, n_envs=2, seed=0, vec_env_cls=BatchedVecEnv,
+                        env_kwargs=dict(preset="habitat2019", split="tiny", **KW))
+    try:
+        assert venv.workers == default_workers(2)
+        obs = venv.reset()
+        assert obs["depth"].shape == (2, 1, 16, 16)
+    finally:
+        venv.close()
+    saved = ExperimentManager.default_vec_env_cls
+    try:
+        install_zoo_hook(workers=2)
+        cls = ExperimentManager.default_vec_env_cls
+        assert issubclass(cls, BatchedVecEnv)
+        fns = [lambda: sb3_egonav.make_env("habitat2019", "tiny", **KW)] * 4
+        venv = cls(fns)
+        try:
+            assert (venv.num_envs, venv.workers) == (4, 2)
+        finally:
+            venv.close()
+    finally:
+        ExperimentManager.default_vec_env_cls = saved

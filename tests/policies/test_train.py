@@ -128,3 +128,27 @@ def test_critic_warmup_freezes_the_actor_only(tmp_path) -> None:
     assert changed(after) & actor_keys
     with pytest.raises(ValueError, match="critic_warmup_steps"):
         train_policy("gt", total_timesteps=64, out_dir=tmp_path / "y", critic_warmup_steps=-1, **TINY)
+
+
+def test_batched_vec_env_trains_the_same_policy(tmp_path) -> None:
+    """With the same seed, the batched vec env gives the same trajectories, so the same weights."""
+    kw = dict(total_timesteps=64, eval_freq=0, checkpoint_freq=0, **TINY)
+    dummy = train_policy("gt", out_dir=tmp_path / "d", **kw)
+    batched = train_policy("gt", out_dir=tmp_path / "b", **{**kw, "vec_env_cls": "batched"}, workers=2)
+    a, b = FastRecurrentPPO.load(dummy), FastRecurrentPPO.load(batched)
+    assert a.num_timesteps == b.num_timesteps == 64
+    ref = a.policy.state_dict()
+    for k, v in b.policy.state_dict().items():
+        assert th.equal(v, ref[k]), k
+    with pytest.raises(ValueError, match="not divisible by workers"):
+        train_policy("gt", out_dir=tmp_path / "x", **{**kw, "vec_env_cls": "batched", "n_envs": 3}, workers=2)
+
+
+def test_train_policy_command_passes_the_vec_env_flags(monkeypatch) -> None:
+    from sb3_egonav import cli
+    from sb3_egonav.policies import train as train_mod
+
+    seen: dict = {}
+    monkeypatch.setattr(train_mod, "train_policy", lambda **kw: seen.update(kw) or "final_model.zip")
+    cli.main(["train-policy", "--n-envs", "8", "--vec-env", "batched", "--workers", "2", "--no-progress"])
+    assert (seen["vec_env_cls"], seen["workers"], seen["n_envs"]) == ("batched", 2, 8)

@@ -249,3 +249,33 @@ def test_sb3_make_vec_env_and_the_zoo_hook() -> None:
             venv.close()
     finally:
         ExperimentManager.default_vec_env_cls = saved
+
+
+def test_zoo_trains_with_batched_vec_envs(tmp_path, monkeypatch) -> None:
+    """``python -m sb3_egonav.envs.batched <rl_zoo3.train args>`` (run here in-process)."""
+    import sys
+    from pathlib import Path
+
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    from sb3_egonav.envs import batched
+
+    monkeypatch.setattr(ExperimentManager, "default_vec_env_cls", None)
+    monkeypatch.setattr(sys, "argv", list(sys.argv))
+    built: list[tuple[int, int]] = []
+    init = batched.BatchedVecEnv.__init__
+
+    def spy(self, env_fns, **kwargs):
+        init(self, env_fns, **kwargs)
+        built.append((self.num_envs, self.workers))
+
+    monkeypatch.setattr(batched.BatchedVecEnv, "__init__", spy)
+    conf = Path(__file__).resolve().parents[2] / "zoo_configs" / "ppo_lstm_gt.yml"
+    batched.main(["--workers", "2", "--algo", "ppo_lstm", "--env", "sb3_egonav/PointNav-v0",
+                  "--gym-packages", "sb3_egonav", "-f", str(tmp_path), "--conf-file", str(conf),
+                  "--env-kwargs", "split:'tiny'", "width:16", "height:16", "localization:'gt'",
+                  "-n", "128", "--eval-freq", "-1", "--num-threads", "1", "--seed", "0",
+                  "--hyperparams", "n_steps:64", "batch_size:64", "n_epochs:1",
+                  "policy_kwargs:dict(lstm_hidden_size=32)"])
+    assert (2, 2) in built  # the training env: the config's 2 envs in 2 workers
+    assert list(tmp_path.rglob("sb3_egonav-PointNav-v0.zip"))

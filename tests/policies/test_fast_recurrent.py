@@ -160,3 +160,36 @@ def test_rollouts_are_collected_without_onednn_and_the_setting_restored() -> Non
     np.testing.assert_array_equal(buf_off.actions, buf_on.actions)
     np.testing.assert_allclose(buf_off.values, buf_on.values, rtol=1e-4, atol=1e-5)
     np.testing.assert_allclose(buf_off.log_probs, buf_on.log_probs, rtol=1e-4, atol=1e-5)
+
+
+def test_rollouts_call_the_policy_once_per_vector_step() -> None:
+    """Acting is one batched policy call per vector step for all envs; the only other calls are
+    the value of each time-limit truncation's terminal observation (bootstrapping) and the last
+    observation's value."""
+    n_envs, n_steps = 4, 20
+    env = make_vec_env(lambda: FakePointNavEnv(16, 16, max_steps=7), n_envs=n_envs, seed=0)
+    model = FastRecurrentPPO(EgoNavLstmPolicy, env, n_steps=n_steps, batch_size=40, n_epochs=1, seed=0,
+                             policy_kwargs=dict(lstm_hidden_size=16))
+    calls: dict[str, list[int]] = {"forward": [], "predict_values": []}
+    truncations = []
+    for name in calls:
+        original = getattr(model.policy, name)
+
+        def counted(obs, *args, _name=name, _original=original, **kwargs):
+            calls[_name].append(next(iter(obs.values())).shape[0])
+            return _original(obs, *args, **kwargs)
+
+        setattr(model.policy, name, counted)
+    step = env.step_wait
+
+    def step_wait():
+        out = step()
+        truncations.append(sum(bool(i.get("TimeLimit.truncated")) for i in out[3]))
+        return out
+
+    env.step_wait = step_wait
+    model.learn(n_steps * n_envs)
+    assert calls["forward"] == [n_envs] * n_steps  # one call, all envs in the batch
+    assert sum(truncations) > 0
+    assert calls["predict_values"] == [1] * sum(truncations) + [n_envs]
+    env.close()

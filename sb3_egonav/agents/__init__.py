@@ -15,3 +15,8 @@ def __getattr__(name: str) -> Any:
 
         return ClassicAgent
     raise AttributeError(f"module 'sb3_egonav.agents' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    """Module attributes including the lazily imported ``ClassicAgent``."""
+    return sorted(set(globals()) | set(__all__))

@@ -55,3 +55,8 @@ def __getattr__(name: str) -> Any:
 
         return getattr(factory, name)
     raise AttributeError(f"module 'sb3_egonav.envs' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    """Module attributes including the env classes imported on first use."""
+    return sorted(set(globals()) | set(__all__))

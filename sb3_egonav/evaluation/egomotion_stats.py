@@ -6,9 +6,9 @@ yaw counter-clockwise) and its collision flag, per action; :func:`plot_egomotion
 their histograms, several settings (e.g. noiseless vs noisy actuation) overlaid.
 
 Example:
-    >>> clean = collect_egomotion_stats("habitat2019", n_steps=2000)
-    >>> noisy = collect_egomotion_stats("noisy", n_steps=2000)
-    >>> plot_egomotion_stats([("noiseless", clean), ("noisy", noisy)], "egomotion.png")
+    >>> clean = collect_egomotion_stats("habitat2019", n_steps=2000)  # doctest: +SKIP
+    >>> noisy = collect_egomotion_stats("noisy", n_steps=2000)  # doctest: +SKIP
+    >>> plot_egomotion_stats([("noiseless", clean), ("noisy", noisy)], "egomotion.png")  # doctest: +SKIP
 """
 
 from __future__ import annotations

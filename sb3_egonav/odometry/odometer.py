@@ -189,8 +189,8 @@ class Odometer(BaseOdometer):
         refine_iterations: Refinement passes of a geometric-input model
             (:class:`~sb3_egonav.odometry.models.GeometricInputVO`); ``None`` keeps the model's.
         trace: On the CPU, run single steps (:meth:`predict`) through a TorchScript trace of the
-            network, frozen at the first call (about 1.35x faster at batch 1, where op dispatch
-            dominates; ``benchmarks/vo_latency.py``). The trace is checked against the eager
+            network, frozen at the first call (faster at batch 1, where op dispatch dominates;
+            ``benchmarks/vo_latency.py`` compares traced and eager). The trace is checked against the eager
             network on that first call and re-made when the weights or the pass count change; if
             tracing fails or disagrees, the odometer warns and stays eager.
     """

@@ -237,11 +237,10 @@ class FastRecurrentPPO(RecurrentPPO):
     }
 
     #: Collect rollouts with oneDNN (``torch.backends.mkldnn``) off on the CPU: its LSTM steps a
-    #: batch of a few envs far slower than ATen's kernels (one run of
-    #: ``benchmarks/train_throughput.py``, 2 envs at 64x64: the rollout phase 14.2 s against
-    #: 15.9 s, the env's own cost included). The setting is restored afterwards; the PPO updates
-    #: keep it (oneDNN is faster on whole sequences there). Set to ``False`` on a model to
-    #: collect with the process's own setting.
+    #: batch of a few envs slower than ATen's kernels (``benchmarks/train_throughput.py``
+    #: compares the two). The setting is restored afterwards; the PPO updates keep it (oneDNN is
+    #: faster on whole sequences there). Set to ``False`` on a model to collect with the
+    #: process's own setting.
     rollouts_without_onednn: bool = True
 
     def collect_rollouts(self, *args: Any, **kwargs: Any) -> bool:

@@ -14,10 +14,10 @@ any disagreement, or a policy the tracer cannot handle, falls back to the eager 
 warning).
 
 The traced step runs with oneDNN (``torch.backends.mkldnn``) switched off for its duration:
-oneDNN's LSTM costs about 0.56 ms for one step of a 576-to-256 LSTM at batch 1 on one CPU
-thread where ATen's own kernels take 0.22 ms (measured; ``benchmarks/policy_step.py`` gives the
-whole step). The flag is restored after every call, so the rest of the process (the odometer's
-convolutions, training) keeps its setting.
+for one LSTM step at batch 1 on a CPU thread, oneDNN's kernel is several times slower than
+ATen's own (``benchmarks/policy_step.py`` measures the whole step; the documentation's results
+page states the figures). The flag is restored after every call, so the rest of the process
+(the odometer's convolutions, training) keeps its setting.
 """
 
 from __future__ import annotations
@@ -38,8 +38,8 @@ __all__ = ["TracedPolicyStep", "policy_input_keys", "onednn_off"]
 def onednn_off() -> Iterator[None]:
     """Run the block with oneDNN (``torch.backends.mkldnn``) off, then restore the setting.
 
-    oneDNN's LSTM is slow for the small batches of acting (one step of a 576-to-256 LSTM at
-    batch 1: 0.56 ms against 0.22 ms for ATen's kernels).
+    oneDNN's LSTM is slower than ATen's kernels for the small batches of acting (see the module
+    docstring).
     """
     mkldnn = th.backends.mkldnn
     enabled = mkldnn.enabled

@@ -18,7 +18,7 @@ __all__ = [
 
 PRETRAINED_DIR = Path(__file__).resolve().parent
 _KINDS = ("odometer", "policy")
-#: Prefix naming a bundled model wherever a file is expected: ``"pretrained:<name>"``.
+#: The prefix that names a bundled model wherever a file is expected (``"pretrained:<name>"``).
 PREFIX = "pretrained:"
 _PLURAL = {"odometer": "odometers", "policy": "policies"}
 

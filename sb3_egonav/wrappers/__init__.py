@@ -47,3 +47,8 @@ def __getattr__(name: str) -> Any:
             raise AttributeError(f"sb3_egonav.wrappers.{name} is not available: {exc}") from exc
         return getattr(module, name)
     raise AttributeError(f"module 'sb3_egonav.wrappers' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    """Module attributes including the optional wrappers imported on first use."""
+    return sorted(set(globals()) | set(_LAZY))

@@ -2,9 +2,28 @@
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
 import pytest
 
 from sb3_egonav.cli import main
+from sb3_egonav.evaluation import read_records
+
+
+def _usage_error(capsys, argv: list[str], message: str) -> str:
+    """``main(argv)`` is a usage error: exit status 2, the command's usage and ``message`` on
+    standard error. Returns standard error."""
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err, err
+    assert f"usage: sb3-egonav {argv[0]}" in err, err
+    return err
 
 
 def test_demo_runs_the_bundled_agent(tmp_path, capsys) -> None:
@@ -25,8 +44,8 @@ def test_demo_walls_wraps_the_odometer(tmp_path, capsys) -> None:
 
     from sb3_egonav.pretrained import available
 
-    with pytest.raises(SystemExit, match="--walls corrects the agent's odometer"):
-        main(["demo", "--agent", "expert", "--walls", "--episodes", "1", "--out", str(tmp_path / "e")])
+    _usage_error(capsys, ["demo", "--agent", "expert", "--walls", "--episodes", "1", "--out", str(tmp_path / "e")],
+                 "--walls corrects the agent's odometer")
     if "noisy" not in available():
         pytest.skip("bundled models not installed")
     out = tmp_path / "walls"
@@ -58,25 +77,131 @@ def test_demo_expert_and_bad_arguments(tmp_path, capsys) -> None:
     assert main(["demo", "--agent", "expert", "--episodes", "1", "--workers", "1", "--no-video",
                  "--quiet", "--size", "32", "--out", str(out)]) == 0
     assert "shortest-path expert" in capsys.readouterr().out
-    with pytest.raises(SystemExit):
-        main(["demo", "--agent", "nobody"])
+    _usage_error(capsys, ["demo", "--agent", "nobody"], "invalid choice: 'nobody'")
     from sb3_egonav.pretrained import available
 
     if "ego_policy" in available():
-        with pytest.raises(SystemExit, match="64x64"):
-            main(["demo", "--size", "32", "--episodes", "1", "--out", str(tmp_path / "x")])
-    with pytest.raises(SystemExit, match="neither"):
-        main(["evaluate", str(tmp_path / "missing.zip"), "--episodes", "1"])
+        _usage_error(capsys, ["demo", "--size", "32", "--episodes", "1", "--out", str(tmp_path / "x")], "64x64")
+    _usage_error(capsys, ["evaluate", str(tmp_path / "missing.zip"), "--episodes", "1"], "neither")
 
 
 def test_evaluate_takes_a_bundled_policy_by_name(tmp_path, capsys) -> None:
     from sb3_egonav.pretrained import available
 
-    with pytest.raises(SystemExit, match="'pretrained:noisy' is a bundled odometer, not a policy; bundled policies: "):
-        main(["evaluate", "pretrained:noisy", "--episodes", "1"])
+    _usage_error(capsys, ["evaluate", "pretrained:noisy", "--episodes", "1"],
+                 "'pretrained:noisy' is a bundled odometer, not a policy; bundled policies: ")
     if "gt_policy" not in available():
         pytest.skip("gt_policy is not bundled")
     rec = tmp_path / "gt.jsonl"
     assert main(["evaluate", "pretrained:gt_policy", "--episodes", "1", "--workers", "1",
                  "--records", str(rec)]) == 0
     assert "SPL" in capsys.readouterr().out and rec.stat().st_size > 0
+
+
+def test_every_flag_has_help_and_no_flag_is_abbreviated(capsys) -> None:
+    import argparse
+
+    from sb3_egonav.cli import _build_parser
+
+    parser, parsers = _build_parser()
+    assert not parser.allow_abbrev
+    for name, sub in parsers.items():
+        assert not sub.allow_abbrev and "exit status: 0 done; 1" in sub.epilog, name
+        for action in sub._actions:
+            if not isinstance(action, argparse._HelpAction):
+                assert action.help, (name, action.dest)
+        text = sub.format_help()
+        if any(a.dest == "preset" for a in sub._actions):
+            assert "{habitat2019,noisy,challenge2020,challenge2021}" in text, name
+    assert "(default: 2)" in parsers["evaluate"].format_help()  # --workers as in demo
+    assert "(default: 2)" in parsers["demo"].format_help()
+    assert "exit status: 0 done; 1" in " ".join(parser.format_help().split())
+    # --episode is not taken for --episodes: the command's usage and a suggestion instead
+    err = _usage_error(capsys, ["evaluate", "expert", "--episode", "3"], "unrecognized arguments: --episode 3")
+    assert "did you mean --episodes?" in err
+    _usage_error(capsys, ["evaluate", "expert", "--episodes", "0"], "must be >= 1")
+    _usage_error(capsys, ["evaluate", "expert", "--localization", "ego"],
+                 "--localization ego needs --odometer: a checkpoint path, pretrained:<name>")
+    _usage_error(capsys, ["evaluate", "expert", "--odometer", "oracle"], "only used with --localization ego")
+    _usage_error(capsys, ["render", "--steps", "x"], "not an integer")
+
+
+def test_runtime_errors_exit_1(tmp_path, capsys) -> None:
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text("not json\n")
+    assert main(["evaluate", "expert", "--split", "tiny", "--size", "32", "--episodes", "1",
+                 "--workers", "1", "--quiet", "--records", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "corrupted episode record" in err and "Traceback" not in err
+
+
+def test_evaluate_prints_its_configuration(tmp_path, capsys) -> None:
+    assert main(["evaluate", "expert", "--split", "tiny", "--size", "32", "--episodes", "2",
+                 "--workers", "1", "--quiet", "--seed", "3"]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    for field in ("agent=expert", "split=tiny", "preset=habitat2019", "localization=gt", "odometer=-",
+                  "episodes=2", "seed=3", "actions=sampled"):
+        assert field in first, first
+
+
+def test_render_labels_its_panels(tmp_path, capsys) -> None:
+    from PIL import Image
+
+    out = tmp_path / "frame.png"
+    assert main(["render", "--split", "tiny", "--size", "32", "--steps", "3", "--out", str(out)]) == 0
+    frame = np.asarray(Image.open(out))
+    assert frame.ndim == 3 and frame.shape[0] % 2 == 0 and frame.shape[1] % 2 == 0
+    assert frame[:14].mean() < 80  # the dark title bars over the panels
+    assert "after 3 expert steps" in capsys.readouterr().out
+
+
+def _run_cli(args: list[str], **kwargs) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "sb3_egonav.cli", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kwargs)
+
+
+@pytest.mark.parametrize("command", ["evaluate", "demo"])
+def test_ctrl_c_keeps_the_episodes_and_the_rerun_resumes(tmp_path, command) -> None:
+    """A real run interrupted with SIGINT once its first episode is kept: one line saying what was
+    kept, no traceback, exit status 130; the same command again gives the uninterrupted table."""
+    n = 6
+    common = ["--split", "tiny", "--size", "32", "--episodes", str(n), "--workers", "2", "--quiet"]
+    if command == "evaluate":
+        records = tmp_path / "run" / "records.jsonl"
+        argv = ["evaluate", "expert", *common, "--records", str(records)]
+        full_argv = ["evaluate", "expert", *common, "--records", str(tmp_path / "full.jsonl")]
+    else:
+        records = tmp_path / "run" / "records.jsonl"
+        argv = ["demo", "--agent", "expert", "--no-video", *common, "--out", str(tmp_path / "run")]
+        full_argv = ["demo", "--agent", "expert", "--no-video", *common, "--out", str(tmp_path / "full")]
+    proc = _run_cli(argv)
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        if records.exists() and records.read_text().count("\n") >= 1:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, (out, err)
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert "pybullet build time" not in err + out
+    kept = len(read_records(records))
+    assert 1 <= kept < n, err
+    line = [ln for ln in err.splitlines() if ln.startswith("interrupted")]
+    assert line == [f"interrupted: {kept} of {n} episodes kept in {records}; run the same command again to resume"]
+
+    resumed = _run_cli(argv)
+    out_resumed, err_resumed = resumed.communicate(timeout=600)
+    assert resumed.returncode == 0, err_resumed
+    full = _run_cli(full_argv)
+    out_full, err_full = full.communicate(timeout=600)
+    assert full.returncode == 0, err_full
+
+    def table(text: str) -> list[str]:
+        return [ln for ln in text.splitlines() if ln.startswith("|")]
+
+    assert table(out_resumed) and table(out_resumed) == table(out_full)
+    assert [r.to_dict() for r in read_records(records)] == [
+        r.to_dict() for r in read_records(tmp_path / ("full.jsonl" if command == "evaluate" else "full/records.jsonl"))
+    ]

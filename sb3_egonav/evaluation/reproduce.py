@@ -32,7 +32,6 @@ numbers settle (several days on 2 cores, a few hours on a GPU machine).
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from collections.abc import Sequence
@@ -216,7 +215,7 @@ def reproduce(
     """
     from sb3_egonav.agents.classic import ClassicAgent
     from sb3_egonav.evaluation.evaluate import evaluate
-    from sb3_egonav.evaluation.records import format_table, write_records
+    from sb3_egonav.evaluation.records import format_table
 
     if size not in SIZES:
         raise ValueError(f"unknown size {size!r}; choose one of {sorted(SIZES)}")
@@ -259,15 +258,18 @@ def reproduce(
             if agg_path.exists():
                 rows[label] = json.loads(agg_path.read_text())
                 continue
-            _log(f"evaluating [{table}] {label}")
             agent = ClassicAgent.from_env if agent_key == "classic" else str(policies[agent_key])
+            odometer = _odometer_spec(odometers, odo)
+            _log(f"evaluating [{table}] {label}: split={sz.eval_split}, preset={preset}, "
+                 f"localization={loc}, odometer={odometer or '-'}, episodes={n_eval}, seed=0")
+            # each episode is kept in the row's records as it ends: an interrupted row resumes
             res = timed(
                 f"eval {table}: {label}", evaluate, agent, preset=preset, split=sz.eval_split,
-                localization=loc, odometer=_odometer_spec(odometers, odo),
+                localization=loc, odometer=odometer,
                 n_episodes=n_eval, seed=0, n_workers=n_workers, agent_name=label,
                 progress=progress, env_kwargs={"width": sz.resolution, "height": sz.resolution, **extra},
+                records_path=cache / f"{slug}.jsonl",
             )
-            write_records(cache / f"{slug}.jsonl", res.records)
             agg_path.write_text(json.dumps(res.aggregate))
             rows[label] = res.aggregate
         md = format_table(rows, fmt="markdown")
@@ -304,15 +306,25 @@ def _figures(out: Path, odometers: dict[str, Path], policies: dict[str, Path], s
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Command line entry point."""
-    p = argparse.ArgumentParser(description="Reproduce the paper's results tables on our houses.")
-    p.add_argument("out_dir", nargs="?", default="egonav_reproduce")
+    from sb3_egonav.console import command_parser
+
+    p = command_parser(description="Reproduce the paper's results tables on our houses. Every stage "
+                       "whose artifacts exist in OUT_DIR is skipped, and an interrupted evaluation "
+                       "resumes from its records: run the same command again to go on.")
+    p.add_argument("out_dir", nargs="?", default="egonav_reproduce", help="working folder")
     p.add_argument("--size", choices=sorted(SIZES), default="quick",
                    help="quick: about an hour on 2 CPU cores; full: days on 2 cores; smoke: minutes, "
                    "checks the pipeline only")
-    p.add_argument("--eval-episodes", type=int, default=None)
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--tables", nargs="+", choices=sorted(_ROWS), default=["noiseless", "noisy"])
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--eval-episodes", type=int, default=None,
+                   help="val episodes per row (default: the size's)")
+    p.add_argument("--workers", type=int, default=2, help="evaluation worker processes")
+    p.add_argument("--tables", nargs="+", choices=sorted(_ROWS), default=["noiseless", "noisy"],
+                   help="which tables to make")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = p.parse_args(argv)
+    if args.eval_episodes is not None and args.eval_episodes < 1:
+        p.error(f"--eval-episodes must be >= 1, got {args.eval_episodes}")
+    if args.workers < 1:
+        p.error(f"--workers must be >= 1, got {args.workers}")
     reproduce(args.out_dir, args.size, args.eval_episodes, args.workers, args.tables, not args.no_progress)
     return 0

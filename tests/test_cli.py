@@ -205,3 +205,24 @@ def test_ctrl_c_keeps_the_episodes_and_the_rerun_resumes(tmp_path, command) -> N
     assert [r.to_dict() for r in read_records(records)] == [
         r.to_dict() for r in read_records(tmp_path / ("full.jsonl" if command == "evaluate" else "full/records.jsonl"))
     ]
+
+
+def test_demo_video_is_the_first_record(tmp_path, capsys) -> None:
+    import imageio.v3 as iio
+
+    out = tmp_path / "demo"
+    assert main(["demo", "--agent", "expert", "--split", "tiny", "--episodes", "1", "--workers", "1",
+                 "--quiet", "--size", "32", "--out", str(out)]) == 0
+    rec = read_records(out / "records.jsonl")[0]
+    text = capsys.readouterr().out
+    assert f"the same episode, {len(rec.actions)} steps" in text
+    video = next(out.glob("episode.*"))
+    if video.suffix == ".gif":
+        n_frames = iio.imread(video, index=None).shape[0]
+    else:
+        import imageio.v2 as imageio
+
+        reader = imageio.get_reader(video, format="FFMPEG")
+        n_frames = reader.count_frames()
+        reader.close()
+    assert n_frames == len(rec.actions) + 1

@@ -139,3 +139,40 @@ def test_record_episode_video_gif_fallback(tmp_path, render_env, monkeypatch) ->
     assert frames.shape[-1] in (3, 4) and frames.shape[1] % 2 == 0
     with pytest.raises(ValueError, match="fps"):
         video.record_episode_video(render_env, "random", tmp_path / "x.mp4", fps=0)
+
+
+def test_video_is_the_evaluated_episode(tmp_path) -> None:
+    """record_episode_video plays an episode with the evaluation's seeds (sampled actions by
+    default), and replay_record_video the record's own actions: both are the measured episode."""
+    import gymnasium as gym
+    import imageio.v3 as iio
+
+    import sb3_egonav
+    from sb3_egonav.evaluation import evaluate, video
+
+    kwargs = {"width": 32, "height": 32, "max_episode_steps": 12}
+    rec = evaluate("random", split="tiny", n_episodes=2, seed=5, progress=False, env_kwargs=kwargs).records[1]
+
+    class Logged(gym.Wrapper):
+        actions: list[int] = []
+
+        def step(self, action):
+            self.actions.append(int(action))
+            return self.env.step(action)
+
+    env = Logged(sb3_egonav.make_env(split="tiny", render_mode="rgb_array", **kwargs))
+    out = video.record_episode_video(env, "random", tmp_path / "agent.gif", seed=5, episode_index=1)
+    assert env.actions == rec.actions
+    assert iio.imread(out, index=None).shape[0] == len(rec.actions) + 1
+    env.actions.clear()
+    out = video.replay_record_video(env, rec, tmp_path / "replay.gif")
+    assert env.actions == rec.actions
+    frames = iio.imread(out, index=None)
+    assert frames.shape[0] == len(rec.actions) + 1
+    assert frames.shape[1] % 2 == 0 and frames.shape[2] % 2 == 0
+    env.close()
+    other = sb3_egonav.make_env(split="tiny", render_mode="rgb_array", **{**kwargs, "width": 40, "height": 40})
+    moved = type(rec).from_dict({**rec.to_dict(), "trajectory": [[p[0] + 1.0, *p[1:]] for p in rec.trajectory]})
+    with pytest.raises(ValueError, match="does not replay"):
+        video.replay_record_video(other, moved, tmp_path / "x.gif")
+    other.close()

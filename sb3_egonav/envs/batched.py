@@ -46,12 +46,13 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 from stable_baselines3.common.vec_env.util import dict_to_obs, obs_space_info
 
-__all__ = ["BatchedVecEnv", "default_workers", "check_workers", "install_zoo_hook", "main"]
+__all__ = ["BatchedVecEnv", "default_workers", "usable_cores", "check_workers", "install_zoo_hook", "main"]
 
 _CLOSE_TIMEOUT_S = 10.0
 
 
-def _cores() -> int:
+def usable_cores() -> int:
+    """The CPU cores this process may run on."""
     try:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not on Linux
@@ -60,7 +61,7 @@ def _cores() -> int:
 
 def default_workers(n_envs: int, cores: int | None = None) -> int:
     """The most worker processes (at most ``cores``, default: the usable cores) dividing ``n_envs``."""
-    cores = _cores() if cores is None else int(cores)
+    cores = usable_cores() if cores is None else int(cores)
     return max(w for w in range(1, max(1, min(n_envs, cores)) + 1) if n_envs % w == 0)
 
 

@@ -9,6 +9,9 @@ row collects them with oneDNN on, for comparison::
 
     python benchmarks/train_throughput.py --timesteps 2048 --width 64 --height 64
 
+``--vec-env batched`` runs the envs in :class:`~sb3_egonav.envs.batched.BatchedVecEnv` workers;
+``benchmarks/vec_env_throughput.py`` compares the vector envs and prints the compute bound.
+
 Use ``--fake`` to run on a synthetic env with the same observation space (no simulator).
 """
 
@@ -71,9 +74,10 @@ def _make_envs(args: argparse.Namespace) -> Callable[[], VecEnv]:
     def real() -> VecEnv:
         from sb3_egonav.envs.factory import make_vec_env
 
+        extra = {"workers": args.workers} if args.vec_env == "batched" else {}
         return make_vec_env(
             args.n_envs, args.preset, args.split, seed=0, vec_env_cls=args.vec_env,
-            width=args.width, height=args.height,
+            width=args.width, height=args.height, **extra,
         )
 
     return real
@@ -89,7 +93,8 @@ def main() -> None:
     p.add_argument("--height", type=int, default=64)
     p.add_argument("--preset", default="habitat2019")
     p.add_argument("--split", default="train")
-    p.add_argument("--vec-env", default="dummy", choices=("dummy", "subproc"))
+    p.add_argument("--vec-env", default="dummy", choices=("dummy", "subproc", "batched"))
+    p.add_argument("--workers", type=int, default=None, help="with --vec-env batched (default: the cores)")
     p.add_argument("--lstm-hidden", type=int, default=256)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--device", default="cpu")

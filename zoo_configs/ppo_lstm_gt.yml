@@ -2,6 +2,8 @@
 #   python -m rl_zoo3.train --algo ppo_lstm --env sb3_egonav/PointNav-v0 \
 #       --gym-packages sb3_egonav --conf-file zoo_configs/ppo_lstm_gt.yml
 # Note: --env-kwargs on the command line replaces env_kwargs below (keep localization there).
+# Several envs per worker process (BatchedVecEnv, shared-memory observations): the same arguments after
+#   python -m sb3_egonav.envs.batched --workers 2 ...   (instead of python -m rl_zoo3.train ...)
 sb3_egonav/PointNav-v0: &defaults
   policy: sb3_egonav.policies.EgoNavLstmPolicy
   n_envs: 2

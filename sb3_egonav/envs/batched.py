@@ -108,11 +108,28 @@ def _has_wrapper_attr(env: gym.Env, name: str) -> bool:
     return True
 
 
+def _exit_with_parent(period_s: float = 1.0) -> None:
+    """Exit this worker when its parent is gone, even while it is busy (building envs, stepping):
+    a killed main process must not leave workers behind."""
+    import threading
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while True:
+            time.sleep(period_s)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+
+
 def _worker(conn: Any, parent_conn: Any, payloads: list[bytes], torch_threads: int | None) -> None:
     """Worker process: builds its envs, then answers one command per message until ``close``."""
     from stable_baselines3.common.env_util import is_wrapped
     from stable_baselines3.common.vec_env.patch_gym import _patch_env
 
+    _exit_with_parent()
     parent_conn.close()
     envs: list[gym.Env] = []
     shms: list[shared_memory.SharedMemory] = []

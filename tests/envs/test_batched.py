@@ -279,3 +279,55 @@ def test_zoo_trains_with_batched_vec_envs(tmp_path, monkeypatch) -> None:
                   "policy_kwargs:dict(lstm_hidden_size=32)"])
     assert (2, 2) in built  # the training env: the config's 2 envs in 2 workers
     assert list(tmp_path.rglob("sb3_egonav-PointNav-v0.zip"))
+
+
+def test_workers_exit_when_the_main_process_is_killed(tmp_path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "main.py"
+    script.write_text(
+        "import sys, time\n"
+        "import sb3_egonav\n"
+        "if __name__ == '__main__':\n"
+        "    v = sb3_egonav.make_vec_env(2, 'habitat2019', 'tiny', vec_env_cls='batched', workers=2,\n"
+        "                                width=16, height=16)\n"
+        "    print(' '.join(str(p.pid) for p in v.processes), flush=True)\n"
+        "    print(' '.join(s.name for s in v._shms), flush=True)\n"
+        "    time.sleep(600)\n"
+    )
+    # stderr: the resource tracker reports the shared memory it frees for the killed process
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                            text=True)
+    try:
+        pids = [int(x) for x in proc.stdout.readline().split()]
+        names = proc.stdout.readline().split()
+        assert len(pids) == 2 and len(names) == 3
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+
+        def alive(pid: int) -> bool:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                return False
+            try:  # a zombie waiting for its new parent to reap it has exited too
+                with open(f"/proc/{pid}/stat") as f:
+                    return f.read().split(")")[-1].split()[0] != "Z"
+            except FileNotFoundError:
+                return False
+            return True
+
+        deadline = time.monotonic() + 20
+        while any(map(alive, pids)) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(map(alive, pids))
+        while any(map(_shm_exists, names)) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(map(_shm_exists, names))
+    finally:
+        if proc.poll() is None:
+            proc.kill()

@@ -27,6 +27,13 @@ def nominal_motion_table(forward_step: float, turn_angle: float) -> np.ndarray:
     Row ``a`` is action ``a``'s motion: MOVE_FORWARD ``forward_step`` along the heading, the
     turns ``+-turn_angle`` (degrees) on the spot, STOP and NO_ACTION none. float64 ``(5, 4)``.
 
+    Example:
+        >>> table = nominal_motion_table(0.25, 10.0)
+        >>> table[MOVE_FORWARD].tolist()
+        [0.25, 0.0, 0.0, 0.0]
+        >>> round(float(table[TURN_RIGHT, 3]), 4)  # radians, clockwise
+        -0.1745
+
     Raises:
         ValueError: A negative step or angle.
     """

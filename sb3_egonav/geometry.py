@@ -63,6 +63,14 @@ def egomotion(src: Sequence[float], tgt: Sequence[float]) -> tuple[float, float,
 
     Both poses are 2-D ``(x, y, yaw)``; ``dz`` is always 0 for a ground robot.
     Equal to ``inv(T_src->world) @ T_tgt->world`` written out in closed form.
+
+    Example:
+        A step 1 m forward, then a quarter turn left:
+
+        >>> import math
+        >>> dx, dy, dz, dyaw = egomotion((0.0, 0.0, 0.0), (1.0, 0.0, math.pi / 2))
+        >>> dx, dy, dz, round(math.degrees(dyaw))
+        (1.0, 0.0, 0.0, 90)
     """
     ddx = float(tgt[0]) - float(src[0])
     ddy = float(tgt[1]) - float(src[1])
@@ -93,6 +101,15 @@ def apply_egomotion_to_goal(goal_xy: Sequence[float], delta: Sequence[float]) ->
 
     ``goal_xy`` is the cartesian goal in the previous agent frame, ``delta`` the egomotion
     ``(dx, dy, [dz,] dyaw)`` of the new frame in the previous one.
+
+    Example:
+        The goal 2 m ahead; the agent moves 1 m forward and turns left by 90 degrees, so the
+        goal is now 1 m to its right:
+
+        >>> import math
+        >>> x, y = apply_egomotion_to_goal((2.0, 0.0), (1.0, 0.0, 0.0, math.pi / 2))
+        >>> round(x, 9), round(y, 9)
+        (0.0, -1.0)
     """
     gx = float(goal_xy[0]) - float(delta[0])
     gy = float(goal_xy[1]) - float(delta[1])
@@ -117,7 +134,14 @@ def agent_to_world(pose: Sequence[float], point_xy: Sequence[float]) -> tuple[fl
 
 
 def cartesian_to_polar(x: float, y: float) -> tuple[float, float]:
-    """``(distance, angle)`` of a point in the agent frame; angle in ``(-pi, pi]``, CCW from +x."""
+    """``(distance, angle)`` of a point in the agent frame; angle in ``(-pi, pi]``, CCW from +x.
+
+    Example:
+        >>> import math
+        >>> distance, angle = cartesian_to_polar(0.0, 2.0)  # 2 m to the left
+        >>> distance, round(math.degrees(angle))
+        (2.0, 90)
+    """
     return math.hypot(x, y), wrap_angle(math.atan2(y, x))
 
 

@@ -146,6 +146,11 @@ PRESET_DESCRIPTIONS: MappingProxyType = MappingProxyType(
 def resolve_config(preset: str = "habitat2019", **overrides: Any) -> EnvConfig:
     """The configuration of a preset with keyword overrides applied.
 
+    Example:
+        >>> cfg = resolve_config("noisy", width=128, height=128)
+        >>> cfg.actuation_noise, cfg.noise_multiplier, cfg.width, cfg.turn_angle
+        ('ilqr', 1.0, 128, 10.0)
+
     Raises:
         ValueError: unknown preset, unknown keyword, or a nonsensical value.
     """

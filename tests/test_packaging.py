@@ -13,6 +13,7 @@ import os
 import subprocess
 import sys
 import sysconfig
+import tarfile
 import zipfile
 from pathlib import Path
 
@@ -61,6 +62,17 @@ def test_wheel_contents(dists: tuple[Path, Path, str]) -> None:
     assert any(n.endswith(".dist-info/licenses/LICENSE") or n.endswith(".dist-info/LICENSE")
                for n in names), "the LICENSE is not in the wheel"
     assert not [n for n in names if "__pycache__" in n or n.startswith(("tests/", "docs/"))]
+
+
+def test_sdist_contents(dists: tuple[Path, Path, str]) -> None:
+    sdist, _, _ = dists
+    with tarfile.open(sdist) as tar:
+        names = {n.split("/", 1)[1] for n in tar.getnames() if "/" in n}
+    for path in ("LICENSE", "CHANGELOG.md", "README.md", "setup.cfg", "pyproject.toml",
+                 "docs/conf.py", "docs/index.md", "sb3_egonav/__init__.py",
+                 "sb3_egonav/pretrained/MODELS.json"):
+        assert path in names, f"{path} is missing from the sdist"
+    assert not [n for n in names if n.startswith("docs/_build")]
 
 
 def test_wheel_installs_and_runs(dists: tuple[Path, Path, str], tmp_path: Path) -> None:

@@ -8,7 +8,10 @@ Prints, at the same resolution (default 64x64 depth):
   (the reference of the target), of everything rasterised, and of what the env itself still
   rasterises (the furniture: depth-only cameras ray-cast the walls, see ``sb3_egonav.sim.world``);
 * MiniWorld steps/s where the ``miniworld`` package is installed (headless pyglet);
-* reset time, and RSS growth over repeated scene switches.
+* reset time, and RSS growth over repeated scene switches;
+* the geometry's share of a step: the motion model and the distance-to-goal query on the exact
+  geometry of box scenes against the raster grid (fast marching) the package used before, on
+  the same scene, poses and actions.
 
 and the ratios the targets are stated in: env step time / bare render time of the same view
 (target <= 1.25), noisy presets' step time / the noiseless step time of an env with the same
@@ -60,6 +63,29 @@ def _bare_render(world, poses) -> float:
         cl.getCameraImage(cam.width, cam.height, vm, proj, renderer=p.ER_TINY_RENDERER,
                           flags=p.ER_NO_SEGMENTATION_MASK)
     return (time.perf_counter() - t) / len(mats)
+
+
+def _geometry_cost(scene_id: str, episode, poses, actions) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Per-step (move, distance) seconds of the exact geometry and of the raster grid."""
+    from sb3_egonav.scenes import get_scene
+    from sb3_egonav.sim.exactnav import ExactNavGrid
+    from sb3_egonav.sim.motion import move
+    from sb3_egonav.sim.navgrid import NavGrid
+
+    spec = get_scene(scene_id)
+    out = []
+    for grid in (ExactNavGrid(spec, 0.1, 1.5), NavGrid.from_scene(spec, 0.1, 1.5, 0.05)):
+        field = grid.geodesic_field(episode.goal)
+        deltas = {1: (0.25, 0.0, 0.0), 2: (0.0, 0.0, 0.1745), 3: (0.0, 0.0, -0.1745)}
+        t = time.perf_counter()
+        for pose, a in zip(poses, actions):
+            move(grid, pose, deltas[a], True)
+        t_move = (time.perf_counter() - t) / len(poses)
+        t = time.perf_counter()
+        for pose in poses:
+            field.distance_via_nearest(pose[0], pose[1])
+        out.append((t_move, (time.perf_counter() - t) / len(poses)))
+    return out[0], out[1]
 
 
 def _miniworld(size: int, steps: int) -> float | None:
@@ -128,6 +154,12 @@ def main() -> None:
     print(f"ratio env step / bare render of the same view: {step_t / render_t:.3f}  (target <= 1.25)")
     print(f"the env's own getCameraImage (furniture only): {own_t * 1e3:.3f} ms; the rest of its "
           f"step (wall ray cast, depth assembly, motion, task): {(step_t - own_t) * 1e3:.3f} ms")
+    rng = np.random.default_rng(3)
+    acts = [int(a) for a in rng.choice([1, 1, 1, 2, 3], size=len(poses))]
+    (em, ed), (gm, gd) = _geometry_cost(base.scene.scene_id, base.episode, poses, acts)
+    print(f"geometry per step, exact: move {em * 1e3:.3f} ms + distance {ed * 1e3:.3f} ms; raster "
+          f"grid: move {gm * 1e3:.3f} ms + distance {gd * 1e3:.3f} ms; step-time change "
+          f"{(em + ed - gm - gd) * 1e3:+.3f} ms = {(em + ed - gm - gd) / step_t * 100:+.1f} % of the env step")
 
     # Noise overhead. Whole-step timings of a noisy and a noiseless env differ in their
     # trajectories (different views cost different render times), so the noise models are

@@ -17,7 +17,7 @@ from sb3_egonav.envs.config import EnvConfig, resolve_config
 from sb3_egonav.metrics import EpisodeMetricsTracker
 from sb3_egonav.sim.camera import CameraSpec
 from sb3_egonav.sim.motion import move
-from sb3_egonav.tasks.episodes import Episode, load_episodes
+from sb3_egonav.tasks.episodes import GEODESIC_VERSION, Episode, load_episodes
 from sb3_egonav.tasks.reward import pointnav_reward
 
 __all__ = ["PointNavEnv", "SPLIT_CHOICES"]
@@ -312,6 +312,7 @@ class PointNavEnv(gym.Env):
         self._distance = self.field.distance(sx, sy)
         if not math.isfinite(self._distance):
             raise ValueError(f"episode {ep.episode_id}: goal unreachable from start")
+        _check_geodesic(ep, self._distance)
         self._tracker.reset((sx, sy), max(self._distance, 1e-6))
         self._trajectory = [self.pose]
         self._shortest_path = None
@@ -450,3 +451,22 @@ class PointNavEnv(gym.Env):
             self._world.close()
             self._world = None
         self.scene = None
+
+
+#: An episode's stored geodesic may differ from the scene's by this much (m, and relative).
+GEODESIC_TOLERANCE = (0.01, 0.005)
+
+
+def _check_geodesic(ep: Episode, distance: float) -> None:
+    """Refuse an episode (of the current geometry version) whose stored geodesic distance is not
+    the scene's: its metrics would be silently wrong. Version-1 episodes were made on the older
+    grid geometry; their stored value is known to be long and is not used."""
+    if ep.geodesic_version != GEODESIC_VERSION:
+        return
+    abs_tol, rel_tol = GEODESIC_TOLERANCE
+    if abs(ep.geodesic_distance - distance) > max(abs_tol, rel_tol * distance):
+        raise ValueError(
+            f"episode {ep.episode_id}: its stored geodesic distance {ep.geodesic_distance:.3f} m "
+            f"disagrees with the scene's {distance:.3f} m (tolerance {abs_tol} m or "
+            f"{100 * rel_tol:.1f} %): the episode file does not belong to this scene or agent size"
+        )

@@ -146,6 +146,10 @@ class GeodesicField:
                     best = min(best, v + math.hypot(cx - x, cy - y))
         return best
 
+    def distances(self, points: np.ndarray) -> np.ndarray:
+        """Geodesic distances of ``(Q, 2)`` world points."""
+        return np.array([self.distance(float(x), float(y)) for x, y in np.asarray(points).reshape(-1, 2)])
+
     def distance_via_nearest(self, x: float, y: float) -> float:
         """:meth:`distance`, but finite off the goal's island: there, the distance of the nearest
         reachable cell plus the straight line to it.
@@ -281,7 +285,13 @@ class NavGrid:
         origin: world ``(x, y)`` of the lower-left corner of cell ``(0, 0)``.
         resolution: cell size in metres.
         agent_radius: radius of the disk agent in metres.
+
+    The raster geometry of mesh scenes; box scenes use the exact
+    :class:`~sb3_egonav.sim.exactnav.ExactNavGrid`, which overrides the geometric queries.
     """
+
+    #: whether clearance, motion and geodesics are exact (box scenes) or from the raster
+    exact = False
 
     def __init__(
         self,
@@ -363,6 +373,30 @@ class NavGrid:
     def is_navigable(self, x: float, y: float) -> bool:
         """Whether the disk agent centred at ``(x, y)`` touches no obstacle."""
         return self.clearance_at(x, y) >= self.agent_radius
+
+    def sweep(self, x: float, y: float, dx: float, dy: float) -> float:
+        """Fraction of the move ``(dx, dy)`` the disk makes while its clearance stays at least
+        the radius (sub-steps of half a cell, the contact refined by bisection)."""
+        r = self.agent_radius
+        n = max(1, math.ceil(math.hypot(dx, dy) / (0.5 * self.resolution)))
+        for k in range(1, n + 1):
+            if self.clearance_at(x + dx * k / n, y + dy * k / n) >= r:
+                continue
+            lo, hi = (k - 1) / n, k / n
+            for _ in range(8):
+                mid = 0.5 * (lo + hi)
+                if self.clearance_at(x + mid * dx, y + mid * dy) >= r:
+                    lo = mid
+                else:
+                    hi = mid
+            return lo
+        return 1.0
+
+    def contact_normal(self, x: float, y: float) -> tuple[float, float]:
+        """Unit direction of the clearance gradient (away from the obstacle; zero on a ridge)."""
+        gx, gy = self.clearance_gradient(x, y)
+        n = math.hypot(gx, gy)
+        return (gx / n, gy / n) if n > 1e-9 else (0.0, 0.0)
 
     def clearance_gradient(self, x: float, y: float) -> tuple[float, float]:
         """Gradient of the clearance field (points away from the nearest obstacle)."""

@@ -3,6 +3,11 @@
 Habitat's PointNav generator draws a start and a goal on the same navigable island, keeps the
 pair when the geodesic distance lies in a range and the geodesic/euclidean ratio is at least
 1.1 (a small share of near-straight episodes is kept), and rejects starts on small islands.
+
+Episode files carry the version of the geometry their geodesic distances come from
+(``geodesic_version``): 1, the navigation grid's fast-marching field (distances a few percent
+long, bundled for comparison only); 2, the current geometry (exact for box scenes, see
+:mod:`sb3_egonav.sim.exactnav`; the raster grid for meshes).
 """
 
 from __future__ import annotations
@@ -26,10 +31,13 @@ __all__ = [
     "save_episodes",
     "load_episodes",
     "EPISODE_FORMAT",
+    "GEODESIC_VERSION",
 ]
 
 EPISODE_FORMAT = "sb3_egonav.pointnav_episodes"
 _VERSION = 1
+#: Version of the geometry that new episodes' geodesic distances come from.
+GEODESIC_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -42,6 +50,8 @@ class Episode:
     goal: tuple[float, float]
     geodesic_distance: float
     euclidean_distance: float
+    #: geometry the geodesic distance was computed on (see the module docstring)
+    geodesic_version: int = GEODESIC_VERSION
 
     @classmethod
     def from_dict(cls, d: dict) -> Episode:
@@ -56,6 +66,7 @@ class Episode:
                 goal,  # type: ignore[arg-type]
                 float(d["geodesic_distance"]),
                 float(d["euclidean_distance"]),
+                int(d.get("geodesic_version", 1)),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"malformed episode record {d!r}: {exc}") from exc
@@ -81,8 +92,10 @@ def sample_episodes(
 ) -> list[Episode]:
     """Sample ``n`` episodes in one scene.
 
-    Each episode draws a goal (one fast-marching solve), then up to ``starts_per_goal`` start
-    candidates on the goal's island, keeping the first that passes the filters.
+    Each episode draws a goal (one shortest-path solve), then ``starts_per_goal`` start
+    candidates on the goal's island, keeping the first that passes the filters: geodesic
+    distance in ``[min_geodesic, max_geodesic]`` and geodesic / euclidean ``>= min_ratio``
+    (a candidate below the ratio passes with probability ``straight_keep_prob``).
 
     Raises:
         ValueError: bad arguments, or no valid episode could be found within the bounded number
@@ -112,12 +125,11 @@ def sample_episodes(
             gy, gx = cells[rng.integers(len(cells))]
             goal = grid.cell_center(int(gy), int(gx))
             field = grid.geodesic_field(goal)
-            island = labels[gy, gx]
-            same = np.argwhere(labels == island)
+            same = np.argwhere(labels == labels[gy, gx])
             cand = same[rng.integers(len(same), size=starts_per_goal)]
-            d_geo = field.values[cand[:, 0], cand[:, 1]]
             sx = grid.origin[0] + (cand[:, 1] + 0.5) * res
             sy = grid.origin[1] + (cand[:, 0] + 0.5) * res
+            d_geo = field.distances(np.stack([sx, sy], axis=1))
             d_euc = np.hypot(sx - goal[0], sy - goal[1])
             ratio = d_geo / np.maximum(d_euc, 1e-9)
             keep_straight = rng.random(starts_per_goal) < straight_keep_prob
@@ -131,13 +143,12 @@ def sample_episodes(
             if idx.size:
                 i = int(idx[0])
                 start = (float(sx[i]), float(sy[i]), float(rng.uniform(-math.pi, math.pi)))
-                geo = field.distance(start[0], start[1])
                 found = Episode(
                     f"{prefix}_{k:05d}",
                     scene_id,
                     start,
                     (float(goal[0]), float(goal[1])),
-                    float(geo),
+                    float(d_geo[i]),
                     float(d_euc[i]),
                 )
                 break

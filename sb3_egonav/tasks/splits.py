@@ -1,7 +1,9 @@
 """Episode files of the built-in scene splits: bundled, cached, or generated on demand.
 
 Episodes depend on the agent (its radius and height decide the navigable area), so a split's
-episode file is keyed by ``(split, agent_radius, agent_height)``. Lookup order:
+episode file is keyed by ``(split, agent_radius, agent_height)``, and by the geometry version
+its geodesics come from (``_v2`` in the name; the version-1 files, on the older grid geometry,
+stay bundled and load with ``split_episodes(split, version=1)``). Lookup order:
 
 1. the package's bundled files (``sb3_egonav/data/episodes``),
 2. the user cache (``$SB3_EGONAV_CACHE`` or ``~/.cache/sb3_egonav``),
@@ -16,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_egonav.tasks.episodes import Episode, load_episodes, sample_episodes, save_episodes
+from sb3_egonav.tasks.episodes import GEODESIC_VERSION, Episode, load_episodes, sample_episodes, save_episodes
 
 __all__ = [
     "DEFAULT_EPISODE_COUNTS",
@@ -58,19 +60,22 @@ def scenes_fingerprint(split: str) -> str:
     return h.hexdigest()[:10]
 
 
-def episode_file_name(split: str, agent_radius: float, agent_height: float, n_episodes: int | None = None) -> str:
-    """File name of a split's episodes for an agent size (includes the scenes' fingerprint)."""
+def episode_file_name(split: str, agent_radius: float, agent_height: float, n_episodes: int | None = None,
+                      version: int = GEODESIC_VERSION) -> str:
+    """File name of a split's episodes for an agent size (includes the scenes' fingerprint and,
+    from version 2 on, the geometry version)."""
     n = DEFAULT_EPISODE_COUNTS[split] if n_episodes is None else n_episodes
-    return f"{split}_r{agent_radius:.2f}_h{agent_height:.2f}_n{n}_{scenes_fingerprint(split)}.json.gz"
+    tag = "" if version == 1 else f"_v{int(version)}"
+    return f"{split}_r{agent_radius:.2f}_h{agent_height:.2f}_n{n}_{scenes_fingerprint(split)}{tag}.json.gz"
 
 
 @lru_cache(maxsize=96)
 def get_navgrid(scene_id: str, agent_radius: float, agent_height: float, resolution: float = 0.05):
-    """The (cached) navigation grid of a scene for an agent size."""
+    """The (cached) navigation geometry of a scene for an agent size (exact for box scenes)."""
     from sb3_egonav.scenes import get_scene
-    from sb3_egonav.sim.navgrid import NavGrid
+    from sb3_egonav.sim.exactnav import scene_navigation
 
-    return NavGrid.from_scene(get_scene(scene_id), agent_radius, agent_height, resolution)
+    return scene_navigation(get_scene(scene_id), agent_radius, agent_height, resolution)
 
 
 def generate_split_episodes(
@@ -131,16 +136,28 @@ def save_split_episodes(
 
 @lru_cache(maxsize=8)
 def split_episodes(
-    split: str, agent_radius: float = 0.1, agent_height: float = 1.5, n_episodes: int | None = None
+    split: str, agent_radius: float = 0.1, agent_height: float = 1.5, n_episodes: int | None = None,
+    version: int = GEODESIC_VERSION,
 ) -> tuple[Episode, ...]:
-    """The episodes of a built-in split for an agent size (bundled, cached or generated)."""
+    """The episodes of a built-in split for an agent size (bundled, cached or generated).
+
+    ``version`` picks the geometry the episodes were made on: the current one by default, or 1
+    for the older bundled files (kept so results can be compared; never regenerated).
+    """
     if split not in DEFAULT_EPISODE_COUNTS:
         raise ValueError(f"unknown split {split!r}; choose one of {sorted(DEFAULT_EPISODE_COUNTS)}")
-    name = episode_file_name(split, agent_radius, agent_height, n_episodes)
+    if version not in (1, GEODESIC_VERSION):
+        raise ValueError(f"unknown episode geometry version {version!r}; choose 1 or {GEODESIC_VERSION}")
+    name = episode_file_name(split, agent_radius, agent_height, n_episodes, version)
     for folder in (BUNDLED_EPISODE_DIR, cache_dir() / "episodes"):
         path = folder / name
         if path.exists():
             return tuple(load_episodes(path)[0])
+    if version != GEODESIC_VERSION:
+        raise FileNotFoundError(
+            f"no version-{version} episode file {name} is bundled: only the current geometry's "
+            f"episodes (version {GEODESIC_VERSION}) can be generated"
+        )
     eps = generate_split_episodes(split, agent_radius, agent_height, n_episodes)
     try:
         save_split_episodes(cache_dir() / "episodes" / name, eps, split, agent_radius, agent_height)

@@ -19,16 +19,32 @@ def _goal_after_moves(env, episode_index: int):
     return first, obs["pointgoal"], env.unwrapped.pointgoal(), collided
 
 
+@pytest.fixture(scope="module")
+def open_and_wall_episodes() -> tuple[int, int]:
+    """Indices of a tiny episode whose test moves collide with nothing, and of one where they
+    hit a wall (found by running the moves, not assumed)."""
+    env = sb3_egonav.make_env("habitat2019", "tiny", width=16, height=16)
+    try:
+        found: dict[bool, int] = {}
+        for i in range(len(env.unwrapped.episodes)):
+            found.setdefault(_goal_after_moves(env, i)[3], i)
+            if len(found) == 2:
+                return found[False], found[True]
+    finally:
+        env.close()
+    pytest.fail("no tiny episode with (and one without) a collision in the test moves")
+
+
 @pytest.mark.parametrize(
     "localization, odometer", [("gt", None), ("none", None), ("dead_reckoning", None), ("ego", "oracle")]
 )
-def test_make_env_localizations(localization, odometer):
+def test_make_env_localizations(localization, odometer, open_and_wall_episodes):
+    open_ep, wall_ep = open_and_wall_episodes
     env = sb3_egonav.make_env("habitat2019", "tiny", localization=localization, odometer=odometer,
                               width=16, height=16)
     try:
         assert env.observation_space.contains(env.reset(seed=0)[0])
-        # tiny episode 3 starts in the open (no collision), episode 0 next to a wall
-        first, now, true_goal, collided = _goal_after_moves(env, 3)
+        first, now, true_goal, collided = _goal_after_moves(env, open_ep)
         assert not collided
         assert now.shape == (2,) and now.dtype == np.float32
         if localization == "none":
@@ -37,7 +53,7 @@ def test_make_env_localizations(localization, odometer):
         else:
             # GT, oracle VO and (noiseless, collision-free) dead reckoning track the goal
             np.testing.assert_allclose(now, true_goal, atol=1e-4)
-        _, now, true_goal, collided = _goal_after_moves(env, 0)
+        _, now, true_goal, collided = _goal_after_moves(env, wall_ep)
         assert collided
         if localization in ("gt", "ego"):
             np.testing.assert_allclose(now, true_goal, atol=1e-4)

@@ -1,0 +1,601 @@
+"""Exact navigation geometry of box worlds: clearance, swept motion and shortest paths of a disc.
+
+The procedural houses are unions of oriented boxes on a floor made of rectangles, so the free
+space of a disc agent of radius ``r`` is known in closed form: the points whose distance to every
+blocking rectangle (a box footprint between the floor step and the agent's height, or a piece
+of the floor's complement) is at least ``r``. This module answers every geometric question on
+that exact free space:
+
+* clearance and navigability of a point (exact point-rectangle distances);
+* the time of impact of a disc moving along a line (ray against rounded rectangles), so motion
+  stops at contact, to within a micrometre;
+* geodesic distance: the shortest path of the disc bends only around rectangle corners, on arcs
+  of radius ``r``. Each arc is replaced by the circumscribed polygon of ``arc_segments`` edges
+  per quarter turn (the path stays feasible: never closer than ``r``), and shortest paths are
+  found on the visibility graph of those polygon vertices (edges tested exactly against the
+  rounded rectangles, pruned to segments tangent at both ends). The only approximation is the
+  polygon around each arc: it lengthens a path by ``r * (2 tan(d/2) - d)`` per ``d`` radians
+  turned (``d = pi / (2 * arc_segments)``), under 4 mm for a quarter turn at ``r = 0.1`` m with
+  the default 3 segments.
+
+A query point's distance is ``min |p - v| + D(v)`` over the graph vertices ``v`` visible from
+``p`` (and tangent there), found exactly by testing the candidates in increasing order.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from sb3_egonav.scenes.spec import SceneSpec
+from sb3_egonav.sim.navgrid import NavGrid, NoPathError, rasterize_scene
+
+__all__ = ["RectObstacles", "VisibilityGraph", "ExactGeodesicField", "ExactNavGrid", "scene_navigation", "NAV_TOLERANCE"]
+
+#: Points within this distance (m) below the agent radius still count as navigable: the motion
+#: model places the agent at contact, and floating point may leave it a hair inside.
+NAV_TOLERANCE = 1e-6
+_VIS_TOL = 1e-7  # a visibility segment may pass this much closer than r
+_NODE_MARGIN = 1e-5  # graph vertices sit this far outside the circumscribed arc polygon
+_CHUNK = 250_000  # (segments x rectangles) entries per vectorized block
+
+
+def _floor_complement(spec: SceneSpec, margin: float = 1.0) -> list[tuple[float, float, float, float]]:
+    """Axis-aligned rectangles covering the bounds (grown by ``margin``) outside the floor regions."""
+    xmin, ymin, xmax, ymax = spec.bounds
+    xmin, ymin, xmax, ymax = xmin - margin, ymin - margin, xmax + margin, ymax + margin
+    regions = [tuple(map(float, r)) for r in spec.floor_regions]
+    xs = sorted({xmin, xmax, *(v for r in regions for v in (r[0], r[2]) if xmin < v < xmax)})
+    ys = sorted({ymin, ymax, *(v for r in regions for v in (r[1], r[3]) if ymin < v < ymax)})
+    out = []
+    for x0, x1 in zip(xs[:-1], xs[1:]):
+        for y0, y1 in zip(ys[:-1], ys[1:]):
+            cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+            if not any(r[0] <= cx <= r[2] and r[1] <= cy <= r[3] for r in regions):
+                out.append((x0, y0, x1, y1))
+    # a frame around everything: nothing leaves the bounds
+    t = 1.0
+    out += [
+        (xmin - t, ymin - t, xmax + t, ymin),
+        (xmin - t, ymax, xmax + t, ymax + t),
+        (xmin - t, ymin, xmin, ymax),
+        (xmax, ymin, xmax + t, ymax),
+    ]
+    return out
+
+
+class RectObstacles:
+    """A set of oriented rectangles (the blocking footprints), with exact distance queries.
+
+    Args:
+        cx, cy: centres; yaw: rotation (rad, counter-clockwise); hx, hy: half sizes (m).
+    """
+
+    def __init__(self, cx, cy, yaw, hx, hy) -> None:
+        self.cx = np.asarray(cx, dtype=np.float64).ravel()
+        self.cy = np.asarray(cy, dtype=np.float64).ravel()
+        yaw = np.asarray(yaw, dtype=np.float64).ravel()
+        self.yaw = yaw
+        self.cos = np.cos(yaw)
+        self.sin = np.sin(yaw)
+        self.hx = np.asarray(hx, dtype=np.float64).ravel()
+        self.hy = np.asarray(hy, dtype=np.float64).ravel()
+        if not (len(self.cx) == len(self.cy) == len(yaw) == len(self.hx) == len(self.hy)):
+            raise ValueError("RectObstacles: all arrays need the same length")
+        if (self.hx < 0).any() or (self.hy < 0).any():
+            raise ValueError("RectObstacles: half sizes must be >= 0")
+        self.reach = np.hypot(self.hx, self.hy)  # bounding-circle radius
+
+    def __len__(self) -> int:
+        return len(self.cx)
+
+    @classmethod
+    def from_scene(cls, spec: SceneSpec, agent_height: float, max_step: float = 0.1) -> RectObstacles:
+        """The blocking rectangles of a box scene: box footprints that reach into the agent's
+        height band ``(max_step, agent_height)``, the floor's complement and a frame around it."""
+        cx, cy, yaw, hx, hy = [], [], [], [], []
+        for box in spec.boxes:
+            if box.z_max <= max_step or box.z_min >= agent_height:
+                continue
+            cx.append(box.center[0])
+            cy.append(box.center[1])
+            yaw.append(box.yaw)
+            hx.append(box.half_extents[0])
+            hy.append(box.half_extents[1])
+        for x0, y0, x1, y1 in _floor_complement(spec):
+            cx.append(0.5 * (x0 + x1))
+            cy.append(0.5 * (y0 + y1))
+            yaw.append(0.0)
+            hx.append(0.5 * (x1 - x0))
+            hy.append(0.5 * (y1 - y0))
+        return cls(cx, cy, yaw, hx, hy)
+
+    # ------------------------------------------------------------------ points
+    def _local(self, x, y, idx=slice(None)):
+        dx = x - self.cx[idx]
+        dy = y - self.cy[idx]
+        c, s = self.cos[idx], self.sin[idx]
+        return c * dx + s * dy, -s * dx + c * dy
+
+    def distances(self, x, y, idx=slice(None)) -> np.ndarray:
+        """Distance from point(s) to each rectangle (0 inside); ``x``, ``y`` broadcast against
+        the rectangles (pass ``x[:, None]`` for many points)."""
+        qx, qy = self._local(x, y, idx)
+        ex = np.maximum(np.abs(qx) - self.hx[idx], 0.0)
+        ey = np.maximum(np.abs(qy) - self.hy[idx], 0.0)
+        return np.hypot(ex, ey)
+
+    def clearance(self, x: float, y: float) -> float:
+        """Distance from a point to the nearest rectangle."""
+        if len(self) == 0:
+            return math.inf
+        return float(self.distances(x, y).min())
+
+    def clearance_many(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Clearance of many points (flat arrays), in chunks."""
+        x = np.asarray(x, dtype=np.float64).ravel()
+        y = np.asarray(y, dtype=np.float64).ravel()
+        out = np.empty(len(x))
+        step = max(1, _CHUNK // max(len(self), 1))
+        for i in range(0, len(x), step):
+            out[i : i + step] = self.distances(x[i : i + step, None], y[i : i + step, None]).min(axis=1)
+        return out
+
+    def away(self, x: float, y: float) -> tuple[float, float, float]:
+        """``(distance, nx, ny)``: the clearance and the unit direction from the nearest
+        rectangle's nearest point to the point (zero inside a rectangle)."""
+        d = self.distances(x, y)
+        m = int(np.argmin(d))
+        if d[m] <= 0.0:
+            return 0.0, 0.0, 0.0
+        qx, qy = self._local(x, y, m)
+        vx = qx - min(max(qx, -self.hx[m]), self.hx[m])
+        vy = qy - min(max(qy, -self.hy[m]), self.hy[m])
+        c, s = self.cos[m], self.sin[m]
+        wx, wy = c * vx - s * vy, s * vx + c * vy
+        n = math.hypot(wx, wy)
+        return float(d[m]), wx / n, wy / n
+
+    # ------------------------------------------------------------------ motion
+    def time_of_impact(self, x: float, y: float, ux: float, uy: float, length: float, r: float) -> float:
+        """How far (m, at most ``length``) a disc of radius ``r`` at ``(x, y)`` moves along the
+        unit direction ``(ux, uy)`` before it touches a rectangle.
+
+        A rectangle the disc already touches blocks only a move that brings it closer.
+        """
+        sel = np.nonzero(np.hypot(self.cx - x, self.cy - y) <= self.reach + r + length + 1e-9)[0]
+        if sel.size == 0:
+            return length
+        qx, qy = self._local(x, y, sel)
+        c, s = self.cos[sel], self.sin[sel]
+        lx, ly = c * ux + s * uy, -s * ux + c * uy
+        hx, hy = self.hx[sel], self.hy[sel]
+        ex = np.maximum(np.abs(qx) - hx, 0.0)
+        ey = np.maximum(np.abs(qy) - hy, 0.0)
+        d0 = np.hypot(ex, ey)
+        touching = d0 < r + 1e-9
+        if touching.any():
+            # derivative of the distance along the move: (grad . u)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                rate = (np.sign(qx) * ex * lx + np.sign(qy) * ey * ly) / d0
+            if np.any(touching & ((rate < -1e-9) | (d0 <= 0.0))):
+                return 0.0
+        t = np.full(sel.size, np.inf)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            for bx, by in ((hx + r, hy), (hx, hy + r)):
+                t = np.minimum(t, _slab_entry(qx, qy, lx, ly, bx, by))
+            for sx in (-1.0, 1.0):
+                for sy in (-1.0, 1.0):
+                    ox, oy = qx - sx * hx, qy - sy * hy
+                    b = ox * lx + oy * ly
+                    disc = b * b - (ox * ox + oy * oy - r * r)
+                    root = -b - np.sqrt(np.maximum(disc, 0.0))
+                    t = np.where((disc >= 0.0) & (root >= 0.0), np.minimum(t, root), t)
+        t = np.where(touching, np.inf, t)
+        return float(min(max(t.min(), 0.0), length))
+
+    # ------------------------------------------------------------------ segments
+    def segments_clear(self, a: np.ndarray, b: np.ndarray, r: float, tol: float = _VIS_TOL) -> np.ndarray:
+        """Whether each segment ``a[i] -> b[i]`` (``(S, 2)`` arrays) keeps a distance of at least
+        ``r - tol`` to every rectangle, i.e. whether the disc can sweep along it."""
+        a = np.asarray(a, dtype=np.float64).reshape(-1, 2)
+        b = np.asarray(b, dtype=np.float64).reshape(-1, 2)
+        out = np.ones(len(a), dtype=bool)
+        if len(self) == 0 or len(a) == 0:
+            return out
+        step = max(1, _CHUNK // len(self))
+        for i in range(0, len(a), step):
+            out[i : i + step] = self._segments_clear(a[i : i + step], b[i : i + step], r - tol)
+        return out
+
+    def _segments_clear(self, a: np.ndarray, b: np.ndarray, rr: float) -> np.ndarray:
+        # broad phase: only rectangles whose bounding circle comes within rr of the segment
+        ax, ay = a[:, 0:1] - self.cx, a[:, 1:2] - self.cy
+        dx, dy = b[:, 0:1] - a[:, 0:1], b[:, 1:2] - a[:, 1:2]
+        inv = 1.0 / np.maximum(dx * dx + dy * dy, 1e-300)
+        t0 = np.minimum(np.maximum(-(ax * dx + ay * dy) * inv, 0.0), 1.0)
+        near = np.hypot(ax + t0 * dx, ay + t0 * dy) < self.reach + rr
+        si, mi = np.nonzero(near)
+        ok = np.ones(len(a), dtype=bool)
+        if si.size == 0:
+            return ok
+        # narrow phase on the (segment, rectangle) pairs, in each rectangle's frame; the
+        # segment misses the rounded rectangle iff it misses the rectangle and its endpoints and
+        # the rectangle's corners keep rr from the other shape
+        c, s = self.cos[mi, None], self.sin[mi, None]
+        hx, hy = self.hx[mi, None], self.hy[mi, None]
+        px, py = ax[si, mi, None], ay[si, mi, None]
+        ex, ey = dx[si], dy[si]
+        qx, qy = c * px + s * py, -s * px + c * py  # segment start, local
+        lx, ly = c * ex + s * ey, -s * ex + c * ey  # segment direction, local
+        # endpoints to the rectangle (columns 0, 1) and corners to the segment (columns 2-5)
+        ends_x = np.concatenate([qx, qx + lx], axis=1)
+        ends_y = np.concatenate([qy, qy + ly], axis=1)
+        d_ends = np.hypot(np.maximum(np.abs(ends_x) - hx, 0.0), np.maximum(np.abs(ends_y) - hy, 0.0))
+        kx, ky = hx * _CORNER_X, hy * _CORNER_Y
+        t = np.minimum(np.maximum(((kx - qx) * lx + (ky - qy) * ly) * inv[si], 0.0), 1.0)
+        d_corner = np.hypot(qx + t * lx - kx, qy + t * ly - ky)
+        dmin = np.minimum(d_ends.min(axis=1), d_corner.min(axis=1))
+        bad = (dmin < rr) | _segment_hits_box(qx[:, 0], qy[:, 0], lx[:, 0], ly[:, 0], hx[:, 0], hy[:, 0])
+        ok[si[bad]] = False
+        return ok
+
+
+_CORNER_X = np.array([-1.0, 1.0, -1.0, 1.0])
+_CORNER_Y = np.array([-1.0, -1.0, 1.0, 1.0])
+
+
+def _slab_entry(ox, oy, lx, ly, bx, by):
+    """Entry distance of rays ``o + t l`` (t >= 0) into boxes ``|x| <= bx, |y| <= by`` (inf: miss)."""
+    tnear = np.zeros_like(ox)
+    tfar = np.full_like(ox, np.inf)
+    for o, l, h in ((ox, lx, bx), (oy, ly, by)):
+        lo, hi = _slab(o, l, h)
+        tnear = np.maximum(tnear, lo)
+        tfar = np.minimum(tfar, hi)
+    return np.where(tnear <= tfar, tnear, np.inf)
+
+
+def _slab(o, d, h):
+    """Parameter interval where ``o + t d`` lies in ``[-h, h]`` (all reals / none when d = 0)."""
+    par = np.abs(d) < 1e-15
+    inv = 1.0 / np.where(par, 1.0, d)
+    t1 = (-h - o) * inv
+    t2 = (h - o) * inv
+    inside = np.abs(o) <= h
+    lo = np.where(par, np.where(inside, -np.inf, np.inf), np.minimum(t1, t2))
+    hi = np.where(par, np.where(inside, np.inf, -np.inf), np.maximum(t1, t2))
+    return lo, hi
+
+
+def _segment_hits_box(ax, ay, dx, dy, hx, hy):
+    """Whether segments ``a + t d`` (t in [0, 1]) meet boxes ``|x| <= hx, |y| <= hy``."""
+    lo_x, hi_x = _slab(ax, dx, hx)
+    lo_y, hi_y = _slab(ay, dy, hy)
+    return np.maximum(np.maximum(lo_x, lo_y), 0.0) <= np.minimum(np.minimum(hi_x, hi_y), 1.0)
+
+
+def _tangent(ux, uy, a, b, tol: float = 1e-4) -> np.ndarray:
+    """Whether lines of direction ``u`` through vertices with edge directions ``a``, ``b`` leave
+    both polygon edges on one side (a taut path may bend there). Within ``tol`` radians of an
+    edge's direction counts as along it: a point in contact with a face lies on that edge's
+    line, a hair inside the vertex margin. The test only prunes edges, so erring on the
+    permissive side never changes a distance."""
+    ca = ux * a[..., 1] - uy * a[..., 0]
+    cb = ux * b[..., 1] - uy * b[..., 0]
+    slack = tol * np.sqrt(ux * ux + uy * uy)
+    return (ca * cb >= 0.0) | (np.abs(ca) <= slack) | (np.abs(cb) <= slack)
+
+
+class VisibilityGraph:
+    """Shortest paths of a disc among rectangles, on the graph of arc-polygon vertices.
+
+    Args:
+        rects: the blocking rectangles.
+        radius: the disc's radius (m).
+        arc_segments: edges of the polygon that replaces each quarter-turn arc around a corner.
+    """
+
+    def __init__(self, rects: RectObstacles, radius: float, arc_segments: int = 3) -> None:
+        if radius <= 0:
+            raise ValueError(f"radius must be > 0, got {radius}")
+        if arc_segments < 1:
+            raise ValueError(f"arc_segments must be >= 1, got {arc_segments}")
+        self.rects = rects
+        self.radius = float(radius)
+        self.arc_segments = int(arc_segments)
+        self.nodes, self.edge_a, self.edge_b = self._make_nodes()
+        self.graph = self._make_edges()
+
+    def _make_nodes(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        rc, r, k = self.rects, self.radius, self.arc_segments
+        delta = 0.5 * math.pi / k
+        rho = r / math.cos(0.5 * delta) + _NODE_MARGIN
+        pos, ea, eb = [], [], []
+        for q, (sx, sy) in enumerate(((1, 1), (-1, 1), (-1, -1), (1, -1))):
+            lx, ly = sx * rc.hx, sy * rc.hy
+            cx = rc.cx + rc.cos * lx - rc.sin * ly
+            cy = rc.cy + rc.sin * lx + rc.cos * ly
+            for j in range(k):
+                base = rc.yaw + q * 0.5 * math.pi
+                phi = base + (j + 0.5) * delta
+                nxt, prv = base + (j + 1) * delta, base + j * delta
+                pos.append(np.stack([cx + rho * np.cos(phi), cy + rho * np.sin(phi)], axis=1))
+                ea.append(np.stack([-np.sin(nxt), np.cos(nxt)], axis=1))
+                eb.append(np.stack([np.sin(prv), -np.cos(prv)], axis=1))
+        pos, ea, eb = np.concatenate(pos), np.concatenate(ea), np.concatenate(eb)
+        keep = rc.clearance_many(pos[:, 0], pos[:, 1]) >= r
+        return pos[keep], ea[keep], eb[keep]
+
+    def _make_edges(self):
+        from scipy.sparse import coo_matrix
+
+        p = self.nodes
+        n = len(p)
+        i, j = np.triu_indices(n, k=1)
+        ux = p[j, 0] - p[i, 0]
+        uy = p[j, 1] - p[i, 1]
+        cand = _tangent(ux, uy, self.edge_a[i], self.edge_b[i]) & _tangent(ux, uy, self.edge_a[j], self.edge_b[j])
+        i, j = i[cand], j[cand]
+        ok = self.rects.segments_clear(p[i], p[j], self.radius)
+        i, j = i[ok], j[ok]
+        w = np.hypot(p[j, 0] - p[i, 0], p[j, 1] - p[i, 1])
+        # n + 1 nodes: the last one is the goal of a field (its edges are added per goal)
+        return coo_matrix((np.concatenate([w, w]), (np.concatenate([i, j]), np.concatenate([j, i]))),
+                          shape=(n + 1, n + 1)).tocsr()
+
+    def visible_nodes(self, x: float, y: float) -> np.ndarray:
+        """Indices of the vertices a taut path from ``(x, y)`` can go straight to."""
+        p = self.nodes
+        ux, uy = x - p[:, 0], y - p[:, 1]
+        cand = np.nonzero(_tangent(ux, uy, self.edge_a, self.edge_b))[0]
+        pt = np.broadcast_to(np.array([x, y]), (cand.size, 2))
+        return cand[self.rects.segments_clear(pt, p[cand], self.radius)]
+
+    def field(self, goal: Sequence[float]) -> ExactGeodesicField:
+        """Shortest-path distances from every vertex to ``goal`` (one Dijkstra)."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import dijkstra
+
+        gx, gy = float(goal[0]), float(goal[1])
+        n = len(self.nodes)
+        vis = self.visible_nodes(gx, gy)
+        w = np.hypot(self.nodes[vis, 0] - gx, self.nodes[vis, 1] - gy)
+        extra = coo_matrix((np.concatenate([w, w]),
+                            (np.concatenate([vis, np.full(vis.size, n)]), np.concatenate([np.full(vis.size, n), vis]))),
+                           shape=(n + 1, n + 1)).tocsr()
+        dist, pred = dijkstra(self.graph + extra, directed=False, indices=n, return_predecessors=True)
+        return ExactGeodesicField(self, (gx, gy), dist[:n], pred[:n])
+
+
+class ExactGeodesicField:
+    """Exact (up to the arc polygons) geodesic distance of a disc to one goal point.
+
+    Attributes:
+        goal: the goal ``(x, y)``.
+        node_distance: shortest-path length from each graph vertex to the goal (``inf``: no path).
+    """
+
+    def __init__(self, graph: VisibilityGraph, goal: tuple[float, float], node_distance: np.ndarray,
+                 predecessor: np.ndarray) -> None:
+        self.graph = graph
+        self.goal = goal
+        self.node_distance = node_distance
+        self._pred = predecessor
+        reach = np.isfinite(node_distance)
+        self._idx = np.nonzero(reach)[0]
+        self._pos = graph.nodes[self._idx]
+        self._d = node_distance[self._idx]
+        self._ea = graph.edge_a[self._idx]
+        self._eb = graph.edge_b[self._idx]
+        self._targets = np.concatenate([self._pos, [goal]])  # the goal last
+
+    def _one(self, x: float, y: float) -> tuple[float, int]:
+        """:meth:`query` for one point (the per-step path: at most two visibility calls, the
+        goal and the 15 best candidates first, then all the others)."""
+        g = self.graph
+        ux = x - self._pos[:, 0]
+        uy = y - self._pos[:, 1]
+        vals = np.where(_tangent(ux, uy, self._ea, self._eb), np.sqrt(ux * ux + uy * uy) + self._d, np.inf)
+        # the goal's lower bound |p - g| is below every vertex's (triangle inequality): first
+        vals = np.append(vals, math.hypot(x - self.goal[0], y - self.goal[1]))
+        order = np.argsort(vals)
+        order = order[: int(np.isfinite(vals).sum())]
+        pt = np.array([[x, y]])
+        for idx in (order[:16], order[16:]):
+            if not idx.size:
+                break
+            vis = g.rects.segments_clear(np.broadcast_to(pt, (idx.size, 2)), self._targets[idx], g.radius)
+            if vis.any():
+                j = int(idx[int(np.argmax(vis))])
+                return float(vals[j]), (-1 if j == len(self._idx) else int(self._idx[j]))
+        return math.inf, -2
+
+    # ------------------------------------------------------------------ queries
+    def query(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distances of ``(Q, 2)`` points and the vertex each one's path goes to first
+        (``-1``: straight to the goal; ``-2``: no path)."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        q = len(pts)
+        g = self.graph
+        gx, gy = self.goal
+        ux = pts[:, 0:1] - self._pos[None, :, 0]
+        uy = pts[:, 1:2] - self._pos[None, :, 1]
+        vals = np.hypot(ux, uy) + self._d[None, :]
+        vals = np.where(_tangent(ux, uy, self._ea[None], self._eb[None]), vals, np.inf)
+        # the goal as one more candidate (column -1)
+        vals = np.concatenate([vals, np.hypot(pts[:, 0] - gx, pts[:, 1] - gy)[:, None]], axis=1)
+        targets = np.concatenate([self._pos, [[gx, gy]]])
+        dist = np.full(q, np.inf)
+        first = np.full(q, -2, dtype=np.int64)
+        todo = np.arange(q)
+        k = 8
+        while todo.size:
+            v = vals[todo]
+            kk = min(k, v.shape[1])
+            part = np.argpartition(v, kk - 1, axis=1)[:, :kk] if kk < v.shape[1] else np.tile(np.arange(v.shape[1]), (len(todo), 1))
+            order = np.take_along_axis(part, np.argsort(np.take_along_axis(v, part, axis=1), axis=1), axis=1)
+            cv = np.take_along_axis(v, order, axis=1)
+            finite = np.isfinite(cv)
+            rows, cols = np.nonzero(finite)
+            vis = np.zeros_like(finite)
+            if rows.size:
+                a = pts[todo[rows]]
+                b = targets[order[rows, cols]]
+                vis[rows, cols] = g.rects.segments_clear(a, b, g.radius)
+            hit = vis.any(axis=1)
+            pick = np.argmax(vis, axis=1)
+            done = todo[hit]
+            col = order[hit, pick[hit]]
+            dist[done] = cv[hit, pick[hit]]
+            first[done] = np.where(col == len(self._idx), -1, self._idx[np.minimum(col, len(self._idx) - 1)])
+            # unresolved rows (every candidate tested so far hidden): drop those, widen the search
+            rest = np.nonzero(~hit & finite.all(axis=1))[0]
+            if not rest.size:
+                break
+            sub = vals[todo[rest]]
+            np.put_along_axis(sub, order[rest], np.inf, axis=1)
+            vals[todo[rest]] = sub
+            todo = todo[rest]
+            k *= 4
+        return dist, first
+
+    def distance(self, x: float, y: float) -> float:
+        """Geodesic distance from ``(x, y)`` to the goal (``inf`` when no path)."""
+        return self._one(float(x), float(y))[0]
+
+    def distances(self, points: np.ndarray) -> np.ndarray:
+        """Geodesic distances of ``(Q, 2)`` points."""
+        return self.query(points)[0]
+
+    def distance_via_nearest(self, x: float, y: float) -> float:
+        """:meth:`distance`, finite also where no exact path exists (a point squeezed off the
+        goal's region by numerical contact): the best vertex ignoring visibility."""
+        d = self.distance(x, y)
+        if d < math.inf or not self._idx.size:
+            return d
+        return float((np.hypot(self._pos[:, 0] - x, self._pos[:, 1] - y) + self._d).min())
+
+    def path(self, start_xy: Sequence[float], step: float | None = None, max_points: int = 20000) -> np.ndarray:
+        """Shortest path from ``start_xy`` to the goal: ``(N, 2)`` corner points.
+
+        Raises:
+            NoPathError: the start is not connected to the goal.
+        """
+        x, y = float(start_xy[0]), float(start_xy[1])
+        d, v = self._one(x, y)
+        if not math.isfinite(d):
+            raise NoPathError(f"no path from {tuple(start_xy)} to goal {self.goal}")
+        pts = [(x, y)]
+        n = len(self.graph.nodes)
+        while v >= 0 and v < n and len(pts) < max_points:
+            pts.append(tuple(self.graph.nodes[v]))
+            v = int(self._pred[v])
+        pts.append(self.goal)
+        return np.asarray(pts, dtype=np.float64)
+
+    def lookahead(self, x: float, y: float, distance: float) -> tuple[float, float]:
+        """The point ``distance`` metres further along the shortest path from ``(x, y)`` (the
+        goal when it is closer; ``(x, y)`` itself when there is no path)."""
+        try:
+            pts = self.path((x, y))
+        except ValueError:
+            return x, y
+        left = float(distance)
+        for (ax, ay), (bx, by) in zip(pts[:-1], pts[1:]):
+            seg = math.hypot(bx - ax, by - ay)
+            if seg >= left and seg > 0:
+                t = left / seg
+                return ax + t * (bx - ax), ay + t * (by - ay)
+            left -= seg
+        return self.goal
+
+
+
+class ExactNavGrid(NavGrid):
+    """A :class:`~sb3_egonav.sim.navgrid.NavGrid` whose geometry is exact: clearance, motion and
+    geodesic distance come from the scene's rectangles; the raster (``free``, ``floor``,
+    ``islands``) only serves sampling and drawing, its cells free when their centre is.
+
+    Args:
+        spec: a box scene (no mesh).
+        agent_radius, agent_height: the disc agent.
+        resolution: raster cell size (m).
+        max_step: boxes no higher than this are stepped over.
+        arc_segments: see :class:`VisibilityGraph`.
+    """
+
+    exact = True
+
+    def __init__(self, spec: SceneSpec, agent_radius: float, agent_height: float, resolution: float = 0.05,
+                 max_step: float = 0.1, arc_segments: int = 3) -> None:
+        if spec.mesh_path is not None:
+            raise ValueError(f"scene {spec.scene_id!r} has a mesh: its geometry is not a set of boxes")
+        floor, obstacle, origin = rasterize_scene(spec, resolution, agent_height, max_step)
+        super().__init__(floor, obstacle, origin, resolution, agent_radius)
+        self.rects = RectObstacles.from_scene(spec, agent_height, max_step)
+        ny, nx = self.shape
+        xs = self.origin[0] + (np.arange(nx) + 0.5) * resolution
+        ys = self.origin[1] + (np.arange(ny) + 0.5) * resolution
+        gx, gy = np.meshgrid(xs, ys)
+        clear = self.rects.clearance_many(gx.ravel(), gy.ravel()).reshape(ny, nx)
+        self.clearance = self._clear = clear
+        self.free = clear >= self.agent_radius
+        self._graph: VisibilityGraph | None = None
+        self._arc_segments = int(arc_segments)
+
+    @property
+    def graph(self) -> VisibilityGraph:
+        """The visibility graph (built on first use)."""
+        if self._graph is None:
+            self._graph = VisibilityGraph(self.rects, self.agent_radius, self._arc_segments)
+        return self._graph
+
+    def clearance_at(self, x: float, y: float) -> float:
+        """Exact distance to the nearest obstacle (metres)."""
+        return self.rects.clearance(x, y)
+
+    def is_navigable(self, x: float, y: float) -> bool:
+        """Whether the disc centred at ``(x, y)`` overlaps no obstacle (to ``NAV_TOLERANCE``)."""
+        return self.rects.clearance(x, y) >= self.agent_radius - NAV_TOLERANCE
+
+    def clearance_gradient(self, x: float, y: float) -> tuple[float, float]:
+        """Unit direction away from the nearest obstacle."""
+        _, nx_, ny_ = self.rects.away(x, y)
+        return nx_, ny_
+
+    def contact_normal(self, x: float, y: float) -> tuple[float, float]:
+        """Unit direction away from the nearest obstacle (the normal of a contact there)."""
+        return self.clearance_gradient(x, y)
+
+    def sweep(self, x: float, y: float, dx: float, dy: float) -> float:
+        """Fraction of the move ``(dx, dy)`` the disc makes before it touches an obstacle."""
+        length = math.hypot(dx, dy)
+        if length <= 0.0:
+            return 1.0
+        t = self.rects.time_of_impact(x, y, dx / length, dy / length, length, self.agent_radius)
+        return t / length
+
+    def geodesic_field(self, goal_xy: Sequence[float]) -> ExactGeodesicField:
+        """Exact geodesic distance field to ``goal_xy``.
+
+        Raises:
+            ValueError: the goal is not navigable.
+        """
+        gx, gy = float(goal_xy[0]), float(goal_xy[1])
+        if not self.is_navigable(gx, gy):
+            raise ValueError(f"goal {(gx, gy)} is not on the navigable area")
+        return self.graph.field((gx, gy))
+
+
+def scene_navigation(spec: SceneSpec, agent_radius: float, agent_height: float, resolution: float = 0.05) -> NavGrid:
+    """The navigation geometry of a scene: exact for box scenes, a raster grid for meshes."""
+    if spec.mesh_path is None:
+        grid = ExactNavGrid(spec, agent_radius, agent_height, resolution)
+    else:
+        grid = NavGrid.from_scene(spec, agent_radius, agent_height, resolution)
+    if not grid.free.any():
+        raise ValueError(f"scene {spec.scene_id!r} has no navigable cell for an agent of radius {agent_radius} m")
+    return grid

@@ -257,8 +257,60 @@ def _builtin_agent_class(name: str) -> type:
     return {"expert": agents.ShortestPathExpert, "random": agents.RandomAgent}[name]
 
 
-def load_sb3_model(path: str | os.PathLike[str], device: str = "auto") -> Any:
+class _ActingOnlyOptimizer:
+    """Stands in for the optimizer of a model loaded only to act. Building a torch optimizer
+    imports ``torch._dynamo`` (1.9 s a process on a 2-core machine, more when busy), and acting
+    never uses it; a saved optimizer state is kept as it is."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self.state: Any = {}
+        self.param_groups: list[dict[str, Any]] = []
+
+    def load_state_dict(self, state: Any, *args: Any, **kwargs: Any) -> None:
+        self.state = state
+
+    def state_dict(self) -> Any:
+        return self.state
+
+    def zero_grad(self, *args: Any, **kwargs: Any) -> None:
+        raise RuntimeError(
+            "this model was loaded to act only (load_sb3_model(..., acting_only=True)): "
+            "load it without acting_only to train it"
+        )
+
+    step = zero_grad
+
+
+def _acting_only_objects(path: Path) -> dict[str, Any] | None:
+    """``custom_objects`` loading ``path`` without building its optimizer (``None`` where the
+    saved policy arguments cannot be read: the model is then loaded as usual)."""
+    import json
+    import zipfile
+
+    from stable_baselines3.common.save_util import json_to_data
+
+    try:
+        with zipfile.ZipFile(path) as archive:
+            saved = json.loads(archive.read("data").decode())
+        data = json_to_data(json.dumps({"policy_kwargs": saved["policy_kwargs"]}))
+    except Exception:  # noqa: BLE001 - any failure: load the usual way
+        return None
+    kwargs = data.get("policy_kwargs")
+    if not isinstance(kwargs, dict):
+        return None
+    return {"policy_kwargs": {**kwargs, "optimizer_class": _ActingOnlyOptimizer}}
+
+
+def load_sb3_model(
+    path: str | os.PathLike[str], device: str = "auto", *, acting_only: bool = False
+) -> Any:
     """Load an SB3 ``.zip``: :class:`sb3_contrib.RecurrentPPO`, else :class:`stable_baselines3.PPO`.
+
+    Args:
+        path: the ``.zip``.
+        device: torch device.
+        acting_only: skip building the optimizer (the model can act, not train; same weights and
+            actions). Evaluation loads models this way: it saves ``torch._dynamo``'s import.
 
     Raises:
         FileNotFoundError: no such file.
@@ -270,11 +322,12 @@ def load_sb3_model(path: str | os.PathLike[str], device: str = "auto") -> Any:
     from sb3_contrib import RecurrentPPO
     from stable_baselines3 import PPO
 
+    custom = _acting_only_objects(path) if acting_only else None
     try:
-        return RecurrentPPO.load(path, device=device)
+        return RecurrentPPO.load(path, device=device, custom_objects=custom)
     except Exception as rec_err:  # noqa: BLE001 - any failure means "try the other class"
         try:
-            return PPO.load(path, device=device)
+            return PPO.load(path, device=device, custom_objects=custom)
         except Exception as ppo_err:  # noqa: BLE001
             raise ValueError(
                 f"{path} is neither a RecurrentPPO ({type(rec_err).__name__}: {rec_err}) nor a "
@@ -373,7 +426,7 @@ def make_runner(
         agent = agent.load(device)
     elif _is_model_path(agent):
         p = Path(agent)
-        agent = load_sb3_model(p, device=device)
+        agent = load_sb3_model(p, device=device, acting_only=True)
     elif isinstance(agent, type) and issubclass(agent, _builtin_agent_class("random")):
         agent = agent(env.action_space)
     elif isinstance(agent, type) or (
@@ -572,6 +625,13 @@ def _make_env(env_args: Mapping[str, Any]) -> Any:
     from sb3_egonav import make_env
 
     return make_env(**env_args)
+
+
+def _counting_args(env_args: Mapping[str, Any]) -> dict[str, Any]:
+    """Arguments of an env with the same episodes and nothing else to load (GT localization)."""
+    args = {**env_args, "localization": "gt", "odometer": None}
+    args.pop("privileged", None)
+    return args
 
 
 def _worker_main(job: _Job, tasks: Any, out: Any) -> None:
@@ -940,7 +1000,9 @@ def evaluate(
     }
     from tqdm.auto import tqdm
 
-    env = _make_env(env_args)
+    # with workers, this process only counts the split's episodes: no odometer, no torch here
+    parallel = int(n_workers) > 1
+    env = _make_env(_counting_args(env_args) if parallel else env_args)
     try:
         size = _split_size(env)
         n = size if n_episodes is None else int(n_episodes)
@@ -961,6 +1023,10 @@ def evaluate(
 
             try:
                 if todo and workers == 1:
+                    if parallel:  # one episode left: play it here
+                        env.close()
+                        env = None
+                        env = _make_env(env_args)
                     runner = make_runner(agent, env, deterministic, device=device)
                     for i in todo:
                         rec = run_episode(

@@ -265,3 +265,32 @@ def test_agent_names_are_those_of_the_command_line() -> None:
         pytest.skip("gt_policy is not bundled")
     res = _eval("pretrained:gt_policy", n_episodes=1, env_kwargs={"width": 64, "height": 64, **short})
     assert res.agent_name == "gt_policy" and 1 <= res.records[0].metrics["steps"] <= 20
+
+
+def test_models_are_loaded_to_act_only() -> None:
+    """Evaluation loads a model without building its optimizer (which imports torch._dynamo, the
+    largest part of a worker's start): same weights; training it is a clear error."""
+    import subprocess
+    import sys
+
+    torch = pytest.importorskip("torch")
+    from sb3_egonav.evaluation import load_sb3_model
+    from sb3_egonav.pretrained import available, pretrained_path
+
+    if "gt_policy" not in available():
+        pytest.skip("gt_policy is not bundled")
+    path = pretrained_path("gt_policy")
+    code = (
+        "import sys; from sb3_egonav.evaluation import load_sb3_model; "
+        f"load_sb3_model({str(path)!r}, device='cpu', acting_only=True); "
+        "print('torch._dynamo' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "False"
+    full = load_sb3_model(path, device="cpu")
+    lean = load_sb3_model(path, device="cpu", acting_only=True)
+    assert type(lean) is type(full)
+    for (name, a), (_, b) in zip(full.policy.state_dict().items(), lean.policy.state_dict().items()):
+        assert torch.equal(a, b), name
+    with pytest.raises(RuntimeError, match="loaded to act only"):
+        lean.policy.optimizer.zero_grad()

@@ -20,12 +20,11 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from tests.sim.reference_planner import ReferencePlanner  # noqa: E402
-
 import sb3_egonav  # noqa: E402
 from sb3_egonav.agents.expert import ShortestPathExpert  # noqa: E402
 from sb3_egonav.scenes import get_scene  # noqa: E402
 from sb3_egonav.tasks.splits import split_episodes  # noqa: E402
+from tests.sim.reference_planner import ReferencePlanner  # noqa: E402
 
 
 def _pct(x: np.ndarray) -> str:

@@ -251,8 +251,8 @@ def _slab_entry(ox, oy, lx, ly, bx, by):
     """Entry distance of rays ``o + t l`` (t >= 0) into boxes ``|x| <= bx, |y| <= by`` (inf: miss)."""
     tnear = np.zeros_like(ox)
     tfar = np.full_like(ox, np.inf)
-    for o, l, h in ((ox, lx, bx), (oy, ly, by)):
-        lo, hi = _slab(o, l, h)
+    for o, d, h in ((ox, lx, bx), (oy, ly, by)):
+        lo, hi = _slab(o, d, h)
         tnear = np.maximum(tnear, lo)
         tfar = np.minimum(tfar, hi)
     return np.where(tnear <= tfar, tnear, np.inf)
@@ -536,15 +536,30 @@ class ExactNavGrid(NavGrid):
         floor, obstacle, origin = rasterize_scene(spec, resolution, agent_height, max_step)
         super().__init__(floor, obstacle, origin, resolution, agent_radius)
         self.rects = RectObstacles.from_scene(spec, agent_height, max_step)
-        ny, nx = self.shape
-        xs = self.origin[0] + (np.arange(nx) + 0.5) * resolution
-        ys = self.origin[1] + (np.arange(ny) + 0.5) * resolution
-        gx, gy = np.meshgrid(xs, ys)
-        clear = self.rects.clearance_many(gx.ravel(), gy.ravel()).reshape(ny, nx)
-        self.clearance = self._clear = clear
-        self.free = clear >= self.agent_radius
+        self.free = self._free_cells()
         self._graph: VisibilityGraph | None = None
         self._arc_segments = int(arc_segments)
+
+    def _free_cells(self) -> np.ndarray:
+        """Cells whose centre is navigable: each rectangle blocks the cells within ``r`` of it,
+        computed on the window of its bounding box."""
+        rc, r, res = self.rects, self.agent_radius - NAV_TOLERANCE, self.resolution
+        ny, nx = self.shape
+        blocked = np.zeros((ny, nx), dtype=bool)
+        ex = np.abs(rc.cos) * rc.hx + np.abs(rc.sin) * rc.hy + r
+        ey = np.abs(rc.sin) * rc.hx + np.abs(rc.cos) * rc.hy + r
+        for m in range(len(rc)):
+            i0 = max(int((rc.cx[m] - ex[m] - self.origin[0]) / res) - 1, 0)
+            i1 = min(int((rc.cx[m] + ex[m] - self.origin[0]) / res) + 2, nx)
+            j0 = max(int((rc.cy[m] - ey[m] - self.origin[1]) / res) - 1, 0)
+            j1 = min(int((rc.cy[m] + ey[m] - self.origin[1]) / res) + 2, ny)
+            if i0 >= i1 or j0 >= j1:
+                continue
+            xs = self.origin[0] + (np.arange(i0, i1) + 0.5) * res
+            ys = self.origin[1] + (np.arange(j0, j1) + 0.5) * res
+            d = rc.distances(xs[None, :], ys[:, None], m)
+            blocked[j0:j1, i0:i1] |= d < r
+        return ~blocked
 
     @property
     def graph(self) -> VisibilityGraph:

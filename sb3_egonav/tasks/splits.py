@@ -18,7 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_egonav.tasks.episodes import GEODESIC_VERSION, Episode, load_episodes, sample_episodes, save_episodes
+from sb3_egonav.tasks.episodes import (
+    GEODESIC_VERSION,
+    Episode,
+    load_episodes,
+    sample_episodes,
+    save_episodes,
+)
 
 __all__ = [
     "DEFAULT_EPISODE_COUNTS",

@@ -12,7 +12,6 @@ from sb3_egonav.scenes.spec import Box, SceneSpec
 from sb3_egonav.sim.exactnav import NAV_TOLERANCE, ExactNavGrid, RectObstacles, VisibilityGraph
 from sb3_egonav.sim.motion import move
 from sb3_egonav.tasks.splits import get_navgrid, split_episodes
-
 from tests.sim.reference_planner import ReferencePlanner
 
 R = 0.1

@@ -238,3 +238,36 @@ def test_distance_via_nearest_is_finite_off_the_goal_island(two_rooms):
     assert d >= math.hypot(5.0, 1.0) - 0.05  # never shorter than the straight line to the goal
     # on the goal's island it is the plain geodesic distance
     assert field.distance_via_nearest(5.0, 1.5) == field.distance(5.0, 1.5)
+
+
+def test_mesh_grid_error_against_the_exact_reference(tmp_path):
+    """Mesh scenes keep the raster grid: a procedural house exported as a mesh of boxes, its
+    grid geodesics against the tests' exact planner on the same boxes. The grid's distances
+    are long (cells blocked conservatively, fast marching's own error); the README states the
+    measured error, and this bounds it."""
+    trimesh = pytest.importorskip("trimesh")
+    from sb3_egonav.scenes import get_scene, scene_from_mesh
+    from sb3_egonav.tasks.splits import split_episodes
+    from tests.sim.reference_planner import ReferencePlanner
+
+    spec = get_scene("tiny_001")
+    parts = [
+        trimesh.Trimesh(vertices=[[x0, y0, 0], [x1, y0, 0], [x1, y1, 0], [x0, y1, 0]],
+                        faces=[[0, 1, 2], [0, 2, 3]], process=False)
+        for x0, y0, x1, y1 in spec.floor_regions
+    ]
+    for b in spec.boxes:
+        m = trimesh.creation.box(extents=[2 * h for h in b.half_extents])
+        m.apply_transform(trimesh.transformations.rotation_matrix(b.yaw, (0, 0, 1)))
+        m.apply_translation(b.center)
+        parts.append(m)
+    path = tmp_path / "tiny_001.obj"
+    trimesh.util.concatenate(parts).export(path)
+    grid = NavGrid.from_scene(scene_from_mesh(path, z_up=True), 0.1, 1.5, 0.05)
+    assert not grid.exact
+    ref = ReferencePlanner(spec, 0.1)
+    errs = []
+    for e in [e for e in split_episodes("tiny") if e.scene_id == "tiny_001"]:
+        errs.append(grid.geodesic_field(e.goal).distance(*e.start[:2]) / ref.distance(e.start, e.goal) - 1)
+    errs = np.asarray(errs)
+    assert errs.min() > -0.01 and errs.max() < 0.10 and np.median(errs) < 0.07

@@ -411,8 +411,9 @@ def make_localization(
     if kind == "ego":
         if odometer is None:
             raise ValueError(
-                "localization='ego' needs odometer=...: a checkpoint path, an Odometer, "
-                "'oracle' or 'dead_reckoning'"
+                "localization='ego' needs odometer=...: a checkpoint path, 'pretrained:<name>' (a "
+                "bundled odometer, e.g. 'pretrained:noiseless'), an Odometer, 'oracle' or "
+                "'dead_reckoning' (on the command line: --localization ego --odometer ...)"
             )
         return EgoLocalization(env, odometer, expose_pose=expose_pose, **kwargs)
     if odometer is not None:

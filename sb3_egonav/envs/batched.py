@@ -135,12 +135,15 @@ def _worker(conn: Any, parent_conn: Any, payloads: list[bytes], torch_threads: i
     shms: list[shared_memory.SharedMemory] = []
     views: dict[Any, np.ndarray] = {}
     try:
-        envs = [_patch_env(cloudpickle.loads(p)()) for p in payloads]
+        for payload in payloads:
+            envs.append(_patch_env(cloudpickle.loads(payload)()))
         if torch_threads is not None and "torch" in sys.modules:  # an odometer's network
             sys.modules["torch"].set_num_threads(int(torch_threads))
         conn.send(("ok", (envs[0].observation_space, envs[0].action_space)))
     except BaseException as exc:  # noqa: BLE001 - reported to the main process
         _send_error(conn, exc)
+        for env in envs:  # those built before the failure
+            env.close()
         conn.close()
         return
 
@@ -415,8 +418,10 @@ class BatchedVecEnv(VecEnv):
 
     def step_wait(self) -> VecEnvStepReturn:
         """Wait for every worker; observations come from shared memory (copied)."""
-        results = self._gather(range(self.workers))
-        self.waiting = False
+        try:
+            results = self._gather(range(self.workers))
+        finally:
+            self.waiting = False
         k = self.envs_per_worker
         rews = np.concatenate([r[0] for r in results])
         dones = np.concatenate([r[1] for r in results])

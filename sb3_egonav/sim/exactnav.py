@@ -42,6 +42,22 @@ _NODE_MARGIN = 1e-5  # graph vertices sit this far outside the circumscribed arc
 _CHUNK = 250_000  # (segments x rectangles) entries per vectorized block
 
 
+def _norm(x, y):
+    """Euclidean norm, elementwise, by correctly rounded operations only: the same bits
+    whatever SIMD path numpy takes (hypot and the trigonometric loops may differ in the last
+    bit between vector and scalar code, which would make seeded runs differ between
+    processes)."""
+    return np.sqrt(x * x + y * y)
+
+
+def _cos(a) -> np.ndarray:
+    return np.array([math.cos(v) for v in np.ravel(a)]).reshape(np.shape(a))
+
+
+def _sin(a) -> np.ndarray:
+    return np.array([math.sin(v) for v in np.ravel(a)]).reshape(np.shape(a))
+
+
 def _floor_complement(spec: SceneSpec, margin: float = 1.0) -> list[tuple[float, float, float, float]]:
     """Axis-aligned rectangles covering the bounds (grown by ``margin``) outside the floor regions."""
     xmin, ymin, xmax, ymax = spec.bounds
@@ -78,15 +94,15 @@ class RectObstacles:
         self.cy = np.asarray(cy, dtype=np.float64).ravel()
         yaw = np.asarray(yaw, dtype=np.float64).ravel()
         self.yaw = yaw
-        self.cos = np.cos(yaw)
-        self.sin = np.sin(yaw)
+        self.cos = _cos(yaw)
+        self.sin = _sin(yaw)
         self.hx = np.asarray(hx, dtype=np.float64).ravel()
         self.hy = np.asarray(hy, dtype=np.float64).ravel()
         if not (len(self.cx) == len(self.cy) == len(yaw) == len(self.hx) == len(self.hy)):
             raise ValueError("RectObstacles: all arrays need the same length")
         if (self.hx < 0).any() or (self.hy < 0).any():
             raise ValueError("RectObstacles: half sizes must be >= 0")
-        self.reach = np.hypot(self.hx, self.hy)  # bounding-circle radius
+        self.reach = _norm(self.hx, self.hy)  # bounding-circle radius
 
     def __len__(self) -> int:
         return len(self.cx)
@@ -125,7 +141,7 @@ class RectObstacles:
         qx, qy = self._local(x, y, idx)
         ex = np.maximum(np.abs(qx) - self.hx[idx], 0.0)
         ey = np.maximum(np.abs(qy) - self.hy[idx], 0.0)
-        return np.hypot(ex, ey)
+        return _norm(ex, ey)
 
     def clearance(self, x: float, y: float) -> float:
         """Distance from a point to the nearest rectangle."""
@@ -165,7 +181,7 @@ class RectObstacles:
 
         A rectangle the disc already touches blocks only a move that brings it closer.
         """
-        sel = np.nonzero(np.hypot(self.cx - x, self.cy - y) <= self.reach + r + length + 1e-9)[0]
+        sel = np.nonzero(_norm(self.cx - x, self.cy - y) <= self.reach + r + length + 1e-9)[0]
         if sel.size == 0:
             return length
         qx, qy = self._local(x, y, sel)
@@ -174,7 +190,7 @@ class RectObstacles:
         hx, hy = self.hx[sel], self.hy[sel]
         ex = np.maximum(np.abs(qx) - hx, 0.0)
         ey = np.maximum(np.abs(qy) - hy, 0.0)
-        d0 = np.hypot(ex, ey)
+        d0 = _norm(ex, ey)
         touching = d0 < r + 1e-9
         if touching.any():
             # derivative of the distance along the move: (grad . u)
@@ -216,7 +232,7 @@ class RectObstacles:
         dx, dy = b[:, 0:1] - a[:, 0:1], b[:, 1:2] - a[:, 1:2]
         inv = 1.0 / np.maximum(dx * dx + dy * dy, 1e-300)
         t0 = np.minimum(np.maximum(-(ax * dx + ay * dy) * inv, 0.0), 1.0)
-        near = np.hypot(ax + t0 * dx, ay + t0 * dy) < self.reach + rr
+        near = _norm(ax + t0 * dx, ay + t0 * dy) < self.reach + rr
         si, mi = np.nonzero(near)
         ok = np.ones(len(a), dtype=bool)
         if si.size == 0:
@@ -233,10 +249,10 @@ class RectObstacles:
         # endpoints to the rectangle (columns 0, 1) and corners to the segment (columns 2-5)
         ends_x = np.concatenate([qx, qx + lx], axis=1)
         ends_y = np.concatenate([qy, qy + ly], axis=1)
-        d_ends = np.hypot(np.maximum(np.abs(ends_x) - hx, 0.0), np.maximum(np.abs(ends_y) - hy, 0.0))
+        d_ends = _norm(np.maximum(np.abs(ends_x) - hx, 0.0), np.maximum(np.abs(ends_y) - hy, 0.0))
         kx, ky = hx * _CORNER_X, hy * _CORNER_Y
         t = np.minimum(np.maximum(((kx - qx) * lx + (ky - qy) * ly) * inv[si], 0.0), 1.0)
-        d_corner = np.hypot(qx + t * lx - kx, qy + t * ly - ky)
+        d_corner = _norm(qx + t * lx - kx, qy + t * ly - ky)
         dmin = np.minimum(d_ends.min(axis=1), d_corner.min(axis=1))
         bad = (dmin < rr) | _segment_hits_box(qx[:, 0], qy[:, 0], lx[:, 0], ly[:, 0], hx[:, 0], hy[:, 0])
         ok[si[bad]] = False
@@ -322,9 +338,9 @@ class VisibilityGraph:
                 base = rc.yaw + q * 0.5 * math.pi
                 phi = base + (j + 0.5) * delta
                 nxt, prv = base + (j + 1) * delta, base + j * delta
-                pos.append(np.stack([cx + rho * np.cos(phi), cy + rho * np.sin(phi)], axis=1))
-                ea.append(np.stack([-np.sin(nxt), np.cos(nxt)], axis=1))
-                eb.append(np.stack([np.sin(prv), -np.cos(prv)], axis=1))
+                pos.append(np.stack([cx + rho * _cos(phi), cy + rho * _sin(phi)], axis=1))
+                ea.append(np.stack([-_sin(nxt), _cos(nxt)], axis=1))
+                eb.append(np.stack([_sin(prv), -_cos(prv)], axis=1))
         pos, ea, eb = np.concatenate(pos), np.concatenate(ea), np.concatenate(eb)
         keep = rc.clearance_many(pos[:, 0], pos[:, 1]) >= r
         return pos[keep], ea[keep], eb[keep]
@@ -341,7 +357,7 @@ class VisibilityGraph:
         i, j = i[cand], j[cand]
         ok = self.rects.segments_clear(p[i], p[j], self.radius)
         i, j = i[ok], j[ok]
-        w = np.hypot(p[j, 0] - p[i, 0], p[j, 1] - p[i, 1])
+        w = _norm(p[j, 0] - p[i, 0], p[j, 1] - p[i, 1])
         # n + 1 nodes: the last one is the goal of a field (its edges are added per goal)
         return coo_matrix((np.concatenate([w, w]), (np.concatenate([i, j]), np.concatenate([j, i]))),
                           shape=(n + 1, n + 1)).tocsr()
@@ -362,7 +378,7 @@ class VisibilityGraph:
         gx, gy = float(goal[0]), float(goal[1])
         n = len(self.nodes)
         vis = self.visible_nodes(gx, gy)
-        w = np.hypot(self.nodes[vis, 0] - gx, self.nodes[vis, 1] - gy)
+        w = _norm(self.nodes[vis, 0] - gx, self.nodes[vis, 1] - gy)
         extra = coo_matrix((np.concatenate([w, w]),
                             (np.concatenate([vis, np.full(vis.size, n)]), np.concatenate([np.full(vis.size, n), vis]))),
                            shape=(n + 1, n + 1)).tocsr()
@@ -423,10 +439,10 @@ class ExactGeodesicField:
         gx, gy = self.goal
         ux = pts[:, 0:1] - self._pos[None, :, 0]
         uy = pts[:, 1:2] - self._pos[None, :, 1]
-        vals = np.hypot(ux, uy) + self._d[None, :]
+        vals = _norm(ux, uy) + self._d[None, :]
         vals = np.where(_tangent(ux, uy, self._ea[None], self._eb[None]), vals, np.inf)
         # the goal as one more candidate (column -1)
-        vals = np.concatenate([vals, np.hypot(pts[:, 0] - gx, pts[:, 1] - gy)[:, None]], axis=1)
+        vals = np.concatenate([vals, _norm(pts[:, 0] - gx, pts[:, 1] - gy)[:, None]], axis=1)
         targets = np.concatenate([self._pos, [[gx, gy]]])
         dist = np.full(q, np.inf)
         first = np.full(q, -2, dtype=np.int64)
@@ -476,7 +492,7 @@ class ExactGeodesicField:
         d = self.distance(x, y)
         if d < math.inf or not self._idx.size:
             return d
-        return float((np.hypot(self._pos[:, 0] - x, self._pos[:, 1] - y) + self._d).min())
+        return float((_norm(self._pos[:, 0] - x, self._pos[:, 1] - y) + self._d).min())
 
     def path(self, start_xy: Sequence[float], step: float | None = None, max_points: int = 20000) -> np.ndarray:
         """Shortest path from ``start_xy`` to the goal: ``(N, 2)`` corner points.

@@ -105,8 +105,9 @@ def test_walls_lock_a_biased_heading_and_planes_a_biased_step_length():
     assert heading["ego"]["heading_error"] < math.radians(1.0), heading["ego"]  # 15.7° unlocked
     assert heading["ego"]["position_error"] < 0.5 * biased["ego"]["position_error"]
     assert locked.stats["reference"] == 4 and locked.stats["corrected"] > 100 and locked.stats["planes"] == 0
-    # a 10% long step: the heading alone cannot help, the wall planes do
-    scaled = {p: _drift(ManhattanOdometer(_Biased(scale=1.1), sensor_contract=contract, planes=p))
+    # a 10% long step: the heading alone cannot help, the wall planes do (over 8 episodes: on
+    # 4 the few walls seen again decide too much)
+    scaled = {p: _drift(ManhattanOdometer(_Biased(scale=1.1), sensor_contract=contract, planes=p), episodes=8)
               for p in (False, True)}  # fmt: skip
     assert scaled[True]["ego"]["position_error"] < 0.5 * scaled[False]["ego"]["position_error"], scaled
     # exact odometry stays exact (to the walls' measurement)

@@ -74,7 +74,8 @@ def test_fingerprint_changes_file_name_when_scenes_change(fresh_cache, monkeypat
     splits.scenes_fingerprint.cache_clear()
     after = splits.episode_file_name("tiny", 0.1, 1.5)
     assert after != before
-    assert after.rsplit("_", 1)[0] == before.rsplit("_", 1)[0]  # only the fingerprint differs
+    # only the fingerprint differs (the name ends ..._<fingerprint>_v2.json.gz)
+    assert after.split("_")[:-2] == before.split("_")[:-2] and after.split("_")[-1] == before.split("_")[-1]
     monkeypatch.setattr(scenes_pkg, "split_scenes", original)
     splits.scenes_fingerprint.cache_clear()
     assert splits.episode_file_name("tiny", 0.1, 1.5) == before

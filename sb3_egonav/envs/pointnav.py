@@ -301,13 +301,14 @@ class PointNavEnv(gym.Env):
         ep = self._pick_episode(options)
         self._load_scene(ep.scene_id)
         self.episode = ep
-        self.field = self.navgrid.geodesic_field(ep.goal)
         sx, sy, syaw = ep.start
-        if not self.navgrid.is_navigable(sx, sy):
-            raise ValueError(
-                f"episode {ep.episode_id}: start {ep.start[:2]} is not navigable for an agent of "
-                f"radius {self.config.agent_radius} m"
-            )
+        for what, (px, py) in (("start", (sx, sy)), ("goal", ep.goal)):
+            if not self.navgrid.is_navigable(px, py):
+                raise ValueError(
+                    f"episode {ep.episode_id}: {what} {(float(px), float(py))} is not navigable for "
+                    f"an agent of radius {self.config.agent_radius} m in scene {ep.scene_id!r}"
+                )
+        self.field = self.navgrid.geodesic_field(ep.goal)
         self.pose = (float(sx), float(sy), geometry.wrap_angle(float(syaw)))
         self._distance = self.field.distance(sx, sy)
         if not math.isfinite(self._distance):

@@ -338,3 +338,35 @@ def test_sensor_contract(tiny_env_factory):
     fx, fy, cx, cy = env.unwrapped.camera.intrinsics()
     assert fx == pytest.approx(16.0 / math.tan(math.radians(35.0)))
     assert (cx, cy) == pytest.approx((15.5, 8.5))
+
+
+def test_episodes_that_do_not_fit_the_scene_are_refused(tiny_env_factory):
+    """Bad episodes fail at reset with an error naming the episode, never a silent metric."""
+    import dataclasses
+
+    env = tiny_env_factory()
+    ep = env.unwrapped.episodes[0]
+    env.reset(options={"episode_index": 0})
+    grid = env.unwrapped.navgrid
+    long_ep = dataclasses.replace(ep, geodesic_distance=ep.geodesic_distance * 1.05)
+    with pytest.raises(ValueError, match=rf"episode {ep.episode_id}: its stored geodesic distance .* disagrees"):
+        env.reset(options={"episode": long_ep})
+    # a version-1 episode (older grid geometry, known to be long) is run on the exact distance
+    old = dataclasses.replace(long_ep, geodesic_version=1)
+    _, info = env.reset(options={"episode": old})
+    assert info["distance_to_goal"] == pytest.approx(ep.geodesic_distance, rel=1e-9)
+    wall = next((x, y) for x, y in ((grid.origin[0] + 0.01, grid.origin[1] + 0.01),) if not grid.is_navigable(x, y))
+    for field, value in (("start", (*wall, 0.0)), ("goal", wall)):
+        bad = dataclasses.replace(ep, **{field: value})
+        with pytest.raises(ValueError, match=rf"episode {ep.episode_id}: {field} .* is not navigable"):
+            env.reset(options={"episode": bad})
+
+
+def test_version_1_episodes_stay_loadable_by_name():
+    from sb3_egonav.tasks.splits import split_episodes
+
+    old, new = split_episodes("tiny", version=1), split_episodes("tiny")
+    assert len(old) == len(new) == 30
+    assert {e.geodesic_version for e in old} == {1} and {e.geodesic_version for e in new} == {2}
+    with pytest.raises(ValueError, match="version"):
+        split_episodes("tiny", version=3)

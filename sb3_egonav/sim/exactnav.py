@@ -407,10 +407,22 @@ class ExactGeodesicField:
         self._ea = graph.edge_a[self._idx]
         self._eb = graph.edge_b[self._idx]
         self._targets = np.concatenate([self._pos, [goal]])  # the goal last
+        self._memo: dict[tuple[float, float], tuple[float, int]] = {}
 
     def _one(self, x: float, y: float) -> tuple[float, int]:
-        """:meth:`query` for one point (the per-step path: at most two visibility calls, the
-        goal and the 15 best candidates first, then all the others)."""
+        """:meth:`query` for one point, remembered for the last few points (a step asks about
+        the agent's position several times: reward, expert, path)."""
+        key = (x, y)
+        hit = self._memo.get(key)
+        if hit is None:
+            hit = self._memo[key] = self._solve_one(x, y)
+            if len(self._memo) > 16:
+                self._memo.pop(next(iter(self._memo)))
+        return hit
+
+    def _solve_one(self, x: float, y: float) -> tuple[float, int]:
+        """The per-step query: at most two visibility calls, the goal and the 15 best candidates
+        first, then all the others."""
         g = self.graph
         ux = x - self._pos[:, 0]
         uy = y - self._pos[:, 1]

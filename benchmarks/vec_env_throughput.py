@@ -4,7 +4,9 @@ Part 1 steps the real PointNav env with random actions through ``make_vec_env`` 
 ``vec_env_cls="subproc"`` (one process per env) and ``"batched"`` (``--workers`` processes,
 ``n_envs / workers`` envs each, shared-memory observations) at the same ``n_envs``, alternating
 the two ``--repeats`` times (the best of each is kept, so a burst of load elsewhere hurts both
-alike), and prints env steps/s and the ratio.
+alike), and prints env steps/s, the CPU time per env step of the main process and the workers
+together (what the vector env costs the cores; other load changes it far less than steps/s), and
+the ratios.
 
 Part 2 measures, in the same run, the compute bound of issue 25:
 ``bound = workers / (t_env + t_act + E * t_upd)``, with ``t_env`` one env step in this process,
@@ -39,16 +41,36 @@ def _load() -> str:
         return "load average unknown"
 
 
-def env_steps_per_s(venv: Any, steps: int, seed: int = 0, warmup: int = 10) -> float:
-    """Env steps per second of ``venv`` over ``steps`` vector steps of uniform random actions."""
+def _cpu_s(pids: list[int]) -> float:
+    """CPU seconds (user + system) used so far by this process and the processes ``pids``
+    (Linux ``/proc``; NaN elsewhere)."""
+    total = time.process_time()
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            return float("nan")
+        total += (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+    return total
+
+
+def env_steps_per_s(venv: Any, steps: int, seed: int = 0, warmup: int = 10) -> tuple[float, float]:
+    """Env steps per second of ``venv`` over ``steps`` vector steps of uniform random actions, and
+    the CPU seconds per env step of this process and the vec env's workers together (the share of
+    the cores it needs, which other load on the machine does not change much)."""
     rng = np.random.default_rng(seed)
+    pids = [p.pid for p in getattr(venv, "processes", [])]
     venv.reset()
     for _ in range(warmup):
         venv.step(rng.integers(0, 4, venv.num_envs))
-    t = time.perf_counter()
+    cpu, t = _cpu_s(pids), time.perf_counter()
     for _ in range(steps):
         venv.step(rng.integers(0, 4, venv.num_envs))
-    return steps * venv.num_envs / (time.perf_counter() - t)
+    wall, cpu = time.perf_counter() - t, _cpu_s(pids) - cpu
+    n = steps * venv.num_envs
+    return n / wall, cpu / n
 
 
 def measure_t_env(env_kwargs: dict[str, Any], steps: int, seed: int = 0) -> float:
@@ -190,18 +212,21 @@ def main() -> None:
         return make_vec_env(n, args.preset, args.split, seed=0, vec_env_cls=kind, width=args.width,
                             height=args.height, **extra)
 
-    print(f"\n{'n_envs':>6s} {'workers':>7s} {'subproc steps/s':>15s} {'batched steps/s':>15s} {'batched/subproc':>15s}")
+    print(f"\n{'n_envs':>6s} {'workers':>7s} {'subproc steps/s':>15s} {'batched steps/s':>15s} {'ratio':>6s}"
+          f" {'subproc CPU ms/step':>19s} {'batched CPU ms/step':>19s} {'ratio':>6s}")
     for n in args.n_envs:
-        best = {"subproc": 0.0, "batched": 0.0}
+        best = {"subproc": (0.0, np.inf), "batched": (0.0, np.inf)}
         for _ in range(args.repeats):
             for kind in best:
                 venv = build(kind, n)
                 try:
-                    best[kind] = max(best[kind], env_steps_per_s(venv, args.steps))
+                    sps, cpu = env_steps_per_s(venv, args.steps)
                 finally:
                     venv.close()
-        print(f"{n:6d} {default_workers(n, cores=workers):7d} {best['subproc']:15.1f} {best['batched']:15.1f} "
-              f"{best['batched'] / best['subproc']:15.2f}")
+                best[kind] = (max(best[kind][0], sps), min(best[kind][1], cpu))
+        (s_sps, s_cpu), (b_sps, b_cpu) = best["subproc"], best["batched"]
+        print(f"{n:6d} {default_workers(n, cores=workers):7d} {s_sps:15.1f} {b_sps:15.1f} {b_sps / s_sps:6.2f}"
+              f" {s_cpu * 1e3:19.2f} {b_cpu * 1e3:19.2f} {s_cpu / b_cpu:6.2f}")
 
     t_env = measure_t_env(env_kwargs, steps=max(200, args.steps))
     from sb3_egonav.envs.factory import make_env

@@ -329,7 +329,7 @@ class VisibilityGraph:
         rc, r, k = self.rects, self.radius, self.arc_segments
         delta = 0.5 * math.pi / k
         rho = r / math.cos(0.5 * delta) + _NODE_MARGIN
-        pos, ea, eb = [], [], []
+        pos, ea, eb, owner = [], [], [], []
         for q, (sx, sy) in enumerate(((1, 1), (-1, 1), (-1, -1), (1, -1))):
             lx, ly = sx * rc.hx, sy * rc.hy
             cx = rc.cx + rc.cos * lx - rc.sin * ly
@@ -341,9 +341,51 @@ class VisibilityGraph:
                 pos.append(np.stack([cx + rho * _cos(phi), cy + rho * _sin(phi)], axis=1))
                 ea.append(np.stack([-_sin(nxt), _cos(nxt)], axis=1))
                 eb.append(np.stack([_sin(prv), -_cos(prv)], axis=1))
-        pos, ea, eb = np.concatenate(pos), np.concatenate(ea), np.concatenate(eb)
+                owner.append(np.arange(len(rc)))
+        pos, ea, eb, owner = (np.concatenate(v) for v in (pos, ea, eb, owner))
         keep = rc.clearance_many(pos[:, 0], pos[:, 1]) >= r
+        self.owner = owner[keep]
         return pos[keep], ea[keep], eb[keep]
+
+    def escape(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
+        """Links out of the thin slivers between a corner's true arc and its polygon.
+
+        A point closer to a box corner than the polygon's vertices (an agent in contact with
+        the corner, a start sampled beside it) sees no vertex of that corner along a straight
+        line. It first steps radially out onto the polygon (at most ``r (1 / cos(d/2) - 1)``,
+        3.5 mm at r = 0.1 m with 3 segments), and from there follows the polygon's edge.
+
+        Returns:
+            ``(nodes, lengths)``: vertices reachable that way and the length of the way.
+        """
+        rc, r, k = self.rects, self.radius, self.arc_segments
+        delta = 0.5 * math.pi / k
+        qx, qy = rc._local(x, y)
+        ax, ay = np.abs(qx) - rc.hx, np.abs(qy) - rc.hy
+        near = np.nonzero((ax > 0) & (ay > 0) & (_norm(ax, ay) < r / math.cos(0.5 * delta) + _NODE_MARGIN))[0]
+        nodes, lengths = [], []
+        for m in near:
+            sx, sy = (1.0 if qx[m] > 0 else -1.0), (1.0 if qy[m] > 0 else -1.0)
+            ex, ey = qx[m] - sx * rc.hx[m], qy[m] - sy * rc.hy[m]  # from the corner, local
+            quarter = {(1.0, 1.0): 0, (-1.0, 1.0): 1, (-1.0, -1.0): 2, (1.0, -1.0): 3}[(sx, sy)]
+            t = (math.atan2(ey, ex) - quarter * 0.5 * math.pi) % (2 * math.pi)
+            t = min(t, 0.5 * math.pi)
+            phi = min(max(round(t / delta), 0), k) * delta
+            rad = r / math.cos(t - phi) + _NODE_MARGIN
+            ang = math.atan2(ey, ex) + rc.yaw[m]
+            cxw = rc.cx[m] + rc.cos[m] * sx * rc.hx[m] - rc.sin[m] * sy * rc.hy[m]
+            cyw = rc.cy[m] + rc.sin[m] * sx * rc.hx[m] + rc.cos[m] * sy * rc.hy[m]
+            px, py = cxw + rad * math.cos(ang), cyw + rad * math.sin(ang)
+            if not rc.segments_clear(np.array([[x, y]]), np.array([[px, py]]), r)[0]:
+                continue
+            cand = np.nonzero(self.owner == m)[0]
+            ok = rc.segments_clear(np.broadcast_to([px, py], (cand.size, 2)), self.nodes[cand], r)
+            cand = cand[ok]
+            nodes.append(cand)
+            lengths.append(math.hypot(px - x, py - y) + _norm(self.nodes[cand, 0] - px, self.nodes[cand, 1] - py))
+        if not nodes:
+            return np.zeros(0, dtype=np.int64), np.zeros(0)
+        return np.concatenate(nodes), np.concatenate(lengths)
 
     def _make_edges(self):
         from scipy.sparse import coo_matrix
@@ -379,6 +421,14 @@ class VisibilityGraph:
         n = len(self.nodes)
         vis = self.visible_nodes(gx, gy)
         w = _norm(self.nodes[vis, 0] - gx, self.nodes[vis, 1] - gy)
+        esc, esc_w = self.escape(gx, gy)
+        if esc.size:  # the goal beside a corner: the way out of its sliver too (the shorter
+            # link per vertex: duplicate entries of a sparse matrix would add up)
+            best = dict(zip(vis.tolist(), w.tolist()))
+            for v, length in zip(esc.tolist(), esc_w.tolist()):
+                best[v] = min(length, best.get(v, math.inf))
+            vis = np.fromiter(best, dtype=np.int64, count=len(best))
+            w = np.fromiter(best.values(), dtype=np.float64, count=len(best))
         extra = coo_matrix((np.concatenate([w, w]),
                             (np.concatenate([vis, np.full(vis.size, n)]), np.concatenate([np.full(vis.size, n), vis]))),
                            shape=(n + 1, n + 1)).tocsr()
@@ -432,14 +482,27 @@ class ExactGeodesicField:
         order = np.argsort(vals)
         order = order[: int(np.isfinite(vals).sum())]
         pt = np.array([[x, y]])
+        best = (math.inf, -2)
         for idx in (order[:16], order[16:]):
             if not idx.size:
                 break
             vis = g.rects.segments_clear(np.broadcast_to(pt, (idx.size, 2)), self._targets[idx], g.radius)
             if vis.any():
                 j = int(idx[int(np.argmax(vis))])
-                return float(vals[j]), (-1 if j == len(self._idx) else int(self._idx[j]))
-        return math.inf, -2
+                best = (float(vals[j]), (-1 if j == len(self._idx) else int(self._idx[j])))
+                break
+        return self._escape_better(x, y, best)
+
+    def _escape_better(self, x: float, y: float, best: tuple[float, int]) -> tuple[float, int]:
+        """``best``, or the way out of a corner's sliver (:meth:`VisibilityGraph.escape`) when
+        that is shorter."""
+        nodes, lengths = self.graph.escape(x, y)
+        if nodes.size:
+            tot = lengths + self.node_distance[nodes]
+            i = int(np.argmin(tot))
+            if tot[i] < best[0]:
+                return float(tot[i]), int(nodes[i])
+        return best
 
     # ------------------------------------------------------------------ queries
     def query(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -488,6 +551,8 @@ class ExactGeodesicField:
             vals[todo[rest]] = sub
             todo = todo[rest]
             k *= 4
+        for i in range(q):
+            dist[i], first[i] = self._escape_better(float(pts[i, 0]), float(pts[i, 1]), (dist[i], int(first[i])))
         return dist, first
 
     def distance(self, x: float, y: float) -> float:

@@ -198,3 +198,21 @@ def test_mesh_free_scene_only():
     spec = SceneSpec("m", (0, 0, 1, 1), mesh_path="x.obj")
     with pytest.raises(ValueError, match="mesh"):
         ExactNavGrid(spec, R, 1.5)
+
+
+@pytest.mark.parametrize("angle_deg", [5.0, 20.0, 44.0, 80.0])
+def test_a_start_touching_a_corner_is_not_trapped(angle_deg):
+    """A point between a corner's true arc and its polygon (an agent in contact with the corner)
+    sees no polygon vertex along a straight line; its distance must still be the shortest path."""
+    spec = SceneSpec("box", (-3.5, -3.5, 3.5, 3.5), boxes=(_wall(-0.5, -0.5, 0.5, 0.5),),
+                     floor_regions=((-3.0, -3.0, 3.0, 3.0),))
+    grid = ExactNavGrid(spec, R, 1.5)
+    a = math.radians(angle_deg)
+    start = (0.5 + (R + 5e-4) * math.cos(a), 0.5 + (R + 5e-4) * math.sin(a))
+    assert grid.is_navigable(*start)
+    ref = ReferencePlanner(spec, R, quad_segs=16)
+    for goal in ((-2.0, 0.9), (1.2, -2.0), (-2.0, -2.0)):
+        for p, q in ((start, goal), (goal, start)):  # the point as start and as goal
+            d = grid.geodesic_field(q).distance(*p)
+            d_ref = ref.distance(p, q)
+            assert d_ref - 1e-3 <= d <= d_ref * 1.01 + 0.004, (angle_deg, p, q, d, d_ref)

@@ -50,8 +50,10 @@ def _split_report(split: str, steps_episodes: int) -> None:
             if math.isfinite(d_old):
                 err_old.append(o.geodesic_distance / d_old - 1.0)
     ratio = np.asarray(ratio)
+    worst = np.argsort(err_new)[::-1][:3]
     print(f"{split}: {len(eps)} episodes, {len(refs)} scenes ({time.time() - t0:.0f} s)")
-    print(f"  version 2 stored geodesic vs reference: {_pct(err_new)}")
+    print(f"  version 2 stored geodesic vs reference: {_pct(err_new)}; the longest: "
+          + ", ".join(f"{eps[i].episode_id} {100 * err_new[i]:+.3f} %" for i in worst))
     print(f"  version 1 stored geodesic vs reference: {_pct(err_old)} ({len(err_old)} episodes)")
     print(f"  reference geodesic / euclidean < 1.1: {(ratio < 1.1).mean():.3f} of episodes "
           f"(min {ratio.min():.3f}); geodesic in [{min(e.geodesic_distance for e in eps):.2f}, "
@@ -60,7 +62,7 @@ def _split_report(split: str, steps_episodes: int) -> None:
         return
     env = sb3_egonav.make_env("habitat2019", split, width=16, height=16)
     expert = ShortestPathExpert(env)
-    errs = []
+    errs, outside = [], 0
     stride = max(1, len(eps) // steps_episodes)
     for i in range(0, len(eps), stride)[:steps_episodes]:
         _, info = env.reset(options={"episode_index": i})
@@ -68,7 +70,9 @@ def _split_report(split: str, steps_episodes: int) -> None:
         done = False
         while True:
             d_ref = ref.distance(info["pose"][:2], eps[i].goal)
-            if d_ref > 0.05:
+            if not math.isfinite(d_ref):  # in contact: a hair outside the reference's polygon
+                outside += 1
+            elif d_ref > 0.05:
                 errs.append(info["distance_to_goal"] / d_ref - 1.0)
             if done:
                 break
@@ -76,7 +80,8 @@ def _split_report(split: str, steps_episodes: int) -> None:
             done = term or trunc
     env.close()
     print(f"  distance_to_goal at every expert step ({len(errs)} steps, {steps_episodes} episodes) "
-          f"vs reference: {_pct(errs)}")
+          f"vs reference: {_pct(errs)}; {outside} steps in contact outside the reference's "
+          "free polygon (not compared)")
 
 
 def main() -> None:

@@ -185,12 +185,14 @@ class RectObstacles:
         if sel.size == 0:
             return length
         qx, qy = self._local(x, y, sel)
-        c, s = self.cos[sel], self.sin[sel]
-        lx, ly = c * ux + s * uy, -s * ux + c * uy
         hx, hy = self.hx[sel], self.hy[sel]
         ex = np.maximum(np.abs(qx) - hx, 0.0)
         ey = np.maximum(np.abs(qy) - hy, 0.0)
         d0 = _norm(ex, ey)
+        if d0.min() >= r + length + 1e-9:  # nothing within reach of the move: no contact
+            return length
+        c, s = self.cos[sel], self.sin[sel]
+        lx, ly = c * ux + s * uy, -s * ux + c * uy
         touching = d0 < r + 1e-9
         if touching.any():
             # derivative of the distance along the move: (grad . u)

@@ -200,19 +200,28 @@ class RectObstacles:
                 rate = (np.sign(qx) * ex * lx + np.sign(qy) * ey * ly) / d0
             if np.any(touching & ((rate < -1e-9) | (d0 <= 0.0))):
                 return 0.0
-        t = np.full(sel.size, np.inf)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            for bx, by in ((hx + r, hy), (hx, hy + r)):
-                t = np.minimum(t, _slab_entry(qx, qy, lx, ly, bx, by))
-            for sx in (-1.0, 1.0):
-                for sy in (-1.0, 1.0):
-                    ox, oy = qx - sx * hx, qy - sy * hy
-                    b = ox * lx + oy * ly
-                    disc = b * b - (ox * ox + oy * oy - r * r)
-                    root = -b - np.sqrt(np.maximum(disc, 0.0))
-                    t = np.where((disc >= 0.0) & (root >= 0.0), np.minimum(t, root), t)
-        t = np.where(touching, np.inf, t)
-        return float(min(max(t.min(), 0.0), length))
+        keep = ~touching
+        qx, qy, lx, ly, hx, hy = qx[keep], qy[keep], lx[keep], ly[keep], hx[keep], hy[keep]
+        # the rounded rectangle = two boxes (grown along x, along y) and four corner discs,
+        # all tested at once: entry into the boxes by slabs, into the discs by the quadratic
+        bx, by = np.concatenate([hx + r, hx]), np.concatenate([hy, hy + r])
+        ox, oy = np.concatenate([qx, qx]), np.concatenate([qy, qy])
+        dx, dy = np.concatenate([lx, lx]), np.concatenate([ly, ly])
+        ix = 1.0 / np.where(np.abs(dx) < 1e-12, 1e-12, dx)
+        iy = 1.0 / np.where(np.abs(dy) < 1e-12, 1e-12, dy)
+        ax1, ax2 = (-bx - ox) * ix, (bx - ox) * ix
+        ay1, ay2 = (-by - oy) * iy, (by - oy) * iy
+        tnear = np.maximum(np.minimum(ax1, ax2), np.minimum(ay1, ay2))
+        tfar = np.minimum(np.maximum(ax1, ax2), np.maximum(ay1, ay2))
+        t_box = np.where((tnear <= tfar) & (tnear >= 0.0), tnear, np.inf)
+        kx = (hx[:, None] * _CORNER_X - qx[:, None]) * -1.0  # disc centre to the origin, local
+        ky = (hy[:, None] * _CORNER_Y - qy[:, None]) * -1.0
+        b = kx * lx[:, None] + ky * ly[:, None]
+        disc = b * b - (kx * kx + ky * ky - r * r)
+        root = -b - np.sqrt(np.maximum(disc, 0.0))
+        t_disc = np.where((disc >= 0.0) & (root >= 0.0), root, np.inf)
+        t = min(t_box.min(initial=np.inf), t_disc.min(initial=np.inf))
+        return float(min(max(t, 0.0), length))
 
     # ------------------------------------------------------------------ segments
     def segments_clear(self, a: np.ndarray, b: np.ndarray, r: float, tol: float = _VIS_TOL) -> np.ndarray:
@@ -263,17 +272,6 @@ class RectObstacles:
 
 _CORNER_X = np.array([-1.0, 1.0, -1.0, 1.0])
 _CORNER_Y = np.array([-1.0, -1.0, 1.0, 1.0])
-
-
-def _slab_entry(ox, oy, lx, ly, bx, by):
-    """Entry distance of rays ``o + t l`` (t >= 0) into boxes ``|x| <= bx, |y| <= by`` (inf: miss)."""
-    tnear = np.zeros_like(ox)
-    tfar = np.full_like(ox, np.inf)
-    for o, d, h in ((ox, lx, bx), (oy, ly, by)):
-        lo, hi = _slab(o, d, h)
-        tnear = np.maximum(tnear, lo)
-        tfar = np.minimum(tfar, hi)
-    return np.where(tnear <= tfar, tnear, np.inf)
 
 
 def _slab(o, d, h):

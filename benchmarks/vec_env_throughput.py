@@ -17,7 +17,8 @@ backward + gradient clipping + Adam step per sample (float32, this process's tor
 synthetic minibatch of the training shapes: ``n_envs`` sequences of ``n_steps / 2`` steps, the
 paper's 2 minibatches) and ``E`` the PPO epochs.
 
-With ``--train-timesteps N`` it also trains ``FastRecurrentPPO`` (paper PPO settings) for N steps on
+``--fake`` compares the two on a synthetic env with the same spaces instead, whose step is nearly
+free, so what is left is the vector env's own cost. With ``--train-timesteps N`` it also trains ``FastRecurrentPPO`` (paper PPO settings) for N steps on
 each backend and prints training steps/s and their share of the bound::
 
     python benchmarks/vec_env_throughput.py --n-envs 2 8 --steps 200 --train-timesteps 1024
@@ -90,6 +91,22 @@ def measure_t_env(env_kwargs: dict[str, Any], steps: int, seed: int = 0) -> floa
     dt = (time.perf_counter() - t) / steps
     env.close()
     return dt
+
+
+def _fake_vec_env(kind: str, n: int, width: int, height: int, **kwargs: Any) -> Any:
+    """``n`` synthetic envs with PointNav's spaces (nearly free steps: the vec env's own cost)."""
+    import pathlib
+    import sys
+
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    from sb3_egonav.envs.batched import BatchedVecEnv
+
+    sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
+    from tests.policies.fakes import FakePointNavEnv
+
+    fns = [lambda: FakePointNavEnv(width, height, max_steps=60)] * n
+    return BatchedVecEnv(fns, **kwargs) if kind == "batched" else SubprocVecEnv(fns, start_method="forkserver")
 
 
 def _policy(observation_space: Any, action_space: Any, lstm_hidden: int) -> Any:
@@ -195,6 +212,8 @@ def main() -> None:
     p.add_argument("--epochs", type=int, default=4, help="PPO epochs E")
     p.add_argument("--lstm-hidden", type=int, default=256)
     p.add_argument("--threads", type=int, default=1, help="torch threads of this process")
+    p.add_argument("--fake", action="store_true",
+                   help="compare the vec envs on a synthetic env with the same spaces (their own overhead)")
     p.add_argument("--train-timesteps", type=int, default=0, help="also train FastRecurrentPPO this long")
     args = p.parse_args()
     th.set_num_threads(args.threads)
@@ -204,11 +223,14 @@ def main() -> None:
     cores = usable_cores()
     workers = args.workers or cores
     env_kwargs = dict(preset=args.preset, split=args.split, width=args.width, height=args.height)
-    print(f"env {args.preset}/{args.split} {args.width}x{args.height}, {cores} usable cores, "
+    name = "synthetic (--fake)" if args.fake else f"{args.preset}/{args.split}"
+    print(f"env {name} {args.width}x{args.height}, {cores} usable cores, "
           f"torch threads {args.threads}, {_load()}")
 
     def build(kind: str, n: int) -> Any:
         extra = {"workers": default_workers(n, cores=workers)} if kind == "batched" else {}
+        if args.fake:
+            return _fake_vec_env(kind, n, args.width, args.height, **extra)
         return make_vec_env(n, args.preset, args.split, seed=0, vec_env_cls=kind, width=args.width,
                             height=args.height, **extra)
 
@@ -228,6 +250,9 @@ def main() -> None:
         print(f"{n:6d} {default_workers(n, cores=workers):7d} {s_sps:15.1f} {b_sps:15.1f} {b_sps / s_sps:6.2f}"
               f" {s_cpu * 1e3:19.2f} {b_cpu * 1e3:19.2f} {s_cpu / b_cpu:6.2f}")
 
+    if args.fake:  # the bound is the real env's
+        print(f"\n{_load()}")
+        return
     t_env = measure_t_env(env_kwargs, steps=max(200, args.steps))
     from sb3_egonav.envs.factory import make_env
 

@@ -331,3 +331,49 @@ def test_workers_exit_when_the_main_process_is_killed(tmp_path) -> None:
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+@pytest.mark.parametrize("env_id", ["fake", "CartPole-v1"])
+def test_time_limits_and_unstructured_spaces_match_dummy_vec_env(env_id: str) -> None:
+    """Truncations (``TimeLimit.truncated``) and a ``Box`` observation space, against DummyVecEnv."""
+    import sys
+    from pathlib import Path
+
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    make, actions_from = env_id, [0, 1]
+    if env_id == "fake":  # never STOP: every episode ends at its step limit
+        sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+        from tests.policies.fakes import FakePointNavEnv
+
+        make, actions_from = (lambda: FakePointNavEnv(8, 8, max_steps=9)), [MOVE_FORWARD, TURN_LEFT]
+    batched = make_vec_env(make, n_envs=6, seed=3, vec_env_cls=BatchedVecEnv, vec_env_kwargs=dict(workers=3))
+    dummy = make_vec_env(make, n_envs=6, seed=3, vec_env_cls=DummyVecEnv)
+    try:
+        obs_b, obs_d = batched.reset(), dummy.reset()
+        rng = np.random.default_rng(1)
+        ends, truncations = 0, 0
+        for _ in range(60):
+            if isinstance(obs_d, dict):
+                _assert_same_obs(obs_b, obs_d)
+            else:
+                assert obs_b.shape == (6, *batched.observation_space.shape)
+                np.testing.assert_array_equal(obs_b, obs_d)
+            actions = rng.choice(actions_from, 6)
+            obs_b, rew_b, done_b, infos_b = batched.step(actions)
+            obs_d, rew_d, done_d, infos_d = dummy.step(actions)
+            np.testing.assert_array_equal(rew_b, rew_d)
+            np.testing.assert_array_equal(done_b, done_d)
+            for a, b in zip(infos_b, infos_d, strict=True):
+                if isinstance(a.get("terminal_observation"), np.ndarray):
+                    np.testing.assert_array_equal(a.pop("terminal_observation"), b.pop("terminal_observation"))
+                _assert_same_info(a, b)
+                truncations += a["TimeLimit.truncated"]
+            ends += int(done_d.sum())
+        assert ends >= 6
+        if env_id == "fake":
+            assert truncations == ends
+    finally:
+        batched.close()
+        dummy.close()

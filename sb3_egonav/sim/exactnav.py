@@ -295,13 +295,14 @@ def _segment_hits_box(ax, ay, dx, dy, hx, hy):
 
 def _tangent(ux, uy, a, b, tol: float = 1e-4) -> np.ndarray:
     """Whether lines of direction ``u`` through vertices with edge directions ``a``, ``b`` leave
-    both polygon edges on one side (a taut path may bend there). Within ``tol`` radians of an
-    edge's direction counts as along it: a point in contact with a face lies on that edge's
-    line, a hair inside the vertex margin. The test only prunes edges, so erring on the
+    both polygon edges on one side (a taut path may bend there). A far end within ``tol``
+    radians, or within twice the vertex margin, of an edge's line counts as on it: a point in
+    contact with a face lies on that edge's line, a hair inside the vertex margin (and a short
+    face makes that hair a large angle). The test only prunes edges, so erring on the
     permissive side never changes a distance."""
-    ca = ux * a[..., 1] - uy * a[..., 0]
+    ca = ux * a[..., 1] - uy * a[..., 0]  # the far end's offset from each edge's line
     cb = ux * b[..., 1] - uy * b[..., 0]
-    slack = tol * np.sqrt(ux * ux + uy * uy)
+    slack = tol * np.sqrt(ux * ux + uy * uy) + 2 * _NODE_MARGIN
     return (ca * cb >= 0.0) | (np.abs(ca) <= slack) | (np.abs(cb) <= slack)
 
 

@@ -186,8 +186,8 @@ def test_arc_polygon_length_bound():
     rects = RectObstacles([0.0], [0.0], [0.0], [0.5], [0.5])
     graph = VisibilityGraph(rects, R, arc_segments=3)
     # from below the box's right side to the left of its top: a quarter turn around (0.5, 0.5)
-    start, goal = (0.5 + R, -0.5), (-2.0, 0.5 + R)
-    exact = 1.0 + 2.5 + 0.5 * math.pi * R  # two tangent segments and the quarter arc
+    start, goal = (0.5 + R, 0.0), (-2.0, 0.5 + R)  # the way round the bottom is longer
+    exact = 0.5 + 2.5 + 0.5 * math.pi * R  # two tangent segments and the quarter arc
     d = graph.field(goal).distance(*start)
     dd = 0.5 * math.pi / 3
     bound = R * 3 * (2 * math.tan(dd / 2) - dd) + 4e-5  # + the vertices' margin
@@ -216,3 +216,19 @@ def test_a_start_touching_a_corner_is_not_trapped(angle_deg):
             d = grid.geodesic_field(q).distance(*p)
             d_ref = ref.distance(p, q)
             assert d_ref - 1e-3 <= d <= d_ref * 1.01 + 0.004, (angle_deg, p, q, d, d_ref)
+
+
+def test_contact_with_a_short_wall_end_goes_straight_round_it():
+    """An agent touching the 6 cm end face of a thin wall: its way round the end follows the
+    face, no zigzag between the end's two corners (a short face makes the vertices' margin a
+    large angle, which the tangency test must still accept)."""
+    spec = SceneSpec("wall_end", (-0.5, -2.5, 4.5, 2.5), boxes=(_wall(1.0, -0.03, 4.0, 0.03),),
+                     floor_regions=((0.0, -2.0, 4.0, 2.0),))
+    grid = ExactNavGrid(spec, R, 1.5)
+    ref = ReferencePlanner(spec, R, quad_segs=16)
+    for y in (0.02, 0.0, -0.025):
+        p = (1.0 - R, y)  # in contact with the end face x = 1
+        assert grid.clearance_at(*p) == pytest.approx(R)
+        for goal in ((3.0, -0.5), (3.0, 0.5)):
+            d = grid.geodesic_field(goal).distance(*p)
+            assert ref.distance(p, goal) - 1e-3 <= d <= ref.distance(p, goal) + 0.004, (p, goal, d)

@@ -330,7 +330,7 @@ class VisibilityGraph:
         rc, r, k = self.rects, self.radius, self.arc_segments
         delta = 0.5 * math.pi / k
         rho = r / math.cos(0.5 * delta) + _NODE_MARGIN
-        pos, ea, eb, owner = [], [], [], []
+        pos, ea, eb, owner, corner = [], [], [], [], []
         for q, (sx, sy) in enumerate(((1, 1), (-1, 1), (-1, -1), (1, -1))):
             lx, ly = sx * rc.hx, sy * rc.hy
             cx = rc.cx + rc.cos * lx - rc.sin * ly
@@ -343,8 +343,27 @@ class VisibilityGraph:
                 ea.append(np.stack([-_sin(nxt), _cos(nxt)], axis=1))
                 eb.append(np.stack([_sin(prv), -_cos(prv)], axis=1))
                 owner.append(np.arange(len(rc)))
-        pos, ea, eb, owner = (np.concatenate(v) for v in (pos, ea, eb, owner))
+                corner.append(np.stack([cx, cy], axis=1))
+        pos, ea, eb, owner, corner = (np.concatenate(v) for v in (pos, ea, eb, owner, corner))
         keep = rc.clearance_many(pos[:, 0], pos[:, 1]) >= r
+        # a vertex within r of another box (a gap a hair wider than 2r, narrower than the
+        # polygon's): closer to its corner, where the gap leaves room, it can still be a bend
+        # point of the paths through the gap (every edge is tested exactly anyway)
+        out = (corner + (pos - corner) * ((r + _NODE_MARGIN) / rho))[~keep]
+        moved = np.zeros(len(out), dtype=bool)
+        for f in (0.5, 0.25, 0.1, 0.0):
+            todo = np.nonzero(~moved)[0]
+            if not todo.size:
+                break
+            c = corner[~keep][todo]
+            u = (pos[~keep][todo] - c) / rho
+            cand = c + u * (r + _NODE_MARGIN + f * (rho - r - _NODE_MARGIN))
+            ok = rc.clearance_many(cand[:, 0], cand[:, 1]) >= r
+            out[todo[ok]] = cand[ok]
+            moved[todo[ok]] = True
+        pos = pos.copy()
+        pos[np.nonzero(~keep)[0][moved]] = out[moved]
+        keep[np.nonzero(~keep)[0][moved]] = True
         self.owner = owner[keep]
         return pos[keep], ea[keep], eb[keep]
 

@@ -29,8 +29,8 @@ class ReferencePlanner:
         ]
         # the floor's edge is an obstacle too: erode the floor by the radius
         inner = floor.buffer(-radius, quad_segs=quad_segs, join_style="mitre")
-        # grown by 0.1 um: a point in exact contact (a float's width inside) counts as free
-        self.free = shapely.difference(inner, shapely.union_all(blocks)).buffer(1e-7, quad_segs=1)
+        # grown by 1 nm: a point in exact contact (a float's width inside) counts as free
+        self.free = shapely.difference(inner, shapely.union_all(blocks)).buffer(1e-9, quad_segs=1)
         shapely.prepare(self.free)
         self.radius = radius
         rings = []

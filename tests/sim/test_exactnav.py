@@ -232,3 +232,16 @@ def test_contact_with_a_short_wall_end_goes_straight_round_it():
         for goal in ((3.0, -0.5), (3.0, 0.5)):
             d = grid.geodesic_field(goal).distance(*p)
             assert ref.distance(p, goal) - 1e-3 <= d <= ref.distance(p, goal) + 0.004, (p, goal, d)
+
+
+@pytest.mark.parametrize("extra", [0.0005, 0.002, 0.02])
+def test_paths_bend_through_a_gap_barely_wider_than_the_disc(extra):
+    """A gap 2r + 0.5 mm wide leaves no room for the corners' polygon vertices at their usual
+    place; a path that must bend in the gap still goes through it (vertices moved closer to
+    their corner), as long as the exact reference says."""
+    spec = _gap_scene(2 * R + extra)
+    grid = ExactNavGrid(spec, R, 1.5)
+    ref = ReferencePlanner(spec, R, quad_segs=16)
+    for start, goal in (((1.0, 0.4), (3.0, 1.6)), ((1.2, 1.7), (2.6, 0.3))):
+        d, d_ref = grid.geodesic_field(goal).distance(*start), ref.distance(start, goal)
+        assert math.isfinite(d_ref) and d_ref - 1e-3 <= d <= d_ref * 1.01, (extra, start, goal, d, d_ref)

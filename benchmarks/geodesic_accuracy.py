@@ -33,13 +33,13 @@ def _pct(x: np.ndarray) -> str:
             f"max {x.max():+.3f} %, min {x.min():+.3f} %")
 
 
-def _split_report(split: str, steps_episodes: int) -> None:
+def _split_report(split: str, steps_episodes: int, stored: bool = True) -> None:
     t0 = time.time()
     eps = split_episodes(split)
     old = {e.episode_id: e for e in split_episodes(split, version=1)}
     refs: dict[str, ReferencePlanner] = {}
     err_new, err_old, ratio = [], [], []
-    for e in eps:
+    for e in eps if stored else ():
         ref = refs.get(e.scene_id) or refs.setdefault(e.scene_id, ReferencePlanner(get_scene(e.scene_id), 0.1))
         d = ref.distance(e.start, e.goal)
         err_new.append(e.geodesic_distance / d - 1.0)
@@ -49,24 +49,33 @@ def _split_report(split: str, steps_episodes: int) -> None:
             d_old = ref.distance(o.start, o.goal)
             if math.isfinite(d_old):
                 err_old.append(o.geodesic_distance / d_old - 1.0)
+    if stored:
+        _stored_report(split, eps, refs, err_new, err_old, ratio, time.time() - t0)
+    if steps_episodes > 0:
+        _steps_report(split, eps, refs, steps_episodes)
+
+
+def _stored_report(split, eps, refs, err_new, err_old, ratio, seconds) -> None:
     ratio = np.asarray(ratio)
     worst = np.argsort(err_new)[::-1][:3]
-    print(f"{split}: {len(eps)} episodes, {len(refs)} scenes ({time.time() - t0:.0f} s)")
+    print(f"{split}: {len(eps)} episodes, {len(refs)} scenes ({seconds:.0f} s)")
     print(f"  version 2 stored geodesic vs reference: {_pct(err_new)}; the longest: "
           + ", ".join(f"{eps[i].episode_id} {100 * err_new[i]:+.3f} %" for i in worst))
     print(f"  version 1 stored geodesic vs reference: {_pct(err_old)} ({len(err_old)} episodes)")
     print(f"  reference geodesic / euclidean < 1.1: {(ratio < 1.1).mean():.3f} of episodes "
           f"(min {ratio.min():.3f}); geodesic in [{min(e.geodesic_distance for e in eps):.2f}, "
           f"{max(e.geodesic_distance for e in eps):.2f}] m")
-    if steps_episodes <= 0:
-        return
+
+
+def _steps_report(split, eps, refs, steps_episodes: int) -> None:
     env = sb3_egonav.make_env("habitat2019", split, width=16, height=16)
     expert = ShortestPathExpert(env)
     errs, outside = [], 0
     stride = max(1, len(eps) // steps_episodes)
     for i in range(0, len(eps), stride)[:steps_episodes]:
         _, info = env.reset(options={"episode_index": i})
-        ref = refs[eps[i].scene_id]
+        sid = eps[i].scene_id
+        ref = refs.get(sid) or refs.setdefault(sid, ReferencePlanner(get_scene(sid), 0.1))
         done = False
         while True:
             d_ref = ref.distance(info["pose"][:2], eps[i].goal)
@@ -88,9 +97,10 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--splits", nargs="+", default=["val", "test"])
     p.add_argument("--steps-episodes", type=int, default=40, help="episodes walked by the expert per split")
+    p.add_argument("--steps-only", action="store_true", help="skip the stored distances")
     args = p.parse_args()
     for split in args.splits:
-        _split_report(split, args.steps_episodes)
+        _split_report(split, args.steps_episodes, stored=not args.steps_only)
 
 
 if __name__ == "__main__":

@@ -28,6 +28,8 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from sb3_egonav.scenes.spec import SceneSpec
 from sb3_egonav.sim.navgrid import NavGrid, NoPathError, rasterize_scene
@@ -408,8 +410,6 @@ class VisibilityGraph:
         return np.concatenate(nodes), np.concatenate(lengths)
 
     def _make_edges(self):
-        from scipy.sparse import coo_matrix
-
         p = self.nodes
         n = len(p)
         i, j = np.triu_indices(n, k=1)
@@ -434,9 +434,6 @@ class VisibilityGraph:
 
     def field(self, goal: Sequence[float]) -> ExactGeodesicField:
         """Shortest-path distances from every vertex to ``goal`` (one Dijkstra)."""
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import dijkstra
-
         gx, gy = float(goal[0]), float(goal[1])
         n = len(self.nodes)
         vis = self.visible_nodes(gx, gy)

@@ -163,8 +163,10 @@ def _run_cli(args: list[str], **kwargs) -> subprocess.Popen:
 @pytest.mark.parametrize("command", ["evaluate", "demo"])
 def test_ctrl_c_keeps_the_episodes_and_the_rerun_resumes(tmp_path, command) -> None:
     """A real run interrupted with SIGINT once its first episode is kept: one line saying what was
-    kept, no traceback, exit status 130; the same command again gives the uninterrupted table."""
-    n = 6
+    kept, no traceback, exit status 130; the same command again gives the uninterrupted table.
+    All 30 tiny episodes are asked for so that the run cannot end between the first record and the
+    signal (an expert episode at size 32 takes a few hundredths of a second)."""
+    n = 30
     common = ["--split", "tiny", "--size", "32", "--episodes", str(n), "--workers", "2", "--quiet"]
     if command == "evaluate":
         records = tmp_path / "run" / "records.jsonl"
@@ -179,7 +181,7 @@ def test_ctrl_c_keeps_the_episodes_and_the_rerun_resumes(tmp_path, command) -> N
     while time.time() < deadline and proc.poll() is None:
         if records.exists() and records.read_text().count("\n") >= 1:
             break
-        time.sleep(0.05)
+        time.sleep(0.005)
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
@@ -187,7 +189,7 @@ def test_ctrl_c_keeps_the_episodes_and_the_rerun_resumes(tmp_path, command) -> N
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
     assert "pybullet build time" not in err + out
     kept = len(read_records(records))
-    assert 1 <= kept < n, err
+    assert 1 <= kept <= n // 3, err  # the workers stop at once: no episode started after the signal
     line = [ln for ln in err.splitlines() if ln.startswith("interrupted")]
     assert line == [f"interrupted: {kept} of {n} episodes kept in {records}; run the same command again to resume"]
 

@@ -634,12 +634,13 @@ def _counting_args(env_args: Mapping[str, Any]) -> dict[str, Any]:
     return args
 
 
-def _worker_main(job: _Job, tasks: Any, out: Any) -> None:
+def _worker_main(job: _Job, tasks: Any, out: Any, stop: Any) -> None:
     """Worker process: play the episode indices taken from ``tasks`` (until a ``None``) and send
     each record to the ``out`` queue as soon as it is made. Pulling one episode at a time keeps
     the workers equally busy however the episode lengths vary (an episode's record does not
-    depend on the worker). Ctrl-C is left to the parent, which keeps the finished episodes and
-    ends the workers; a worker whose parent has gone stops at its next episode."""
+    depend on the worker). Ctrl-C is left to the parent: it sets ``stop``, after which a worker
+    starts and sends nothing more, keeps the records already sent and ends the workers. A worker
+    whose parent has gone stops at its next episode."""
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         from sb3_egonav.console import silence_pybullet_banner
@@ -658,7 +659,7 @@ def _worker_main(job: _Job, tasks: Any, out: Any) -> None:
         try:
             runner = make_runner(job.agent, env, job.deterministic, device=job.device)
             while (i := tasks.get()) is not None:
-                if parent is not None and not parent.is_alive():
+                if stop.is_set() or (parent is not None and not parent.is_alive()):
                     return
                 rec = run_episode(
                     env,
@@ -668,6 +669,8 @@ def _worker_main(job: _Job, tasks: Any, out: Any) -> None:
                     record_shortest_path=job.record_shortest_path,
                     **job.labels,
                 )
+                if stop.is_set():
+                    return
                 out.put(("record", rec.to_dict()))
         finally:
             env.close()
@@ -698,17 +701,18 @@ def _run_parallel(
     jobs: list[_Job], indices: Sequence[int], keep: Callable[[EpisodeRecord], None]
 ) -> None:
     """Run one spawned process per job; they share the episode ``indices`` through a task queue.
-    Each record is handed to ``keep`` as it arrives; on Ctrl-C the records already sent are kept
-    too, then the workers are ended."""
+    Each record is handed to ``keep`` as it arrives; on Ctrl-C the workers are told to stop, the
+    records already sent are kept too, then the workers are ended."""
     ctx = mp.get_context("spawn")
     out = ctx.Queue()
     tasks = ctx.Queue()
+    stop = ctx.Event()
     for i in indices:
         tasks.put(int(i))
     for _ in jobs:
         tasks.put(None)
     total = len(indices)
-    procs = [ctx.Process(target=_worker_main, args=(job, tasks, out), daemon=True) for job in jobs]
+    procs = [ctx.Process(target=_worker_main, args=(job, tasks, out, stop), daemon=True) for job in jobs]
     with _children_ignore_sigint():
         for p in procs:
             p.start()
@@ -735,6 +739,7 @@ def _run_parallel(
                 raise RuntimeError(f"evaluation worker failed:\n{payload}")
         completed = True
     except KeyboardInterrupt:
+        stop.set()  # nothing new is started or sent: the drain below ends
         while True:  # the episodes that finished before the interrupt
             try:
                 kind, payload = out.get(timeout=0.05)

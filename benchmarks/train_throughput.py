@@ -72,7 +72,7 @@ def _make_envs(args: argparse.Namespace) -> Callable[[], VecEnv]:
         return fake
 
     def real() -> VecEnv:
-        from sb3_egonav.envs.factory import make_vec_env
+        from sb3_egonav.make import make_vec_env
 
         extra = {"workers": args.workers} if args.vec_env == "batched" else {}
         return make_vec_env(

@@ -76,7 +76,7 @@ def env_steps_per_s(venv: Any, steps: int, seed: int = 0, warmup: int = 10) -> t
 
 def measure_t_env(env_kwargs: dict[str, Any], steps: int, seed: int = 0) -> float:
     """Seconds per step of one env in this process (random actions, resets included)."""
-    from sb3_egonav.envs.factory import make_env
+    from sb3_egonav.make import make_env
 
     env = make_env(seed=seed, **env_kwargs)
     rng = np.random.default_rng(seed)
@@ -186,8 +186,7 @@ def measure_t_upd(policy: Any, n_envs: int, n_steps: int, reps: int = 3) -> floa
 
 
 def _train_steps_per_s(venv: Any, n_envs: int, n_steps: int, timesteps: int, lstm_hidden: int) -> float:
-    from sb3_egonav.policies import EgoNavLstmPolicy, FastRecurrentPPO
-    from sb3_egonav.policies.train import paper_ppo_kwargs
+    from sb3_egonav.policies import EgoNavLstmPolicy, FastRecurrentPPO, paper_ppo_kwargs
 
     model = FastRecurrentPPO(EgoNavLstmPolicy, venv, seed=0, device="cpu",
                              policy_kwargs=dict(lstm_hidden_size=lstm_hidden),
@@ -218,7 +217,7 @@ def main() -> None:
     args = p.parse_args()
     th.set_num_threads(args.threads)
     from sb3_egonav.envs.batched import default_workers, usable_cores
-    from sb3_egonav.envs.factory import make_vec_env
+    from sb3_egonav.make import make_vec_env
 
     cores = usable_cores()
     workers = args.workers or cores
@@ -254,7 +253,7 @@ def main() -> None:
         print(f"\n{_load()}")
         return
     t_env = measure_t_env(env_kwargs, steps=max(200, args.steps))
-    from sb3_egonav.envs.factory import make_env
+    from sb3_egonav.make import make_env
 
     probe = make_env(**env_kwargs)
     policy = _policy(probe.observation_space, probe.action_space, args.lstm_hidden)

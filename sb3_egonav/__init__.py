@@ -9,8 +9,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from sb3_egonav.envs import ENV_IDS, register_envs
+from sb3_egonav.envs import ENV_IDS
 from sb3_egonav.envs.config import PRESET_DESCRIPTIONS as presets
+from sb3_egonav.make import register_envs
 
 __version__ = "0.1.0"
 
@@ -29,14 +30,14 @@ __all__ = [
 ]
 
 _LAZY = {
-    "make_env": ("sb3_egonav.envs.factory", "make_env"),
-    "make_vec_env": ("sb3_egonav.envs.factory", "make_vec_env"),
+    "make_env": ("sb3_egonav.make", "make_env"),
+    "make_vec_env": ("sb3_egonav.make", "make_vec_env"),
     "PointNavEnv": ("sb3_egonav.envs.pointnav", "PointNavEnv"),
     "swap_odometer": ("sb3_egonav.wrappers.swap", "swap_odometer"),
-    "load_pretrained": ("sb3_egonav.pretrained", "load_pretrained"),
+    "load_pretrained": ("sb3_egonav.evaluation.evaluate", "load_pretrained"),
     "evaluate": ("sb3_egonav.evaluation.evaluate", "evaluate"),
-    "train_policy": ("sb3_egonav.policies.train", "train_policy"),
-    "train_odometer": ("sb3_egonav.odometry.train", "train_odometer"),
+    "train_policy": ("sb3_egonav.pipelines.train_policy", "train_policy"),
+    "train_odometer": ("sb3_egonav.pipelines.train_odometer", "train_odometer"),
 }
 
 
@@ -51,6 +52,7 @@ def __getattr__(name: str) -> Any:
 
 def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_LAZY))
+
 
 
 register_envs()

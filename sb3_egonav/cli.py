@@ -11,39 +11,41 @@ from __future__ import annotations
 
 import argparse
 import difflib
-import importlib
+import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from sb3_egonav import __version__
 from sb3_egonav.console import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
     EXIT_STATUS_HELP,
     EXIT_USAGE,
     HelpFormatter,
+    command_parser,
+    silence_pybullet_banner,
 )
+from sb3_egonav.envs.config import PRESET_DESCRIPTIONS, PRESETS, resolve_config
+from sb3_egonav.evaluation import episode_seed, evaluate, resolve_agent
+from sb3_egonav.evaluation.evaluate import AGENT_HELP, AGENT_SPEC
+from sb3_egonav.evaluation.video import labelled_frame, replay_record_video
+from sb3_egonav.make import VEC_ENV_CHOICES, make_env
+from sb3_egonav.odometry.dataset import DEPTH_ENCODINGS, SPLITS
+from sb3_egonav.odometry.export import export_odometer
+from sb3_egonav.pipelines.collect import collect_splits
+from sb3_egonav.pretrained import available, model_info, pretrained_path
+from sb3_egonav.wrappers.localization import LOCALIZATION_KINDS
 
 __all__ = ["main", "COMMANDS", "UsageError", "DEFAULT_WORKERS"]
 
-#: Commands whose argument parsing lives in the module that implements them.
-_DELEGATED = {
-    "collect-egomotion": ("sb3_egonav.odometry.collect", "collect an egomotion dataset (train / val-seen / val-unseen)"),
-    "train-odometer": ("sb3_egonav.odometry.train", "train a visual odometer on an egomotion dataset"),
-    "evaluate-odometer": ("sb3_egonav.odometry.evaluate", "evaluate a visual odometer (errors, drift)"),
-    "export-odometer": ("sb3_egonav.odometry.export", "copy an odometer with its inference defaults, without local paths"),
-    "train-policy": ("sb3_egonav.policies.train", "train a PointNav policy with RecurrentPPO"),
-    "export-policy": ("sb3_egonav.policies.export", "save a trained model without its optimizer state"),
-    "reproduce": ("sb3_egonav.evaluation.reproduce", "reproduce the paper's results tables on our houses"),
-}
-
-COMMANDS = ("demo", "presets", "generate-episodes", "evaluate", "render", *_DELEGATED)
+COMMANDS = ("demo", "presets", "generate-episodes", "evaluate", "render", "collect-egomotion", "train-odometer",
+            "evaluate-odometer", "export-odometer", "train-policy", "export-policy", "reproduce")
 
 #: Evaluation worker processes of every command that evaluates (one per core of a 2-core laptop).
 DEFAULT_WORKERS = 2
 _SPLITS = ("train", "val", "test", "tiny")
-_LOCALIZATIONS = ("gt", "none", "dead_reckoning", "ego")
 _ODOMETER_HELP = (
     "the odometer of --localization ego: a checkpoint path, pretrained:<name> (a bundled "
     "odometer), oracle, dead_reckoning or gicp; a '+gicp' suffix refines it by depth "
@@ -79,10 +81,6 @@ def _integer(text: str) -> int:
 
 def _bundled(kind: str) -> list[str]:
     """Names of the bundled models of one kind (empty where none are installed)."""
-    try:
-        from sb3_egonav.pretrained import available, model_info
-    except ImportError:
-        return []
     return [n for n in available() if model_info(n).get("kind") == kind]
 
 
@@ -106,8 +104,6 @@ def _print_config(command: str, **fields: Any) -> None:
 
 # --------------------------------------------------------------------------- commands
 def _demo(args: argparse.Namespace) -> int:
-    from sb3_egonav.evaluation import evaluate
-
     out = Path(args.out)
     agent, localization, odometer, name = _demo_agent(args)
     if args.walls:
@@ -146,7 +142,6 @@ def _demo(args: argparse.Namespace) -> int:
           f"{len(res.records)} episodes{f' ({resumed} resumed from {records})' if resumed else ''}, "
           "mean [95% CI]:\n")
     print(res.table())
-    from sb3_egonav.envs.config import resolve_config
     from sb3_egonav.evaluation.plots import plot_trajectory
     from sb3_egonav.tasks.splits import get_navgrid
 
@@ -156,9 +151,6 @@ def _demo(args: argparse.Namespace) -> int:
     fig = plot_trajectory(rec, grid, out / "trajectory.png")
     print(f"\nrecords: {records}\ntrajectory figure (episode {rec.episode_id}): {fig}")
     if not args.no_video:
-        from sb3_egonav.envs.factory import make_env
-        from sb3_egonav.evaluation.video import replay_record_video
-
         env = make_env(args.preset, args.split, localization=localization, odometer=odometer,
                        render_mode="rgb_array", **env_kwargs)
         try:
@@ -175,10 +167,6 @@ def _demo_agent(args: argparse.Namespace) -> tuple[str, str, str | None, str]:
     if args.agent == "expert":
         return "expert", "gt", None, "shortest-path expert"
     classic_label = "classic mapping + planning, localized by the bundled odometer"
-    try:
-        from sb3_egonav.pretrained import available, pretrained_path
-    except ImportError:
-        available = None
     # the noisy preset gets the odometer (and, where bundled, the policy) re-trained for its noise
     noisy = args.preset == "noisy"
     odo_name, policy_name = ("noisy", "ego_policy_noisy") if noisy else ("noiseless", "ego_policy")
@@ -200,8 +188,6 @@ def _demo_agent(args: argparse.Namespace) -> tuple[str, str, str | None, str]:
 
 
 def _presets(args: argparse.Namespace) -> int:
-    from sb3_egonav.envs.config import PRESET_DESCRIPTIONS, resolve_config
-
     for name, desc in PRESET_DESCRIPTIONS.items():
         print(f"{name:14s} {desc}")
         if args.verbose:
@@ -212,7 +198,6 @@ def _presets(args: argparse.Namespace) -> int:
 
 
 def _generate_episodes(args: argparse.Namespace) -> int:
-    from sb3_egonav.envs.config import resolve_config
     from sb3_egonav.tasks.splits import EPISODE_SEEDS, generate_split_episodes, save_split_episodes
 
     cfg = resolve_config(args.preset)
@@ -225,8 +210,6 @@ def _generate_episodes(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from sb3_egonav.evaluation import evaluate, resolve_agent
-
     try:
         resolved = resolve_agent(args.agent)
     except ValueError as exc:
@@ -254,9 +237,6 @@ def _render(args: argparse.Namespace) -> int:
     from PIL import Image
 
     from sb3_egonav.agents import ShortestPathExpert
-    from sb3_egonav.envs.factory import make_env
-    from sb3_egonav.evaluation import episode_seed
-    from sb3_egonav.evaluation.video import labelled_frame
 
     env = make_env(args.preset, args.split, render_mode="rgb_array", rgb=True, width=args.size,
                    height=args.size)
@@ -292,9 +272,6 @@ def _sub(sub: Any, name: str, help_text: str, description: str | None = None) ->
 
 def _build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
     """The top-level parser and the parser of each built-in command."""
-    from sb3_egonav import __version__
-    from sb3_egonav.envs.config import PRESETS
-    from sb3_egonav.evaluation.evaluate import AGENT_HELP, AGENT_SPEC
 
     presets = tuple(PRESETS)
     p = argparse.ArgumentParser(
@@ -351,7 +328,7 @@ def _build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argumen
     e.add_argument("agent", metavar="AGENT", help=f"{AGENT_SPEC} ({AGENT_HELP})")
     e.add_argument("--preset", choices=presets, default="habitat2019", help="env preset")
     e.add_argument("--split", choices=_SPLITS, default="val", help="episode split")
-    e.add_argument("--localization", default="gt", choices=_LOCALIZATIONS,
+    e.add_argument("--localization", default="gt", choices=LOCALIZATION_KINDS,
                    help="where the policy's goal vector comes from: gt (GPS+Compass), none (the goal at "
                    "the start), dead_reckoning (nominal motion integrated), ego (an odometer, --odometer)")
     e.add_argument("--odometer", default=None, help=_ODOMETER_HELP)
@@ -387,9 +364,267 @@ def _build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argumen
     r.add_argument("--out", default="frame.png", help="output PNG")
     r.set_defaults(func=_render)
 
-    for name, (_, help_text) in _DELEGATED.items():
-        sub.add_parser(name, help=help_text, add_help=False)
+    for name, (help_text, _, _) in _PIPELINE_COMMANDS.items():
+        sub.add_parser(name, help=help_text, add_help=False)  # the full parser: _pipeline_parser
     return p, parsers
+
+
+# --------------------------------------------------------------------------- pipeline commands
+# Their parsers are built only when the command runs: the choices of some flags come from
+# modules that import torch, which ``sb3-egonav --help`` does not need.
+def _key_values(items: Sequence[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` items as a dict, each value read as JSON where it parses (else a string)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        if "=" not in item:
+            raise UsageError(f"expected KEY=VALUE, got {item!r}")
+        key, value = item.split("=", 1)
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def _add_collect_egomotion(p: argparse.ArgumentParser) -> None:
+    p.add_argument("out_dir", help="dataset folder (one sub-folder per split)")
+    p.add_argument("--preset", default="habitat2019", choices=tuple(PRESETS), help="env preset")
+    p.add_argument("--splits", nargs="+", default=list(SPLITS), choices=list(SPLITS), help="splits to collect")
+    p.add_argument("--pairs-per-scene", type=_positive, default=1000, help="train pairs per house")
+    p.add_argument("--val-pairs-per-scene", type=_positive, default=None,
+                   help="val pairs per house (default: a tenth of --pairs-per-scene)")
+    p.add_argument("--pairs-per-episode", type=_positive, default=8, help="pairs kept per episode")
+    p.add_argument("--workers", type=_positive, default=DEFAULT_WORKERS, help="worker processes")
+    p.add_argument("--exploration", type=float, default=0.1,
+                   help="probability of a random motion action instead of the expert's")
+    p.add_argument("--seed", type=_non_negative, default=0, help="base seed")
+    p.add_argument("--width", type=_positive, default=None, help="camera width (default: the preset's)")
+    p.add_argument("--height", type=_positive, default=None, help="camera height (default: the preset's)")
+    p.add_argument("--rgb", action="store_true", help="also keep RGB frames")
+    p.add_argument("--depth-encoding", default="uint16_mm", choices=list(DEPTH_ENCODINGS), help="depth storage")
+    p.add_argument("--gaps", type=_positive, nargs="+", default=[1],
+                   help="step gaps of the train pairs, each drawn uniformly from this list (e.g. 1 1 2 3 4: "
+                   "half consecutive pairs, half multi-step ones for keyframe odometers); the val splits "
+                   "keep consecutive pairs")
+    p.set_defaults(func=_collect_egomotion)
+
+
+def _collect_egomotion(args: argparse.Namespace) -> int:
+    overrides: dict[str, Any] = {k: getattr(args, k) for k in ("width", "height") if getattr(args, k)}
+    if args.rgb:
+        overrides["rgb"] = True
+    collect_splits(args.out_dir, preset=args.preset, pairs_per_scene=args.pairs_per_scene,
+                   val_pairs_per_scene=args.val_pairs_per_scene, splits=args.splits,
+                   pairs_per_episode=args.pairs_per_episode, n_workers=args.workers,
+                   exploration=args.exploration, seed=args.seed, depth_encoding=args.depth_encoding,
+                   train_gaps=args.gaps, **overrides)
+    return 0
+
+
+def _add_train_odometer(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dataset_dir", help="egomotion dataset (from collect-egomotion)")
+    p.add_argument("out_path", help="the odometer checkpoint to write (.pt)")
+    p.add_argument("--model", default="paper", choices=["paper", "resnet"], help="VO network")
+    p.add_argument("--epochs", type=_positive, default=20, help="passes over the train split")
+    p.add_argument("--batch-size", type=_positive, default=128, help="pairs per batch")
+    p.add_argument("--lr", type=float, default=5e-4, help="Adam learning rate")
+    p.add_argument("--schedule", default="cosine", choices=["cosine", "step", "none"], help="learning-rate schedule")
+    p.add_argument("--device", default="auto", help="torch device")
+    p.add_argument("--no-flip", action="store_true", help="disable flip augmentation")
+    p.add_argument("--no-action", action="store_true", help="disable action conditioning")
+    p.add_argument("--channels", default="depth", choices=["depth", "rgbd"], help="input channels")
+    p.add_argument("--dropout", type=float, default=0.0, help="dropout of the regression head")
+    p.add_argument("--seed", type=_non_negative, default=0, help="training seed")
+    p.add_argument("--no-resume", action="store_true", help="start over instead of resuming a checkpoint")
+    p.add_argument("--log-dir", default=None, help="TensorBoard log folder")
+    p.add_argument("--threads", type=_positive, default=None, help="torch CPU threads")
+    p.add_argument("--model-kwargs", default="{}", help="JSON dict of extra model arguments")
+    p.add_argument("--geometric-inputs", action="store_true",
+                   help="add the source depth warped by the nominal motion as input and refine iteratively")
+    p.add_argument("--refine-iterations", type=_positive, default=4, help="refinement passes at inference")
+    p.add_argument("--init-from", default=None,
+                   help="fine-tune this odometer checkpoint (a path or pretrained:<name>) instead of "
+                   "training from random weights")
+    p.set_defaults(func=_train_odometer)
+
+
+def _train_odometer(args: argparse.Namespace) -> int:
+    import torch
+
+    from sb3_egonav.pipelines.train_odometer import train_odometer
+
+    try:
+        model_kwargs = json.loads(args.model_kwargs)
+    except json.JSONDecodeError as exc:
+        raise UsageError(f"--model-kwargs is not a JSON object: {exc}") from None
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    path = train_odometer(
+        args.dataset_dir, args.out_path, model=args.model, epochs=args.epochs, batch_size=args.batch_size,
+        lr=args.lr, schedule=args.schedule, device=args.device, flip_augment=not args.no_flip,
+        action_conditioning=not args.no_action, channels=args.channels, dropout=args.dropout,
+        seed=args.seed, resume=not args.no_resume, log_dir=args.log_dir, model_kwargs=model_kwargs,
+        geometric_inputs=args.geometric_inputs, refine_iterations=args.refine_iterations,
+        init_from=args.init_from,
+    )
+    print(f"wrote {path}")
+    return 0
+
+
+def _add_evaluate_odometer(p: argparse.ArgumentParser) -> None:
+    p.add_argument("odometer", help="odometer checkpoint or specification (e.g. pretrained:noisy+manhattan)")
+    p.add_argument("dataset_dir", nargs="?", default=None, help="egomotion dataset for the per-step errors")
+    p.add_argument("--plot", default=None, help="write error histograms to this image")
+    p.add_argument("--drift-preset", default=None, choices=tuple(PRESETS), help="also measure drift in this preset")
+    p.add_argument("--drift-episodes", type=_positive, default=20, help="expert episodes of the drift")
+    p.add_argument("--drift-steps", type=_positive, default=100, help="steps per drift episode")
+    p.add_argument("--device", default="cpu", help="torch device")
+    p.set_defaults(func=_evaluate_odometer)
+
+
+def _evaluate_odometer(args: argparse.Namespace) -> int:
+    from sb3_egonav.evaluation.odometry import evaluate_odometer, odometry_drift
+
+    if not args.dataset_dir and not args.drift_preset:
+        raise UsageError("give a dataset folder (per-step errors), --drift-preset (drift), or both")
+    report: dict[str, Any] = {}
+    if args.dataset_dir:
+        report["per_step"] = evaluate_odometer(args.odometer, args.dataset_dir, plot_path=args.plot,
+                                               device=args.device)
+    if args.drift_preset:
+        drift = odometry_drift(args.odometer, args.drift_preset, n_episodes=args.drift_episodes,
+                               steps=args.drift_steps, device=args.device)
+        for k in ("ego", "dead_reckoning"):
+            drift[k].pop("position_curve")
+        report["drift"] = drift
+    print(json.dumps(report, indent=1))
+    return 0
+
+
+def _add_export_odometer(p: argparse.ArgumentParser) -> None:
+    p.add_argument("src", help="odometer checkpoint (.pt)")
+    p.add_argument("dst", help="output checkpoint (.pt)")
+    flip = p.add_mutually_exclusive_group()
+    flip.add_argument("--flip-average", dest="flip", action="store_true", default=None,
+                      help="average each prediction with that of the mirrored pair by default")
+    flip.add_argument("--no-flip-average", dest="flip", action="store_false", help="no flip averaging by default")
+    p.add_argument("--refine-iterations", type=_positive, default=None,
+                   help="refinement passes of a geometric-input odometer")
+    p.set_defaults(func=_export_odometer)
+
+
+def _export_odometer(args: argparse.Namespace) -> int:
+    from sb3_egonav.odometry.odometer import Odometer
+
+    out = export_odometer(args.src, args.dst, flip_average=args.flip, refine_iterations=args.refine_iterations)
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB): {Odometer.load(out)!r}")
+    return 0
+
+
+def _add_train_policy(p: argparse.ArgumentParser) -> None:
+    from sb3_egonav.policies.aux_ppo import AUX_KINDS
+
+    p.add_argument("--localization", default="gt", choices=LOCALIZATION_KINDS, help="the policy's goal source")
+    p.add_argument("--preset", default="habitat2019", choices=tuple(PRESETS), help="env preset")
+    p.add_argument("--total-timesteps", type=_positive, default=1_000_000, help="env steps of PPO")
+    p.add_argument("--n-envs", type=_positive, default=2, help="parallel envs")
+    p.add_argument("--odometer", default=None, help=_ODOMETER_HELP)
+    p.add_argument("--aux", default=None, choices=AUX_KINDS, help="auxiliary loss")
+    p.add_argument("--bc-episodes", type=_non_negative, default=0, help="behaviour-cloning warm start episodes")
+    p.add_argument("--seed", type=_non_negative, default=0, help="training seed")
+    p.add_argument("--out-dir", default=None, help="run folder (default: egonav_runs/<name>)")
+    p.add_argument("--eval-freq", type=_non_negative, default=50_000, help="env steps between evaluations")
+    p.add_argument("--eval-episodes", type=_positive, default=20, help="val episodes per evaluation")
+    p.add_argument("--no-resume", action="store_true", help="start over instead of resuming the latest checkpoint")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--device", default="auto", help="torch device")
+    p.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE", help="env arguments")
+    p.add_argument("--ppo-kwargs", nargs="*", default=[], metavar="KEY=VALUE", help="RecurrentPPO arguments")
+    p.add_argument("--bc-kwargs", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="behaviour_cloning arguments, e.g. epochs=6 dagger_iters=3 n_workers=2")
+    p.add_argument("--init-from", default=None, help="saved model (or pretrained:<name>) to start from")
+    p.add_argument("--vec-env", default="subproc", choices=VEC_ENV_CHOICES,
+                   help="subproc: a process per env; batched: --workers processes, n_envs/workers envs each")
+    p.add_argument("--workers", type=_positive, default=None,
+                   help="with --vec-env batched: worker processes, dividing --n-envs (default: the cores)")
+    p.add_argument("--checkpoint-freq", type=_positive, default=100_000, help="checkpoint period in env steps")
+    p.add_argument("--critic-warmup-steps", type=_non_negative, default=0,
+                   help="PPO steps with the actor frozen (only the critic learns) at the start")
+    p.add_argument("--threads", type=_positive, default=1, help="torch threads")
+    p.set_defaults(func=_train_policy)
+
+
+def _train_policy(args: argparse.Namespace) -> int:
+    import torch
+
+    from sb3_egonav.pipelines.train_policy import train_policy
+
+    env_kwargs, bc_kwargs, ppo_kwargs = (_key_values(x) for x in (args.env_kwargs, args.bc_kwargs, args.ppo_kwargs))
+    torch.set_num_threads(args.threads)
+    path = train_policy(
+        localization=args.localization, preset=args.preset, total_timesteps=args.total_timesteps,
+        n_envs=args.n_envs, odometer=args.odometer, aux=args.aux, warm_start_bc_episodes=args.bc_episodes,
+        seed=args.seed, out_dir=args.out_dir, eval_freq=args.eval_freq, eval_episodes=args.eval_episodes,
+        resume=not args.no_resume, progress=not args.no_progress, device=args.device,
+        env_kwargs=env_kwargs, verbose=1, bc_kwargs=bc_kwargs, init_from=args.init_from,
+        vec_env_cls=args.vec_env, workers=args.workers, critic_warmup_steps=args.critic_warmup_steps,
+        checkpoint_freq=args.checkpoint_freq, **ppo_kwargs,
+    )
+    print(path)
+    return 0
+
+
+def _add_export_policy(p: argparse.ArgumentParser) -> None:
+    p.add_argument("src", help="saved model (.zip)")
+    p.add_argument("dst", help="output .zip")
+    p.set_defaults(func=_export_policy)
+
+
+def _export_policy(args: argparse.Namespace) -> int:
+    from sb3_egonav.policies.export import export_policy
+
+    out = export_policy(args.src, args.dst)
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
+    return 0
+
+
+def _add_reproduce(p: argparse.ArgumentParser) -> None:
+    from sb3_egonav.pipelines.reproduce import SIZES, TABLES
+
+    p.add_argument("out_dir", nargs="?", default="egonav_reproduce", help="working folder")
+    p.add_argument("--size", choices=sorted(SIZES), default="quick",
+                   help="quick: about an hour on 2 CPU cores; full: days on 2 cores; smoke: minutes, "
+                   "checks the pipeline only")
+    p.add_argument("--eval-episodes", type=_positive, default=None, help="val episodes per row (default: the size's)")
+    p.add_argument("--workers", type=_positive, default=DEFAULT_WORKERS, help="evaluation worker processes")
+    p.add_argument("--tables", nargs="+", choices=sorted(TABLES), default=["noiseless", "noisy"],
+                   help="which tables to make")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=_reproduce)
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from sb3_egonav.pipelines.reproduce import reproduce
+
+    reproduce(args.out_dir, args.size, args.eval_episodes, args.workers, args.tables, not args.no_progress)
+    return 0
+
+
+#: Command -> (one-line help, description or None, add_arguments).
+_PIPELINE_COMMANDS: dict[str, tuple[str, str | None, Any]] = {
+    "collect-egomotion": ("collect an egomotion dataset (train / val-seen / val-unseen)", None,
+                          _add_collect_egomotion),
+    "train-odometer": ("train a visual odometer on an egomotion dataset", None, _add_train_odometer),
+    "evaluate-odometer": ("evaluate a visual odometer (errors, drift)", None, _add_evaluate_odometer),
+    "export-odometer": ("copy an odometer with its inference defaults, without local paths", None,
+                        _add_export_odometer),
+    "train-policy": ("train a PointNav policy with RecurrentPPO", None, _add_train_policy),
+    "export-policy": ("save a trained model without its optimizer state", None, _add_export_policy),
+    "reproduce": ("reproduce the paper's results tables on our houses",
+                  "Reproduce the paper's results tables on our houses. Every stage whose artifacts exist "
+                  "in OUT_DIR is skipped, and an interrupted evaluation resumes from its records: run the "
+                  "same command again to go on.", _add_reproduce),
+}
 
 
 def _suggestion(unknown: Sequence[str], parser: argparse.ArgumentParser) -> str:
@@ -417,46 +652,32 @@ def _interrupted(exc: KeyboardInterrupt) -> int:
     return EXIT_INTERRUPTED
 
 
-def _run_delegated(argv: list[str]) -> int:
-    """A command whose parser lives in its module."""
-    from sb3_egonav.console import silence_pybullet_banner
-
-    module, _ = _DELEGATED[argv[0]]
-    silence_pybullet_banner()
-    try:
-        mod = importlib.import_module(module)
-    except ImportError as exc:
-        print(f"error: command {argv[0]!r} is not available: {exc}", file=sys.stderr)
-        return EXIT_FAILED
-    sys.argv[0] = f"sb3-egonav {argv[0]}"
-    try:
-        rc = mod.main(argv[1:])
-    except KeyboardInterrupt as exc:
-        return _interrupted(exc)
-    except (ValueError, FileNotFoundError, RuntimeError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_FAILED
-    return rc if isinstance(rc, int) else 0
+def _pipeline_parser(name: str) -> argparse.ArgumentParser:
+    """The full parser of a pipeline command."""
+    help_text, description, add_arguments = _PIPELINE_COMMANDS[name]
+    p = command_parser(prog=f"sb3-egonav {name}", description=description or help_text[0].upper() + help_text[1:])
+    add_arguments(p)
+    return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``sb3-egonav``: the command's exit status (a wrong command line exits with
     status 2 after printing the command's usage)."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] in _DELEGATED:
-        return _run_delegated(argv)
     parser, parsers = _build_parser()
-    args, unknown = parser.parse_known_args(argv)
-    command = getattr(args, "command", None)
-    owner = parsers.get(command, parser)
+    if argv and argv[0] in _PIPELINE_COMMANDS:
+        command, owner = argv[0], _pipeline_parser(argv[0])
+        args, unknown = owner.parse_known_args(argv[1:])
+    else:
+        args, unknown = parser.parse_known_args(argv)
+        command = getattr(args, "command", None)
+        owner = parsers.get(command, parser)
     if unknown:
         owner.error(f"unrecognized arguments: {' '.join(unknown)}{_suggestion(unknown, owner)}")
     if command is None:
         parser.print_help()
         return 0
     if command != "presets":
-        from sb3_egonav.console import silence_pybullet_banner
-
         silence_pybullet_banner()
     try:
         return int(args.func(args) or 0)

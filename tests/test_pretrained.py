@@ -106,7 +106,7 @@ def test_bundled_policy_loads_and_acts_with_any_localization():
 def test_bundled_noisy_odometer_drifts_far_less_than_dead_reckoning():
     """Integrated along expert steps under noisy actuation in unseen houses (the measured ratio
     over 20 episodes of 100 steps is 15x); its stored defaults are flip averaging and 4 passes."""
-    from sb3_egonav.odometry.evaluate import odometry_drift
+    from sb3_egonav.evaluation.odometry import odometry_drift
 
     odo = load_pretrained("noisy")
     assert odo.flip_average and odo.refine_iterations == 4
@@ -121,7 +121,7 @@ def test_bundled_keyframe_odometer_registers_against_keyframes():
     really registers against older frames (its estimates differ from frame-to-frame ones)."""
     import warnings
 
-    from sb3_egonav.odometry.evaluate import odometry_drift
+    from sb3_egonav.evaluation.odometry import odometry_drift
     from sb3_egonav.odometry.keyframe import KeyframeOdometer
 
     odo = load_pretrained("noisy_keyframe")
@@ -142,7 +142,7 @@ def test_walls_correct_the_bundled_noisy_odometer():
     expert episodes on the val houses: the heading's to a fraction, the position's less (on the
     exact geometry the agent slides along walls in contact, where a wall filling the view shows
     no motion along it; 8 episodes, since one wrong plane match decides 4)."""
-    from sb3_egonav.odometry.evaluate import odometry_drift
+    from sb3_egonav.evaluation.odometry import odometry_drift
 
     drift = {spec: odometry_drift(spec, preset="noisy", n_episodes=8, steps=100, seed=5, exploration=0.3)
              for spec in ("pretrained:noisy", "pretrained:noisy+manhattan")}  # fmt: skip

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from sb3_egonav.agents.classic import ClassicAgent
 from sb3_egonav.agents.expert import RandomAgent, ShortestPathExpert
 
 __all__ = ["ShortestPathExpert", "RandomAgent", "ClassicAgent"]
@@ -11,8 +12,6 @@ __all__ = ["ShortestPathExpert", "RandomAgent", "ClassicAgent"]
 
 def __getattr__(name: str) -> Any:
     if name == "ClassicAgent":
-        from sb3_egonav.agents.classic import ClassicAgent
-
         return ClassicAgent
     raise AttributeError(f"module 'sb3_egonav.agents' has no attribute {name!r}")
 

@@ -1,23 +1,22 @@
-"""PointNav environments: `PointNavEnv`, presets, `make_env`, gymnasium registration.
+"""PointNav environments: `PointNavEnv` (simulator + task), its presets and the gymnasium ids.
 
-Importing this package is cheap; the env classes load on first use.
+Importing this package is cheap; the env classes load on first use. Environments with a
+localization source are assembled above this package, by :mod:`sb3_egonav.make`.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+from sb3_egonav._deprecated import moved_name
 from sb3_egonav.envs.config import PRESET_DESCRIPTIONS, PRESETS, EnvConfig, resolve_config
 
 __all__ = [
     "PointNavEnv",
-    "make_env",
-    "make_vec_env",
     "EnvConfig",
     "PRESETS",
     "PRESET_DESCRIPTIONS",
     "resolve_config",
-    "register_envs",
     "ENV_IDS",
 ]
 
@@ -30,30 +29,13 @@ ENV_IDS = {
 }
 
 
-def register_envs() -> None:
-    """Register the ids of :data:`ENV_IDS` with gymnasium (idempotent, lazy entry points)."""
-    import gymnasium
-
-    for env_id, preset in ENV_IDS.items():
-        if env_id in gymnasium.registry:
-            continue
-        gymnasium.register(
-            id=env_id,
-            entry_point="sb3_egonav.envs.factory:make_env",
-            kwargs={"preset": preset},
-            max_episode_steps=500,
-        )
-
-
 def __getattr__(name: str) -> Any:
     if name == "PointNavEnv":
         from sb3_egonav.envs.pointnav import PointNavEnv
 
         return PointNavEnv
-    if name in ("make_env", "make_vec_env"):
-        from sb3_egonav.envs import factory
-
-        return getattr(factory, name)
+    if name in ("make_env", "make_vec_env", "register_envs"):
+        return moved_name(__name__, name, "sb3_egonav.make")
     raise AttributeError(f"module 'sb3_egonav.envs' has no attribute {name!r}")
 
 

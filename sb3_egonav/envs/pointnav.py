@@ -14,11 +14,17 @@ from gymnasium import spaces
 from sb3_egonav import geometry
 from sb3_egonav.actions import MOVE_FORWARD, NO_ACTION, STOP, TURN_LEFT
 from sb3_egonav.envs.config import EnvConfig, resolve_config
+from sb3_egonav.envs.topdown import compose_frame
 from sb3_egonav.metrics import EpisodeMetricsTracker
+from sb3_egonav.scenes import get_scene
+from sb3_egonav.sim.actuation_noise import make_actuation_noise
 from sb3_egonav.sim.camera import CameraSpec
 from sb3_egonav.sim.motion import move
+from sb3_egonav.sim.sensor_noise import GaussianRGBNoise, RedwoodDepthNoise
+from sb3_egonav.sim.world import BulletWorld
 from sb3_egonav.tasks.episodes import GEODESIC_VERSION, Episode, load_episodes
 from sb3_egonav.tasks.reward import pointnav_reward
+from sb3_egonav.tasks.splits import get_navgrid, split_episodes
 
 __all__ = ["PointNavEnv", "SPLIT_CHOICES"]
 
@@ -123,7 +129,6 @@ class PointNavEnv(gym.Env):
         self._episodes: tuple[Episode, ...] | None = None
         self._episode_index: dict[str, int] = {}
 
-        from sb3_egonav.sim.actuation_noise import make_actuation_noise
 
         self._actuation = make_actuation_noise(cfg.actuation_noise, cfg.noise_multiplier)
         if self._actuation is not None and cfg.noise_multiplier == 0.0:
@@ -131,12 +136,8 @@ class PointNavEnv(gym.Env):
         self._depth_noise = None
         self._rgb_noise = None
         if cfg.depth_noise > 0:
-            from sb3_egonav.sim.sensor_noise import RedwoodDepthNoise
-
             self._depth_noise = RedwoodDepthNoise(cfg.depth_noise, max_range=cfg.max_depth)
         if cfg.rgb and cfg.rgb_noise > 0:
-            from sb3_egonav.sim.sensor_noise import GaussianRGBNoise
-
             self._rgb_noise = GaussianRGBNoise(cfg.rgb_noise)
 
         obs = {
@@ -185,8 +186,6 @@ class PointNavEnv(gym.Env):
         if self._episodes is None:
             arg = self._episodes_arg
             if arg is None:
-                from sb3_egonav.tasks.splits import split_episodes
-
                 eps = split_episodes(
                     self.split, round(self.config.agent_radius, 2), round(self.config.agent_height, 2)
                 )
@@ -206,8 +205,6 @@ class PointNavEnv(gym.Env):
     def world(self):
         """The pybullet world (created on first use)."""
         if self._world is None:
-            from sb3_egonav.sim.world import BulletWorld
-
             self._world = BulletWorld(self.camera, renderer=self.config.renderer, rgb=self.config.rgb)
         return self._world
 
@@ -247,8 +244,6 @@ class PointNavEnv(gym.Env):
     def _load_scene(self, scene_id: str) -> None:
         if self.scene is not None and self.scene.scene_id == scene_id:
             return
-        from sb3_egonav.scenes import get_scene
-        from sb3_egonav.tasks.splits import get_navgrid
 
         spec = get_scene(scene_id)
         cfg = self.config
@@ -442,7 +437,6 @@ class PointNavEnv(gym.Env):
         if self.render_mode is None:
             gym.logger.warn("render() called without render_mode='rgb_array'")
             return None
-        from sb3_egonav.envs.topdown import compose_frame
 
         return compose_frame(self)
 

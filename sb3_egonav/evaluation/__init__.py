@@ -23,6 +23,7 @@ from sb3_egonav.evaluation.evaluate import (
     EvaluationResult,
     episode_seed,
     evaluate,
+    load_pretrained,
     load_sb3_model,
     make_runner,
     resolve_agent,
@@ -44,6 +45,8 @@ _EXPORTS: dict[str, str] = {
     "record_episode_video": "video",
     "collect_egomotion_stats": "egomotion_stats",
     "plot_egomotion_stats": "egomotion_stats",
+    "evaluate_odometer": "odometry",
+    "odometry_drift": "odometry",
 }
 
 __all__ = [
@@ -54,6 +57,7 @@ __all__ = [
     "episode_seed",
     "evaluate",
     "format_table",
+    "load_pretrained",
     "load_sb3_model",
     "make_runner",
     "read_records",

@@ -25,6 +25,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from sb3_egonav.actions import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+from sb3_egonav.make import make_env
 
 __all__ = ["ACTION_KEYS", "collect_egomotion_stats", "plot_egomotion_stats"]
 
@@ -77,7 +78,6 @@ def collect_egomotion_stats(
         raise ValueError("action_probs must not all be zero")
     probs = probs / probs.sum()
 
-    from sb3_egonav.envs.factory import make_env
 
     overrides.setdefault("width", 16)
     overrides.setdefault("height", 16)

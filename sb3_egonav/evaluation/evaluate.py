@@ -51,12 +51,15 @@ from typing import Any, Protocol
 import numpy as np
 
 from sb3_egonav import metrics as _metrics
+from sb3_egonav.console import silence_pybullet_banner
 from sb3_egonav.evaluation.records import (
     EpisodeRecord,
     format_table,
     read_records,
     write_records,
 )
+from sb3_egonav.make import make_env
+from sb3_egonav.pretrained import model_info, pretrained_path, resolve_spec
 
 __all__ = [
     "AGENT_HELP",
@@ -336,6 +339,26 @@ def load_sb3_model(
             ) from ppo_err
 
 
+def load_pretrained(name: str, device: str = "cpu") -> Any:
+    """Load a bundled model (see :mod:`sb3_egonav.pretrained`): an
+    :class:`~sb3_egonav.odometry.Odometer` or an SB3 model, depending on its kind.
+
+    Raises:
+        ValueError: no bundled model of that name, or one of an unknown kind.
+        FileNotFoundError: its file is missing from the installation.
+    """
+    from sb3_egonav.odometry.odometer import Odometer
+
+    info = model_info(name)
+    path = pretrained_path(name)
+    kind = info.get("kind")
+    if kind == "odometer":
+        return Odometer.load(path, device=device)
+    if kind == "policy":
+        return load_sb3_model(path, device=device)
+    raise ValueError(f"pretrained model {name!r} has unknown kind {kind!r}; expected odometer or policy")
+
+
 @dataclass(frozen=True)
 class _SavedModel:
     """An SB3 model saved for worker processes: its ``.zip`` and ``"module:Class"``."""
@@ -378,12 +401,10 @@ def resolve_agent(agent: Any) -> Any:
     if agent in BUILTIN_AGENTS:
         return agent
     if agent == "classic":
-        from sb3_egonav.agents.classic import ClassicAgent
+        from sb3_egonav.agents.classic import ClassicAgent  # scipy and skfmm
 
         return ClassicAgent.from_env
     if agent.startswith("pretrained:"):
-        from sb3_egonav.pretrained import resolve_spec
-
         try:
             return str(resolve_spec(agent, kind="policy"))
         except FileNotFoundError as exc:
@@ -622,7 +643,6 @@ class _Job:
 
 def _make_env(env_args: Mapping[str, Any]) -> Any:
     """Build the evaluation env."""
-    from sb3_egonav import make_env
 
     return make_env(**env_args)
 
@@ -643,7 +663,6 @@ def _worker_main(job: _Job, tasks: Any, out: Any, stop: Any) -> None:
     whose parent has gone stops at its next episode."""
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-        from sb3_egonav.console import silence_pybullet_banner
 
         silence_pybullet_banner()
         if (
@@ -1021,7 +1040,6 @@ def evaluate(
                   file=sys.stderr, flush=True)
         workers = min(int(n_workers), max(len(todo), 1))
         with tqdm(total=n, initial=resumed, desc=f"eval {agent_name}", disable=not progress) as bar:
-
             def keep(rec: EpisodeRecord) -> None:
                 store.keep(rec)
                 bar.update(1)

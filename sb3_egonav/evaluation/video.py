@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from sb3_egonav.actions import ACTION_NAMES
+from sb3_egonav.envs.topdown import topdown_map
 from sb3_egonav.evaluation.evaluate import _agent_seed, episode_seed, make_runner
 from sb3_egonav.evaluation.records import EpisodeRecord
 
@@ -148,7 +149,6 @@ def labelled_frame(
     """
     from PIL import Image, ImageDraw
 
-    from sb3_egonav.envs.topdown import topdown_map
 
     base = env.unwrapped
     depth_rgb, lo, hi = _colour_depth(_depth_metres(env, obs))

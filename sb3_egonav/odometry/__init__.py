@@ -1,13 +1,17 @@
-"""Visual odometry: VO models, egomotion datasets, training, evaluation and the Odometer.
+"""Every odometer (learned VO, oracle, dead reckoning, GICP, keyframe, walls), the VO models
+and the egomotion dataset format.
 
-Names are imported lazily, so that ``sb3_egonav.odometry.collect`` (and its worker processes)
-and the dataset format do not pay for importing torch.
+Names are imported lazily, so that the dataset format and the odometers without a network do
+not pay for importing torch. Collecting datasets and training odometers are pipelines
+(:mod:`sb3_egonav.pipelines`); evaluating odometers is in :mod:`sb3_egonav.evaluation.odometry`.
 """
 
 from __future__ import annotations
 
 import importlib
 from typing import Any
+
+from sb3_egonav._deprecated import moved_name
 
 _EXPORTS = {
     "PaperVO": "models",
@@ -20,21 +24,27 @@ _EXPORTS = {
     "EgomotionDataset": "dataset",
     "make_synthetic_dataset": "dataset",
     "SPLITS": "dataset",
-    "collect_egomotion": "collect",
-    "collect_splits": "collect",
-    "train_odometer": "train",
-    "evaluate_odometer": "evaluate",
-    "odometry_drift": "evaluate",
     "BaseOdometer": "odometer",
     "Odometer": "odometer",
     "OracleOdometer": "odometer",
     "DeadReckoningOdometer": "odometer",
     "KeyframeOdometer": "keyframe",
     "ManhattanOdometer": "manhattan",
+    "GeometricOdometer": "geometric",
+    "resolve_odometer": "spec",
+    "nominal_motion": "spec",
     "PAIR_KINDS": "dataset",
 }
 
 __all__ = sorted(_EXPORTS)
+
+_MOVED = {
+    "collect_egomotion": "sb3_egonav.pipelines.collect",
+    "collect_splits": "sb3_egonav.pipelines.collect",
+    "train_odometer": "sb3_egonav.pipelines.train_odometer",
+    "evaluate_odometer": "sb3_egonav.evaluation.odometry",
+    "odometry_drift": "sb3_egonav.evaluation.odometry",
+}
 
 
 def __getattr__(name: str) -> Any:
@@ -42,6 +52,8 @@ def __getattr__(name: str) -> Any:
     if name in _EXPORTS:
         module = importlib.import_module(f"sb3_egonav.odometry.{_EXPORTS[name]}")
         return getattr(module, name)
+    if name in _MOVED:
+        return moved_name(__name__, name, _MOVED[name])
     raise AttributeError(f"module 'sb3_egonav.odometry' has no attribute {name!r}")
 
 

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_egonav.actions import ACTION_NAMES
+from sb3_egonav.actions import ACTION_NAMES, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
 from sb3_egonav.fileio import atomic_write_bytes
 
 __all__ = [
@@ -482,7 +482,6 @@ def make_synthetic_dataset(
     Returns:
         ``root`` as a :class:`~pathlib.Path`.
     """
-    from sb3_egonav.actions import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
 
     n_pairs = n_pairs or {"train": 600, "val-seen": 100, "val-unseen": 100}
     root = Path(root)

@@ -12,11 +12,9 @@ of a geometric-input model). The bundled odometers are exported this way.
 
 from __future__ import annotations
 
-import argparse
-from collections.abc import Sequence
 from pathlib import Path, PureWindowsPath
 
-__all__ = ["export_odometer", "main"]
+__all__ = ["export_odometer"]
 
 
 def _file_name(path: object) -> object:
@@ -60,32 +58,3 @@ def export_odometer(
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
     return odo.save(dst)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command line entry point."""
-    p = argparse.ArgumentParser(
-        description="Copy an odometer checkpoint with its inference defaults and without local paths."
-    )
-    p.add_argument("src", help="odometer checkpoint (.pt)")
-    p.add_argument("dst", help="output checkpoint (.pt)")
-    flip = p.add_mutually_exclusive_group()
-    flip.add_argument("--flip-average", dest="flip", action="store_true", default=None,
-                      help="average each prediction with that of the mirrored pair by default")
-    flip.add_argument("--no-flip-average", dest="flip", action="store_false",
-                      help="no flip averaging by default")
-    p.add_argument("--refine-iterations", type=int, default=None,
-                   help="refinement passes of a geometric-input odometer")
-    a = p.parse_args(argv)
-    try:
-        out = export_odometer(a.src, a.dst, flip_average=a.flip, refine_iterations=a.refine_iterations)
-    except (FileNotFoundError, ValueError) as exc:
-        raise SystemExit(f"error: {exc}") from exc
-    from sb3_egonav.odometry.odometer import Odometer
-
-    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB): {Odometer.load(out)!r}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

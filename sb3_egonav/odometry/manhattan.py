@@ -51,6 +51,7 @@ import numpy as np
 from sb3_egonav.actions import STOP
 from sb3_egonav.geometry import compose, egomotion, wrap_angle
 from sb3_egonav.odometry.odometer import BaseOdometer
+from sb3_egonav.sim.camera import CameraSpec, camera_rays
 
 __all__ = ["ManhattanOdometer", "wall_directions", "fold90"]
 
@@ -204,8 +205,6 @@ class ManhattanOdometer(BaseOdometer):
             raise ValueError(f"min_support must be an integer >= 1, got {min_support!r}")
         if not 0.0 < float(init_fraction) <= 1.0:
             raise ValueError(f"init_fraction must be in (0, 1], got {init_fraction}")
-        from sb3_egonav.agents.classic.mapper import camera_rays
-        from sb3_egonav.sim.camera import CameraSpec
 
         self.odometer = odometer
         self.camera = {k: contract[k] for k in need}

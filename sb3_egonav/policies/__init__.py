@@ -3,13 +3,15 @@
 Importing this package imports torch and registers the policy names ``"EgoNavLstmPolicy"`` and
 ``"EgoNavResNetLstmPolicy"`` with ``RecurrentPPO`` (so ``RecurrentPPO("EgoNavLstmPolicy", env)``
 works); zoo yaml files use the dotted path ``sb3_egonav.policies.EgoNavLstmPolicy``.
-:func:`train_policy` and :func:`behaviour_cloning` load on first use.
+Training (:func:`~sb3_egonav.pipelines.train_policy.train_policy`, behaviour cloning) is in
+:mod:`sb3_egonav.pipelines`.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+from sb3_egonav._deprecated import moved_name
 from sb3_egonav.policies.aux_ppo import AuxLossRecurrentPPO
 from sb3_egonav.policies.extractors import EgoNavExtractor, ResNetEncoder, SimpleCNN
 from sb3_egonav.policies.fast_recurrent import (
@@ -19,6 +21,7 @@ from sb3_egonav.policies.fast_recurrent import (
     FastRecurrentPPO,
     fast_process_sequence,
 )
+from sb3_egonav.policies.hyperparams import paper_ppo_kwargs
 from sb3_egonav.policies.policies import EgoNavLstmPolicy, EgoNavResNetLstmPolicy
 from sb3_egonav.policies.traced import TracedPolicyStep
 
@@ -35,28 +38,21 @@ __all__ = [
     "fast_process_sequence",
     "AuxLossRecurrentPPO",
     "TracedPolicyStep",
-    "behaviour_cloning",
-    "BCResult",
-    "train_policy",
     "paper_ppo_kwargs",
 ]
 
-_LAZY = {
-    "behaviour_cloning": ("sb3_egonav.policies.bc", "behaviour_cloning"),
-    "BCResult": ("sb3_egonav.policies.bc", "BCResult"),
-    "train_policy": ("sb3_egonav.policies.train", "train_policy"),
-    "paper_ppo_kwargs": ("sb3_egonav.policies.train", "paper_ppo_kwargs"),
+_MOVED = {
+    "behaviour_cloning": "sb3_egonav.pipelines.bc",
+    "BCResult": "sb3_egonav.pipelines.bc",
+    "train_policy": "sb3_egonav.pipelines.train_policy",
 }
 
 
 def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        import importlib
-
-        module, attr = _LAZY[name]
-        return getattr(importlib.import_module(module), attr)
+    if name in _MOVED:
+        return moved_name(__name__, name, _MOVED[name])
     raise AttributeError(f"module 'sb3_egonav.policies' has no attribute {name!r}")
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+    return sorted(globals())

@@ -9,11 +9,12 @@ weights with a fresh optimizer. The bundled policies are exported this way.
 
 from __future__ import annotations
 
-import argparse
-from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["export_policy", "main"]
+from sb3_egonav.policies.aux_ppo import AuxLossRecurrentPPO
+from sb3_egonav.policies.fast_recurrent import FastRecurrentPPO
+
+__all__ = ["export_policy"]
 
 
 def export_policy(src: str | Path, dst: str | Path) -> Path:
@@ -30,8 +31,6 @@ def export_policy(src: str | Path, dst: str | Path) -> Path:
         FileNotFoundError: ``src`` does not exist.
         ValueError: ``src`` is not a readable SB3 model of this package's algorithms.
     """
-    from sb3_egonav.policies.aux_ppo import AuxLossRecurrentPPO
-    from sb3_egonav.policies.fast_recurrent import FastRecurrentPPO
 
     src, dst = Path(src), Path(dst)
     if not src.is_file():
@@ -53,17 +52,3 @@ def export_policy(src: str | Path, dst: str | Path) -> Path:
     dst.parent.mkdir(parents=True, exist_ok=True)
     model.save(dst)
     return dst if dst.suffix == ".zip" else dst.with_suffix(dst.suffix + ".zip")
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command line entry point."""
-    p = argparse.ArgumentParser(description="Save a trained model without its optimizer state.")
-    p.add_argument("src", help="saved model (.zip)")
-    p.add_argument("dst", help="output .zip")
-    a = p.parse_args(argv)
-    try:
-        out = export_policy(a.src, a.dst)
-    except (FileNotFoundError, ValueError) as exc:
-        raise SystemExit(f"error: {exc}") from exc
-    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
-    return 0

@@ -1,7 +1,8 @@
 """Bundled pretrained models: odometers and policies trained by the project's own commands.
 
-Each model is listed in ``MODELS.json`` beside this file with its file, kind, the exact command
-and seed that produced it and its measured metrics. ``load_pretrained(name)`` loads one;
+A leaf registry of files: each model is listed in ``MODELS.json`` beside this file with its
+file, kind, the exact command and seed that produced it and its measured metrics.
+:func:`sb3_egonav.load_pretrained` loads one;
 ``make_env(..., localization="ego", odometer="pretrained:<name>")`` uses a bundled odometer.
 """
 
@@ -12,8 +13,10 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+from sb3_egonav._deprecated import moved_name
+
 __all__ = [
-    "available", "model_info", "pretrained_path", "resolve_spec", "load_pretrained", "PRETRAINED_DIR", "PREFIX",
+    "available", "model_info", "pretrained_path", "resolve_spec", "PRETRAINED_DIR", "PREFIX",
 ]
 
 PRETRAINED_DIR = Path(__file__).resolve().parent
@@ -94,17 +97,8 @@ def resolve_spec(spec: str | Path, kind: str | None = None) -> Path:
     return pretrained_path(name)
 
 
-def load_pretrained(name: str, device: str = "cpu") -> Any:
-    """Load a bundled model: an ``Odometer`` or an SB3 model, depending on its kind."""
-    info = model_info(name)
-    path = pretrained_path(name)
-    kind = info.get("kind")
-    if kind == "odometer":
-        from sb3_egonav.odometry.odometer import Odometer
+def __getattr__(name: str) -> Any:
+    if name == "load_pretrained":  # loading sits with its users; the registry only names files
 
-        return Odometer.load(path, device=device)
-    if kind == "policy":
-        from sb3_egonav.evaluation.evaluate import load_sb3_model
-
-        return load_sb3_model(path, device=device)
-    raise ValueError(f"pretrained model {name!r} has unknown kind {kind!r}; expected one of {_KINDS}")
+        return moved_name(__name__, name, "sb3_egonav.evaluation.evaluate")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

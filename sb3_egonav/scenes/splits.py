@@ -22,6 +22,7 @@ import re
 from functools import lru_cache
 from pathlib import Path
 
+from sb3_egonav.scenes.mesh import scene_from_mesh
 from sb3_egonav.scenes.procedural import generate_house
 from sb3_egonav.scenes.spec import SceneSpec
 
@@ -123,8 +124,6 @@ def get_scene(scene_id: str | Path) -> SceneSpec:
         FileNotFoundError: if it names a mesh file that does not exist.
     """
     if isinstance(scene_id, Path) or str(scene_id).lower().endswith(_MESH_SUFFIXES):
-        from sb3_egonav.scenes.mesh import scene_from_mesh
-
         return scene_from_mesh(scene_id)
     if not isinstance(scene_id, str):
         raise TypeError(f"scene_id must be a str or a path, got {type(scene_id).__name__}")

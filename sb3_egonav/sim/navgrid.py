@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
+from sb3_egonav.scenes.mesh import load_mesh, mesh_navigability
 from sb3_egonav.scenes.spec import SceneSpec
 
 __all__ = ["NavGrid", "GeodesicField", "NoPathError", "rasterize_scene"]
@@ -80,8 +81,6 @@ def rasterize_scene(
             continue
         _fill_polygon(obstacle, box.footprint(), origin, resolution, pad)
     if spec.mesh_path is not None:
-        from sb3_egonav.scenes.mesh import load_mesh, mesh_navigability
-
         mesh = load_mesh(spec.mesh_path, scale=spec.mesh_scale, z_up=spec.mesh_z_up)
         mfloor, mobst = mesh_navigability(mesh, spec.bounds, resolution, agent_height, max_step)
         mfloor = mfloor[:ny, :nx]

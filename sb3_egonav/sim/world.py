@@ -21,6 +21,7 @@ from collections import defaultdict
 
 import numpy as np
 
+from sb3_egonav.scenes.mesh import load_mesh
 from sb3_egonav.scenes.spec import Box, SceneSpec
 from sb3_egonav.sim.camera import CameraSpec
 
@@ -385,8 +386,6 @@ class BulletWorld:
         return path
 
     def _load_mesh(self, spec: SceneSpec) -> None:
-        from sb3_egonav.scenes.mesh import load_mesh
-
         mesh = load_mesh(spec.mesh_path, scale=spec.mesh_scale, z_up=spec.mesh_z_up)
         path = self._write_obj(mesh.vertices, mesh.faces)
         cl = self.client

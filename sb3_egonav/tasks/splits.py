@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sb3_egonav.scenes import get_scene, scene_ids, split_scenes
+from sb3_egonav.sim.exactnav import scene_navigation
 from sb3_egonav.tasks.episodes import (
     GEODESIC_VERSION,
     Episode,
@@ -58,7 +60,6 @@ def scenes_fingerprint(split: str) -> str:
     """A short hash of the geometry of a split's scenes: episode files are only valid for it."""
     import hashlib
 
-    from sb3_egonav.scenes import split_scenes
 
     h = hashlib.sha1()
     for spec in split_scenes(split):
@@ -78,8 +79,6 @@ def episode_file_name(split: str, agent_radius: float, agent_height: float, n_ep
 @lru_cache(maxsize=96)
 def get_navgrid(scene_id: str, agent_radius: float, agent_height: float, resolution: float = 0.05):
     """The (cached) navigation geometry of a scene for an agent size (exact for box scenes)."""
-    from sb3_egonav.scenes import get_scene
-    from sb3_egonav.sim.exactnav import scene_navigation
 
     return scene_navigation(get_scene(scene_id), agent_radius, agent_height, resolution)
 
@@ -95,7 +94,6 @@ def generate_split_episodes(
     progress: bool = False,
 ) -> list[Episode]:
     """Sample a split's episodes, spread evenly over its scenes (deterministic from ``seed``)."""
-    from sb3_egonav.scenes import scene_ids
 
     if split not in DEFAULT_EPISODE_COUNTS:
         raise ValueError(f"unknown split {split!r}; choose one of {sorted(DEFAULT_EPISODE_COUNTS)}")

@@ -27,8 +27,6 @@ estimated pose relative to the episode's start frame (for map-building agents).
 
 from __future__ import annotations
 
-import math
-import os
 from collections.abc import Mapping
 from typing import Any, SupportsFloat
 
@@ -36,7 +34,6 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sb3_egonav.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
 from sb3_egonav.geometry import (
     apply_egomotion_to_goal,
     cartesian_to_polar,
@@ -44,6 +41,7 @@ from sb3_egonav.geometry import (
     egomotion,
     polar_to_cartesian,
 )
+from sb3_egonav.odometry.spec import nominal_motion, resolve_odometer
 
 __all__ = [
     "LOCALIZATION_KINDS",
@@ -60,93 +58,6 @@ __all__ = [
 #: Valid ``kind`` values of :func:`make_localization`.
 LOCALIZATION_KINDS = ("gt", "none", "dead_reckoning", "ego")
 POSE_KEY = "pose_estimate"
-
-
-def nominal_motion(env: gym.Env) -> tuple[float, float]:
-    """``(forward_step [m], turn_angle [deg])`` of an env's configuration (paper values if unknown)."""
-    base = env.unwrapped
-    cfg = getattr(base, "config", None)
-    forward = getattr(cfg, "forward_step", getattr(base, "forward_step", 0.25))
-    turn = getattr(cfg, "turn_angle", getattr(base, "turn_angle", 10.0))
-    return float(forward), float(turn)
-
-
-def resolve_odometer(odometer: Any, env: gym.Env | None = None, device: str = "cpu") -> Any:
-    """Turn an odometer specification into an odometer object.
-
-    Args:
-        odometer: An odometer object (anything with ``predict(src_obs, tgt_obs, action,
-            info=...)``), a checkpoint path, serialized checkpoint bytes, or the strings
-            ``"oracle"`` / ``"dead_reckoning"``, or ``"pretrained:<name>"`` (a bundled odometer);
-            ``"gicp"`` is depth-registration odometry from the nominal motion and
-            ``"<any of these>+gicp"`` (e.g. ``"pretrained:noisy+gicp"``) refines that
-            odometer's estimate by registering the depth frames
-            (:class:`~sb3_egonav.agents.classic.geometric_odometry.GeometricOdometer`);
-            ``"<odometer>+keyframe"`` (e.g. ``"pretrained:noisy+keyframe"``) registers each frame
-            against a keyframe a few steps back with that geometric-input odometer
-            (:class:`~sb3_egonav.odometry.keyframe.KeyframeOdometer`); ``"<odometer>+manhattan"``
-            (e.g. ``"pretrained:noisy+keyframe+manhattan"``) corrects that odometer's heading and
-            position by the walls it sees (:class:`~sb3_egonav.odometry.manhattan.ManhattanOdometer`).
-        env: The env (for the nominal motion of ``"dead_reckoning"``; the camera for ``gicp``
-            and ``manhattan``).
-        device: Device of a loaded checkpoint.
-
-    Raises:
-        ValueError: ``None`` or an unusable specification.
-        FileNotFoundError: A checkpoint path that does not exist.
-    """
-    if odometer is None:
-        raise ValueError(
-            "localization='ego' needs an odometer: a checkpoint path, an Odometer, "
-            "'oracle' or 'dead_reckoning'"
-        )
-    if isinstance(odometer, str) and odometer.endswith("+manhattan"):
-        from sb3_egonav.odometry.manhattan import ManhattanOdometer
-
-        inner_spec = odometer[: -len("+manhattan")]
-        if not inner_spec:
-            raise ValueError("'+manhattan' needs an odometer before it, e.g. 'pretrained:noisy+manhattan'")
-        inner = resolve_odometer(inner_spec, env, device=device)
-        if env is not None:
-            return ManhattanOdometer.from_env(env, inner)
-        return ManhattanOdometer(inner)
-    if isinstance(odometer, str) and odometer.endswith("+keyframe"):
-        from sb3_egonav.odometry.keyframe import KeyframeOdometer
-
-        inner_spec = odometer[: -len("+keyframe")]
-        if not inner_spec:
-            raise ValueError("'+keyframe' needs an odometer before it, e.g. 'pretrained:noisy+keyframe'")
-        return KeyframeOdometer(resolve_odometer(inner_spec, env, device=device))
-    if isinstance(odometer, str) and (odometer == "gicp" or odometer.endswith("+gicp")):
-        if env is None:
-            raise ValueError(f"odometer {odometer!r} needs the env (its camera) to be built")
-        from sb3_egonav.agents.classic.geometric_odometry import GeometricOdometer
-
-        inner = odometer[: -len("+gicp")] if odometer != "gicp" else ""
-        initial = resolve_odometer(inner, env, device=device) if inner else None
-        return GeometricOdometer.from_env(env, initial=initial)
-    if isinstance(odometer, str) and odometer.startswith("pretrained:"):
-        from sb3_egonav.pretrained import resolve_spec
-
-        odometer = str(resolve_spec(odometer, kind="odometer"))
-    if isinstance(odometer, str) and odometer in ("oracle", "dead_reckoning"):
-        from sb3_egonav.odometry.odometer import DeadReckoningOdometer, OracleOdometer
-
-        if odometer == "oracle":
-            return OracleOdometer()
-        forward, turn = nominal_motion(env) if env is not None else (0.25, 10.0)
-        return DeadReckoningOdometer(forward, turn)
-    if isinstance(odometer, (bytes, bytearray, str, os.PathLike)):
-        from sb3_egonav.odometry.odometer import Odometer
-
-        return Odometer.load(odometer, device=device)
-    if callable(getattr(odometer, "predict", None)):
-        return odometer
-    raise ValueError(
-        f"cannot use {odometer!r} as an odometer: pass an Odometer, a checkpoint path, "
-        "checkpoint bytes, 'oracle', 'dead_reckoning', 'gicp', '<odometer>+gicp' or "
-        "'<odometer>+keyframe' or '<odometer>+manhattan'"
-    )
 
 
 class LocalizationWrapper(gym.Wrapper):
@@ -291,7 +202,8 @@ class NoLocalization(LocalizationWrapper):
 
 
 class DeadReckoning(LocalizationWrapper):
-    """Dead reckoning: integrate the nominal motion of each action.
+    """Dead reckoning: integrate the nominal motion of each action
+    (a :class:`~sb3_egonav.odometry.DeadReckoningOdometer`).
 
     Args:
         env: The env.
@@ -308,25 +220,22 @@ class DeadReckoning(LocalizationWrapper):
         expose_pose: bool = False,
     ) -> None:
         super().__init__(env, expose_pose=expose_pose)
+        from sb3_egonav.odometry.odometer import (
+            DeadReckoningOdometer,  # torch (moves to a light module)
+        )
+
         fwd, turn = nominal_motion(env)
-        self.forward_step = float(fwd if forward_step is None else forward_step)
-        self.turn_angle = float(turn if turn_angle is None else turn_angle)
-        t = math.radians(self.turn_angle)
-        self._table = {
-            STOP: np.zeros(4),
-            MOVE_FORWARD: np.array([self.forward_step, 0.0, 0.0, 0.0]),
-            TURN_LEFT: np.array([0.0, 0.0, 0.0, t]),
-            TURN_RIGHT: np.array([0.0, 0.0, 0.0, -t]),
-        }
+        self.odometer = DeadReckoningOdometer(
+            fwd if forward_step is None else forward_step, turn if turn_angle is None else turn_angle
+        )
+        self.forward_step = self.odometer.forward_step
+        self.turn_angle = self.odometer.turn_angle
 
     def estimate_egomotion(
         self, src_obs: Any, tgt_obs: Any, action: int, info: Mapping[str, Any]
     ) -> np.ndarray:
         """The nominal motion of ``action``."""
-        try:
-            return self._table[action]
-        except KeyError:
-            raise ValueError(f"unknown action {action!r}; valid actions are 0..3") from None
+        return self.odometer.predict(src_obs, tgt_obs, action)
 
 
 class EgoLocalization(LocalizationWrapper):

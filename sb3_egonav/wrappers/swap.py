@@ -18,6 +18,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from sb3_egonav.odometry.spec import resolve_odometer
 from sb3_egonav.wrappers.localization import EgoLocalization
 
 __all__ = ["swap_odometer", "find_ego_layers"]
@@ -107,7 +108,6 @@ def swap_odometer(
             )
         if check:
             # check here: an exception inside a subprocess env would kill its worker
-            from sb3_egonav.wrappers.localization import resolve_odometer
 
             local = resolve_odometer(odometer)
             if hasattr(local, "check_compatible"):

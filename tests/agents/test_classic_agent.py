@@ -9,8 +9,8 @@ import pytest
 
 from sb3_egonav.actions import MOVE_FORWARD, NO_ACTION, STOP, TURN_LEFT, TURN_RIGHT
 from sb3_egonav.agents.classic import ClassicAgent
-from sb3_egonav.agents.classic.mapper import camera_rays
 from sb3_egonav.geometry import cartesian_to_polar, world_to_agent
+from sb3_egonav.sim.camera import camera_rays
 
 W = H = 64
 HFOV = 90.0

@@ -7,11 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from sb3_egonav.agents.classic.mapper import (
-    ObstacleMapper,
-    camera_rays,
-    scaled_obstacle_threshold,
-)
+from sb3_egonav.agents.classic.mapper import ObstacleMapper, scaled_obstacle_threshold
+from sb3_egonav.sim.camera import camera_rays
 
 HALF = 2.0  # the room spans [-2, 2] x [-2, 2]
 CEILING = 2.6

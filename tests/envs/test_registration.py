@@ -9,7 +9,8 @@ import sys
 import gymnasium
 
 import sb3_egonav
-from sb3_egonav.envs import ENV_IDS, register_envs
+from sb3_egonav.envs import ENV_IDS
+from sb3_egonav.make import register_envs
 
 
 def test_ids_registered_with_presets():
@@ -22,7 +23,7 @@ def test_ids_registered_with_presets():
         spec = gymnasium.spec(env_id)
         assert spec.kwargs["preset"] == preset
         assert spec.max_episode_steps == 500
-        assert spec.entry_point == "sb3_egonav.envs.factory:make_env"  # lazy: a string
+        assert spec.entry_point == "sb3_egonav.make:make_env"  # lazy: a string
     assert set(ENV_IDS.values()) == set(sb3_egonav.presets)
 
 

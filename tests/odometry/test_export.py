@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 import torch
 
+from sb3_egonav.cli import main as cli_main
 from sb3_egonav.odometry.dataset import EgomotionDataset, make_synthetic_dataset
-from sb3_egonav.odometry.export import export_odometer, main
+from sb3_egonav.odometry.export import export_odometer
 from sb3_egonav.odometry.models import flip_actions
 from sb3_egonav.odometry.odometer import Odometer
-from sb3_egonav.odometry.train import train_odometer
+from sb3_egonav.pipelines.train_odometer import train_odometer
 
 
 @pytest.fixture(scope="module")
@@ -77,9 +78,9 @@ def test_export_errors(trained: tuple[Path, Path, Path], tmp_path: Path) -> None
     bad.write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="bad.pt"):
         export_odometer(bad, tmp_path / "x.pt")
-    with pytest.raises(SystemExit, match="error"):
-        main([str(bad), str(tmp_path / "x.pt")])
-    assert main([str(geo), str(tmp_path / "cli.pt"), "--flip-average", "--refine-iterations", "4"]) == 0
+    assert cli_main(["export-odometer", str(bad), str(tmp_path / "x.pt")]) == 1  # the message names the file
+    assert cli_main(["export-odometer", str(geo), str(tmp_path / "cli.pt"), "--flip-average",
+                     "--refine-iterations", "4"]) == 0
     assert Odometer.load(tmp_path / "cli.pt").refine_iterations == 4
 
 

@@ -138,7 +138,7 @@ def test_bad_arguments() -> None:
 
 def test_resolved_from_a_spec_string() -> None:
     import sb3_egonav
-    from sb3_egonav.wrappers.localization import resolve_odometer
+    from sb3_egonav.odometry.spec import resolve_odometer
 
     env = sb3_egonav.make_env("noisy", "tiny")
     try:

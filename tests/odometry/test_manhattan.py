@@ -86,14 +86,14 @@ def test_frames_without_walls_leave_the_wrapped_estimate_alone():
 
 
 def _drift(odometer, episodes=4, steps=80, seed=3):
-    from sb3_egonav.odometry.evaluate import odometry_drift
+    from sb3_egonav.evaluation.odometry import odometry_drift
 
     return odometry_drift(odometer, preset="habitat2019", split="tiny", n_episodes=episodes, steps=steps,
                           seed=seed, exploration=0.3, width=32, height=32)  # fmt: skip
 
 
 def test_walls_lock_a_biased_heading_and_planes_a_biased_step_length():
-    from sb3_egonav.envs.factory import make_env
+    from sb3_egonav.make import make_env
 
     env = make_env("habitat2019", "tiny", width=32, height=32)
     contract = env.unwrapped.sensor_contract()
@@ -146,7 +146,7 @@ def test_settings_and_camera_are_checked():
 def test_spec_wraps_any_odometer_for_the_env_camera():
     import sb3_egonav
     from sb3_egonav.odometry.odometer import DeadReckoningOdometer
-    from sb3_egonav.wrappers.localization import resolve_odometer
+    from sb3_egonav.odometry.spec import resolve_odometer
 
     env = sb3_egonav.make_env(split="tiny", localization="ego", odometer="dead_reckoning+manhattan",
                               width=32, height=32)  # fmt: skip
@@ -169,7 +169,7 @@ def test_spec_wraps_any_odometer_for_the_env_camera():
 def _polygon_depth(pose, corners, contract) -> np.ndarray:
     """Normalized z-depth of a room bounded by vertical walls along ``corners`` (a closed polygon),
     seen from ``pose`` ``(x, y, yaw)``: a tiny ray caster."""
-    from sb3_egonav.agents.classic.mapper import camera_rays
+    from sb3_egonav.sim.camera import camera_rays
 
     w, h = contract["width"], contract["height"]
     fx = (w / 2.0) / math.tan(math.radians(contract["hfov"]) / 2.0)

@@ -6,15 +6,16 @@ import numpy as np
 import pytest
 import torch as th
 
-from sb3_egonav.envs.factory import make_env
-from sb3_egonav.policies.export import export_policy, main
+from sb3_egonav.cli import main as cli_main
+from sb3_egonav.make import make_env
+from sb3_egonav.pipelines.train_policy import train_policy
+from sb3_egonav.policies.export import export_policy
 from sb3_egonav.policies.fast_recurrent import FastRecurrentPPO
-from sb3_egonav.policies.train import train_policy
 
 th.set_num_threads(1)
 
 
-def test_export_keeps_the_policy_and_drops_the_optimizer_state(tmp_path) -> None:
+def test_export_keeps_the_policy_and_drops_the_optimizer_state(tmp_path, capsys) -> None:
     src = train_policy("gt", total_timesteps=64, out_dir=tmp_path / "run", eval_freq=0, checkpoint_freq=0,
                        env_kwargs=dict(width=16, height=16), split="tiny", n_envs=1, n_steps=32,
                        progress=False, vec_env_cls="dummy", policy_kwargs=dict(lstm_hidden_size=32))
@@ -34,5 +35,5 @@ def test_export_keeps_the_policy_and_drops_the_optimizer_state(tmp_path) -> None
         export_policy(tmp_path / "missing.zip", tmp_path / "x.zip")
     bad = tmp_path / "bad.zip"
     bad.write_bytes(b"not a zip")
-    with pytest.raises(SystemExit, match="not a readable model"):
-        main([str(bad), str(tmp_path / "y.zip")])
+    assert cli_main(["export-policy", str(bad), str(tmp_path / "y.zip")]) == 1
+    assert "not a readable model" in capsys.readouterr().err

@@ -9,8 +9,8 @@ import pytest
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
+from sb3_egonav.pipelines.train_policy import train_policy
 from sb3_egonav.policies import AuxLossRecurrentPPO
-from sb3_egonav.policies.train import train_policy
 from sb3_egonav.wrappers.privileged import PrivilegedTargets
 from tests.policies.fakes import FakePointNavEnv
 

@@ -69,7 +69,7 @@ def test_policy_names_and_paper_sizes(tmp_path) -> None:
 
 
 def test_real_env_smoke(tmp_path) -> None:
-    from sb3_egonav.envs.factory import make_vec_env as egonav_vec_env
+    from sb3_egonav.make import make_vec_env as egonav_vec_env
 
     env = egonav_vec_env(2, split="tiny", seed=0, vec_env_cls="dummy", width=32, height=32)
     model = FastRecurrentPPO("EgoNavLstmPolicy", env, n_steps=32, batch_size=32, n_epochs=1, seed=0)

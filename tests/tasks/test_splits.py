@@ -6,7 +6,6 @@ import dataclasses
 
 import pytest
 
-import sb3_egonav.scenes as scenes_pkg
 from sb3_egonav.tasks import splits
 from sb3_egonav.tasks.episodes import load_episodes
 
@@ -62,7 +61,7 @@ def test_file_name_keys(fresh_cache):
 
 def test_fingerprint_changes_file_name_when_scenes_change(fresh_cache, monkeypatch):
     before = splits.episode_file_name("tiny", 0.1, 1.5)
-    original = scenes_pkg.split_scenes
+    original = splits.split_scenes
 
     def moved_scenes(split, count=None):
         out = original(split, count)
@@ -70,13 +69,13 @@ def test_fingerprint_changes_file_name_when_scenes_change(fresh_cache, monkeypat
         box = dataclasses.replace(first.boxes[0], center=(first.boxes[0].center[0] + 0.01, *first.boxes[0].center[1:]))
         return [dataclasses.replace(first, boxes=(box, *first.boxes[1:])), *out[1:]]
 
-    monkeypatch.setattr(scenes_pkg, "split_scenes", moved_scenes)
+    monkeypatch.setattr(splits, "split_scenes", moved_scenes)
     splits.scenes_fingerprint.cache_clear()
     after = splits.episode_file_name("tiny", 0.1, 1.5)
     assert after != before
     # only the fingerprint differs (the name ends ..._<fingerprint>_v2.json.gz)
     assert after.split("_")[:-2] == before.split("_")[:-2] and after.split("_")[-1] == before.split("_")[-1]
-    monkeypatch.setattr(scenes_pkg, "split_scenes", original)
+    monkeypatch.setattr(splits, "split_scenes", original)
     splits.scenes_fingerprint.cache_clear()
     assert splits.episode_file_name("tiny", 0.1, 1.5) == before
 

@@ -171,7 +171,7 @@ def test_gicp_odometer_specs() -> None:
     pytest.importorskip("small_gicp")
     from sb3_egonav.agents.classic import GeometricOdometer
     from sb3_egonav.odometry.odometer import DeadReckoningOdometer
-    from sb3_egonav.wrappers.localization import resolve_odometer
+    from sb3_egonav.odometry.spec import resolve_odometer
 
     env = sb3_egonav.make_env("noisy", "tiny", width=32, height=32)
     try:

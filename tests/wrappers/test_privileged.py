@@ -43,7 +43,7 @@ def test_polar_and_ego_targets() -> None:
 
 
 def test_real_env_goal_target() -> None:
-    from sb3_egonav.envs.factory import make_env
+    from sb3_egonav.make import make_env
 
     env = PrivilegedTargets(make_env(split="tiny", localization="none", width=16, height=16), "goal")
     obs, info = env.reset(seed=0)

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 from sb3_egonav.agents.classic.agent import ClassicAgent
 from sb3_egonav.agents.classic.controller import WaypointController
-from sb3_egonav.agents.classic.geometric_odometry import GeometricOdometer
 from sb3_egonav.agents.classic.mapper import ObstacleMapper, scaled_obstacle_threshold
 from sb3_egonav.agents.classic.planner import FMMPlanner, NoPathError
+from sb3_egonav.odometry.geometric import GeometricOdometer
 
 __all__ = [
     "ClassicAgent",

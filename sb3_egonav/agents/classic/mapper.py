@@ -30,10 +30,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from sb3_egonav.sim.camera import camera_rays, check_intrinsics, depth_to_points
+
 __all__ = [
     "PAPER_OBSTACLE_THRESHOLD",
-    "camera_rays",
-    "depth_to_points",
     "scaled_obstacle_threshold",
     "ObstacleMapper",
 ]
@@ -45,77 +45,6 @@ _PAPER_CELL = 0.1
 _PAPER_BAND = 0.7 * 1.25
 #: Largest map side in cells the mapper grows to (bounds the memory of a runaway pose).
 MAX_MAP_CELLS = 4096
-
-
-def _check_intrinsics(intrinsics: Sequence[float]) -> tuple[float, float, float, float]:
-    try:
-        fx, fy, cx, cy = (float(v) for v in intrinsics)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"intrinsics must be four numbers (fx, fy, cx, cy), got {intrinsics!r}") from exc
-    if not all(math.isfinite(v) for v in (fx, fy, cx, cy)) or fx <= 0.0 or fy <= 0.0:
-        raise ValueError(f"intrinsics need finite values and fx, fy > 0, got {intrinsics!r}")
-    return fx, fy, cx, cy
-
-
-def camera_rays(
-    width: int,
-    height: int,
-    intrinsics: Sequence[float],
-    camera_tilt: float = 0.0,
-) -> np.ndarray:
-    """Per-pixel vectors that, times the z-depth, give the point in the agent frame.
-
-    Pixel ``(u, v)`` (integer column and row, u to the right, v down; the camera's
-    convention: it looks along ``((u - cx) / fx, (v - cy) / fy, 1)``) seen at z-depth ``d`` along the optical axis lies at ``d * ray + (0, 0, camera_height)`` in the
-    agent frame (x forward, y left, z up).
-
-    Args:
-        width: Image width in pixels.
-        height: Image height in pixels.
-        intrinsics: ``(fx, fy, cx, cy)`` in pixels.
-        camera_tilt: Camera pitch in degrees, negative looks down.
-
-    Returns:
-        float64 array ``(height * width, 3)`` in row-major pixel order.
-    """
-    if int(width) < 1 or int(height) < 1:
-        raise ValueError(f"image size must be positive, got {width}x{height}")
-    fx, fy, cx, cy = _check_intrinsics(intrinsics)
-    u = (np.arange(int(width), dtype=np.float64) - cx) / fx
-    v = (np.arange(int(height), dtype=np.float64) - cy) / fy
-    uu, vv = np.meshgrid(u, v)  # (H, W): optical x right, optical y down, per unit depth
-    t = math.radians(float(camera_tilt))
-    forward = np.array([math.cos(t), 0.0, math.sin(t)])
-    right = np.array([0.0, -1.0, 0.0])
-    down = np.array([math.sin(t), 0.0, -math.cos(t)])
-    rays = forward[None, :] + uu.reshape(-1, 1) * right[None, :] + vv.reshape(-1, 1) * down[None, :]
-    return rays
-
-
-def depth_to_points(
-    depth_m: np.ndarray,
-    rays: np.ndarray,
-    camera_height: float,
-    depth_range: tuple[float, float] = (0.1, 4.0),
-) -> np.ndarray:
-    """Egocentric point cloud of a metric z-depth image.
-
-    Args:
-        depth_m: Depth in metres, any shape with ``rays.shape[0]`` elements (e.g. ``(1, H, W)``).
-        rays: Output of :func:`camera_rays` for the image.
-        camera_height: Height of the camera above the floor in metres.
-        depth_range: Keep pixels with ``lo <= depth <= hi``.
-
-    Returns:
-        float64 ``(N, 3)`` points in the agent frame (z = height above the floor).
-    """
-    d = np.asarray(depth_m, dtype=np.float64).reshape(-1)
-    if d.shape[0] != rays.shape[0]:
-        raise ValueError(f"depth has {d.shape[0]} pixels but the rays are for {rays.shape[0]}")
-    keep = (d >= depth_range[0]) & (d <= depth_range[1])
-    pts = rays[keep] * d[keep, None]
-    pts[:, 2] += float(camera_height)
-    return pts
 
 
 def scaled_obstacle_threshold(
@@ -181,7 +110,7 @@ class ObstacleMapper:
         map_size: int = 400,
         obstacle_threshold: int | None = None,
     ) -> None:
-        fx, fy, _, _ = _check_intrinsics(intrinsics)
+        fx, fy, _, _ = check_intrinsics(intrinsics)
         if not (camera_height > 0.0 and math.isfinite(camera_height)):
             raise ValueError(f"camera_height must be a positive number of metres, got {camera_height}")
         if not -90.0 < float(camera_tilt) < 90.0:

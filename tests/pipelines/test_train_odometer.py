@@ -11,7 +11,7 @@ import torch
 
 from sb3_egonav.odometry.dataset import EgomotionDataset, make_synthetic_dataset
 from sb3_egonav.odometry.odometer import Odometer
-from sb3_egonav.odometry.train import normalization_std, train_odometer
+from sb3_egonav.pipelines.train_odometer import normalization_std, train_odometer
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +75,7 @@ def test_normalization_std() -> None:
 def test_geometric_inputs_learn_noisy_egomotion_from_few_pairs(tmp_path: Path) -> None:
     """On real noisy-actuation pairs, the nominal-motion warp lets a small budget beat dead
     reckoning's yaw error by far, where the plain network does not learn it yet."""
-    from sb3_egonav.odometry.collect import collect_egomotion
+    from sb3_egonav.pipelines.collect import collect_egomotion
 
     torch.set_num_threads(1)
     kw = dict(preset="noisy", env_split="tiny", pairs_per_episode=8, width=40, height=40,

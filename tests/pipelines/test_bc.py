@@ -10,8 +10,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_egonav.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
 from sb3_egonav.geometry import world_to_agent
-from sb3_egonav.policies import FastRecurrentPPO, behaviour_cloning
-from sb3_egonav.policies.bc import collect_expert_episodes
+from sb3_egonav.pipelines.bc import behaviour_cloning, collect_expert_episodes
+from sb3_egonav.policies import FastRecurrentPPO
 from tests.policies.fakes import FakePointNavEnv
 
 th.set_num_threads(1)
@@ -65,8 +65,8 @@ def test_bc_rejects_mismatched_env() -> None:
 
 def test_bc_policy_beats_random_on_tiny_house() -> None:
     """Short learning test (GT localization, tiny split): BC agent's SoftSPL beats random's."""
-    from sb3_egonav.envs.factory import make_env
     from sb3_egonav.evaluation import evaluate
+    from sb3_egonav.make import make_env
 
     env = DummyVecEnv([lambda: make_env(split="tiny", seed=0, **EK)])
     model = FastRecurrentPPO("EgoNavLstmPolicy", env, seed=0, policy_kwargs=dict(lstm_hidden_size=128))
@@ -87,8 +87,8 @@ def test_parallel_collection_matches_one_process() -> None:
     import numpy as np
 
     from sb3_egonav.agents import ShortestPathExpert
-    from sb3_egonav.envs.factory import make_env
-    from sb3_egonav.policies.bc import collect_parallel
+    from sb3_egonav.make import make_env
+    from sb3_egonav.pipelines.bc import collect_parallel
 
     env_fn = functools.partial(make_env, "habitat2019", "tiny", seed=0, **EK)
     par, par_succ = collect_parallel(env_fn, 3, n_workers=2, seed=5)
@@ -106,8 +106,8 @@ def test_parallel_collection_matches_one_process() -> None:
 
 def test_bc_trains_the_aux_head() -> None:
     """An aux-loss policy's auxiliary head learns the privileged targets during cloning."""
+    from sb3_egonav.pipelines.bc import _sequence_outputs
     from sb3_egonav.policies import AuxLossRecurrentPPO
-    from sb3_egonav.policies.bc import _sequence_outputs
     from sb3_egonav.wrappers.privileged import PrivilegedTargets
 
     def env_fn():

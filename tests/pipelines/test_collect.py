@@ -12,8 +12,8 @@ import pytest
 
 import sb3_egonav
 from sb3_egonav.actions import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
-from sb3_egonav.odometry.collect import _RenderSwitch, collect_egomotion, collect_splits
 from sb3_egonav.odometry.dataset import EgomotionDataset
+from sb3_egonav.pipelines.collect import _RenderSwitch, collect_egomotion, collect_splits
 
 KW = dict(env_split="tiny", pairs_per_scene=6, pairs_per_episode=3, width=16, height=16,
           progress=False)

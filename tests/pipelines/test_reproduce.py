@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from sb3_egonav.evaluation.reproduce import _POLICIES, _ROWS, SIZES, _odometer_spec, reproduce
+from sb3_egonav.pipelines.reproduce import _POLICIES, _ROWS, SIZES, _odometer_spec, reproduce
 
 
 def test_sizes_and_rows_are_consistent():

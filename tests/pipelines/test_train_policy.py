@@ -7,9 +7,10 @@ import json
 import pytest
 import torch as th
 
+from sb3_egonav.pipelines.train_policy import latest_checkpoint, train_policy
+from sb3_egonav.policies import paper_ppo_kwargs
 from sb3_egonav.policies.aux_ppo import AuxLossRecurrentPPO
 from sb3_egonav.policies.fast_recurrent import FastRecurrentPPO
-from sb3_egonav.policies.train import latest_checkpoint, paper_ppo_kwargs, train_policy
 
 th.set_num_threads(1)
 TINY = dict(env_kwargs=dict(width=16, height=16), split="tiny", eval_split="tiny", n_envs=2,
@@ -69,8 +70,8 @@ def test_init_from_copies_weights_and_rejects_bad_sources(tmp_path) -> None:
     is a clear error."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from sb3_egonav.envs.factory import make_env
-    from sb3_egonav.policies.train import _init_policy
+    from sb3_egonav.make import make_env
+    from sb3_egonav.pipelines.train_policy import _init_policy
 
     src = train_policy("gt", total_timesteps=0, out_dir=tmp_path / "a", warm_start_bc_episodes=1,
                        bc_kwargs=dict(epochs=1), **TINY)
@@ -103,7 +104,7 @@ def test_init_from_copies_weights_and_rejects_bad_sources(tmp_path) -> None:
 def test_critic_warmup_freezes_the_actor_only(tmp_path) -> None:
     """During the warm-up PPO updates change the critic's weights but not one actor weight;
     afterwards the actor trains again."""
-    from sb3_egonav.policies.train import actor_modules
+    from sb3_egonav.pipelines.train_policy import actor_modules
 
     src = train_policy("gt", total_timesteps=0, out_dir=tmp_path / "a", warm_start_bc_episodes=1,
                        bc_kwargs=dict(epochs=1), **TINY)
@@ -146,7 +147,7 @@ def test_batched_vec_env_trains_the_same_policy(tmp_path) -> None:
 
 def test_train_policy_command_passes_the_vec_env_flags(monkeypatch) -> None:
     from sb3_egonav import cli
-    from sb3_egonav.policies import train as train_mod
+    from sb3_egonav.pipelines import train_policy as train_mod
 
     seen: dict = {}
     monkeypatch.setattr(train_mod, "train_policy", lambda **kw: seen.update(kw) or "final_model.zip")

@@ -1,0 +1,240 @@
+"""Evaluate odometers: per-step errors on the egomotion val splits and drift along episodes.
+
+* :func:`evaluate_odometer` — smooth-L1 (metres / radians, as the paper reports) on
+  ``val-seen`` and ``val-unseen``, per-component absolute errors (x, y, z, yaw; mean, median,
+  p95), the same on collision steps against dead reckoning, and optional error histograms (the
+  paper's supplementary figure).
+* :func:`odometry_drift` — integrated position and heading error along whole expert episodes,
+  for the odometer and for dead reckoning on the same episodes.
+
+Command line::
+
+    sb3-egonav evaluate-odometer ODOMETER.pt DATASET_DIR --plot errors.png
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_egonav.geometry import compose, egomotion, wrap_angle
+from sb3_egonav.make import make_env
+from sb3_egonav.odometry.dataset import EgomotionDataset
+from sb3_egonav.odometry.odometer import DeadReckoningOdometer, Odometer
+from sb3_egonav.odometry.spec import nominal_motion, resolve_odometer
+
+__all__ = ["evaluate_odometer", "odometry_drift", "plot_errors"]
+
+COMPONENTS = ("x", "y", "z", "yaw")
+
+
+def _smooth_l1(err: np.ndarray) -> float:
+    a = np.abs(err)
+    return float(np.where(a < 1.0, 0.5 * a**2, a - 0.5).mean()) if a.size else float("nan")
+
+
+def _stats(err: np.ndarray) -> dict[str, Any]:
+    a = np.abs(err)
+    out: dict[str, Any] = {"n": int(len(a))}
+    for i, c in enumerate(COMPONENTS):
+        col = a[:, i] if len(a) else np.zeros(0)
+        out[f"mae_{c}"] = float(col.mean()) if col.size else float("nan")
+        out[f"median_{c}"] = float(np.median(col)) if col.size else float("nan")
+        out[f"p95_{c}"] = float(np.percentile(col, 95)) if col.size else float("nan")
+    out["mae_translation"] = float(np.linalg.norm(err[:, :3], axis=1).mean()) if len(a) else float("nan")
+    return out
+
+
+def evaluate_odometer(
+    odometer: Odometer | str | Path,
+    dataset_dir: str | Path,
+    splits: Sequence[str] = ("val-seen", "val-unseen"),
+    batch_size: int = 256,
+    plot_path: str | Path | None = None,
+    device: str = "cpu",
+    return_errors: bool = False,
+) -> dict[str, Any]:
+    """Per-step accuracy of an odometer on egomotion dataset splits.
+
+    Args:
+        odometer: An :class:`Odometer` or a checkpoint path.
+        dataset_dir: Egomotion dataset root.
+        splits: Splits to evaluate (missing ones are skipped).
+        batch_size: Inference batch size.
+        plot_path: Write the per-component error histograms of the last split here.
+        device: Device for a checkpoint path.
+        return_errors: Also return the raw ``(N, 4)`` signed error arrays (key ``"errors"``).
+
+    Returns:
+        ``{split: {"smooth_l1", "n", "mae_x", ..., "collision": {...}, "dead_reckoning":
+        {...}, "dead_reckoning_collision": {...}}}``; errors in metres and radians.
+    """
+    odo = odometer if isinstance(odometer, Odometer) else Odometer.load(odometer, device=device)
+    channels = odo.channels
+    results: dict[str, Any] = {}
+    last_err = None
+    for split in splits:
+        if not (Path(dataset_dir) / split / "manifest.json").is_file():
+            continue
+        data = EgomotionDataset(dataset_dir, split, channels=channels)
+        preds = np.empty((len(data), 4))
+        for s in range(0, len(data), batch_size):
+            idx = np.arange(s, min(len(data), s + batch_size))
+            b = data.get_batch(idx)
+            preds[idx] = odo.predict_inputs(b["x"], b["action"])
+        y = data.egomotion.astype(np.float64)
+        err = preds - y
+        fwd, turn = data.nominal_motion
+        dr = DeadReckoningOdometer(fwd, turn)
+        dr_pred = np.stack([dr.motion(int(a)) for a in data.actions]) if len(data) else np.zeros((0, 4))
+        dr_err = dr_pred - y
+        col = data.collided
+        res = {"smooth_l1": _smooth_l1(err), **_stats(err)}
+        res["collision"] = _stats(err[col])
+        res["dead_reckoning"] = {"smooth_l1": _smooth_l1(dr_err), **_stats(dr_err)}
+        res["dead_reckoning_collision"] = _stats(dr_err[col])
+        res["action_distribution"] = data.action_distribution()
+        if return_errors:
+            res["errors"] = err
+        results[split] = res
+        last_err = err
+    if not results:
+        raise FileNotFoundError(f"none of the splits {list(splits)} exist in {dataset_dir}")
+    if plot_path is not None and last_err is not None:
+        plot_errors(last_err, plot_path, title=f"egomotion errors ({list(results)[-1]})")
+    return results
+
+
+def plot_errors(errors: np.ndarray, path: str | Path, title: str = "egomotion errors") -> Path:
+    """Histograms of the per-component errors (x, y, z in cm, yaw in degrees), written to ``path``.
+
+    Uses ``sb3_egonav.evaluation.plots.plot_error_histograms`` when available.
+    """
+    try:
+        from sb3_egonav.evaluation.plots import plot_error_histograms  # type: ignore[attr-defined]
+    except (ImportError, AttributeError):
+        plot_error_histograms = None
+    path = Path(path)
+    err = np.asarray(errors, dtype=np.float64)
+    if plot_error_histograms is not None:
+        panels = {
+            "x (cm)": err[:, 0] * 100.0,
+            "y (cm)": err[:, 1] * 100.0,
+            "z (cm)": err[:, 2] * 100.0,
+            "yaw (deg)": np.degrees(err[:, 3]),
+        }
+        return Path(plot_error_histograms(panels, path, title=title))
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    scale = (100.0, 100.0, 100.0, 180.0 / math.pi)
+    units = ("cm", "cm", "cm", "deg")
+    fig, axes = plt.subplots(1, 4, figsize=(14, 3))
+    for i, ax in enumerate(axes):
+        ax.hist(np.asarray(errors)[:, i] * scale[i], bins=60, color="tab:blue")
+        ax.set_title(f"{COMPONENTS[i]} error ({units[i]})")
+        ax.set_yscale("log")
+    fig.suptitle(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def odometry_drift(
+    odometer: Any,
+    preset: str = "habitat2019",
+    split: str = "val",
+    n_episodes: int = 20,
+    steps: int = 100,
+    seed: int = 0,
+    exploration: float = 0.0,
+    device: str = "cpu",
+    **env_overrides: Any,
+) -> dict[str, Any]:
+    """Integrated localization error along expert episodes, against dead reckoning.
+
+    Each episode is unrolled by the shortest-path expert (at most ``steps`` steps, never
+    STOP); the odometer's and dead reckoning's estimates are integrated from the start pose
+    along the same trajectory.
+
+    Args:
+        odometer: An odometer object, checkpoint path, ``"oracle"`` or ``"dead_reckoning"``.
+        preset: Env preset.
+        split: Env split (``val`` for unseen houses).
+        n_episodes: Episodes (``episode_index`` 0 .. n-1 of the split, in order).
+        steps: Maximum steps per episode.
+        seed: Env seed (actuation noise, exploration).
+        exploration: Random-action probability of the expert.
+        device: Device for a checkpoint path.
+        **env_overrides: Env configuration overrides.
+
+    Returns:
+        ``{"ego": {...}, "dead_reckoning": {...}, "ratio_position": dr / ego, "episodes": n,
+        "mean_steps": ...}``, each with the final position error (m) and heading error (rad)
+        averaged over episodes (``position_error``, ``heading_error``) and the mean error at
+        every step (``position_curve``).
+    """
+    from sb3_egonav.agents import ShortestPathExpert
+
+    if n_episodes < 1 or steps < 1:
+        raise ValueError("n_episodes and steps must be >= 1")
+    env = make_env(preset, split, seed=seed, **env_overrides)
+    try:
+        odo = resolve_odometer(odometer, env, device=device)
+        if hasattr(odo, "check_compatible"):
+            odo.check_compatible(env.unwrapped.sensor_contract())
+        dr = DeadReckoningOdometer(*nominal_motion(env))
+        expert = ShortestPathExpert(env, exploration=exploration, seed=seed)
+        n_eps = min(n_episodes, len(env.unwrapped.episodes))
+        curves = {"ego": np.zeros((n_eps, steps + 1)), "dead_reckoning": np.zeros((n_eps, steps + 1))}
+        final = {k: np.zeros((n_eps, 2)) for k in curves}
+        lengths = []
+        for e in range(n_eps):
+            obs, info = env.reset(seed=seed + e if e == 0 else None, options={"episode_index": e})
+            if callable(getattr(odo, "reset", None)):
+                odo.reset()
+            start = np.asarray(info["pose"], dtype=np.float64)
+            est = {"ego": (0.0, 0.0, 0.0), "dead_reckoning": (0.0, 0.0, 0.0)}
+            t = 0
+            for t in range(1, steps + 1):
+                a = int(expert.act())
+                if a == 0:  # the expert would STOP: the trajectory ends here
+                    t -= 1
+                    break
+                nobs, _r, term, trunc, info = env.step(a)
+                est["ego"] = compose(est["ego"], odo.predict(obs, nobs, a, info=info))
+                est["dead_reckoning"] = compose(est["dead_reckoning"], dr.motion(a))
+                true_rel = egomotion(start, info["pose"])
+                for k, p in est.items():
+                    pos_err = math.hypot(p[0] - true_rel[0], p[1] - true_rel[1])
+                    curves[k][e, t] = pos_err
+                    final[k][e] = (pos_err, abs(wrap_angle(p[2] - true_rel[3])))
+                obs = nobs
+                if term or trunc:
+                    break
+            for k in curves:  # hold the last error after an early end
+                curves[k][e, t + 1 :] = curves[k][e, t]
+            lengths.append(t)
+    finally:
+        env.close()
+    out: dict[str, Any] = {"episodes": n_eps, "mean_steps": float(np.mean(lengths)), "steps": steps}
+    for k in curves:
+        out[k] = {
+            "position_error": float(final[k][:, 0].mean()),
+            "heading_error": float(final[k][:, 1].mean()),
+            "position_error_median": float(np.median(final[k][:, 0])),
+            "position_curve": curves[k].mean(0).tolist(),
+        }
+    ego_err = out["ego"]["position_error"]
+    out["ratio_position"] = (
+        out["dead_reckoning"]["position_error"] / ego_err if ego_err > 0 else float("inf")
+    )
+    return out

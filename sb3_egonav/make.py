@@ -1,0 +1,178 @@
+"""`make_env` and `make_vec_env`: the ways user code builds environments, assembled from a
+`PointNavEnv`, a localization wrapper fed by an odometer and the optional privileged targets;
+the gymnasium ids point here."""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import gymnasium as gym
+from gymnasium.utils import seeding
+
+from sb3_egonav.envs import ENV_IDS
+from sb3_egonav.envs.config import resolve_config
+from sb3_egonav.wrappers import make_localization
+from sb3_egonav.wrappers.localization import LOCALIZATION_KINDS
+from sb3_egonav.wrappers.privileged import PrivilegedTargets
+
+__all__ = ["make_env", "make_vec_env", "register_envs", "LOCALIZATION_CHOICES", "VEC_ENV_CHOICES"]
+
+LOCALIZATION_CHOICES = LOCALIZATION_KINDS
+#: The ``vec_env_cls`` values of :func:`make_vec_env`.
+VEC_ENV_CHOICES = ("subproc", "dummy", "batched")
+
+
+def make_env(
+    preset: str = "habitat2019",
+    split: str = "train",
+    *,
+    localization: str = "gt",
+    odometer: Any = None,
+    seed: int | None = None,
+    render_mode: str | None = None,
+    expose_pose: bool = False,
+    privileged: str | None = None,
+    episodes: Any = None,
+    episodes_per_scene: int = 8,
+    **overrides: Any,
+) -> gym.Env:
+    """Build a PointNav environment with a localization source.
+
+    Args:
+        preset: a preset name (see ``sb3_egonav.presets``).
+        split: ``train``, ``val``, ``test`` or ``tiny``.
+        localization: where the ``pointgoal`` observation comes from: ``"gt"`` (GPS+Compass),
+            ``"none"`` (the goal at the start, held fixed), ``"dead_reckoning"`` (nominal motion
+            integrated) or ``"ego"`` (a visual odometer integrated, needs ``odometer``).
+        odometer: for ``"ego"``: an odometer object, a checkpoint path, ``"pretrained:<name>"``,
+            ``"oracle"`` or ``"dead_reckoning"``.
+        seed: seeds the env's random generator (and its action space) without resetting it.
+        render_mode: ``None`` or ``"rgb_array"``.
+        expose_pose: add the estimated pose (start frame) as observation ``pose_estimate``.
+        privileged: ``"goal"`` or ``"ego"`` adds the aux-loss target observation ``privileged``.
+        episodes: an episode file or list of episodes replacing the split's.
+        episodes_per_scene: random resets stay in one scene for this many episodes.
+        **overrides: any :class:`~sb3_egonav.envs.config.EnvConfig` field.
+
+    Raises:
+        ValueError: unknown preset, split, localization or keyword (the message lists the choices).
+    """
+    if localization not in LOCALIZATION_CHOICES:
+        raise ValueError(f"unknown localization {localization!r}; choose one of {LOCALIZATION_CHOICES}")
+    if localization != "ego" and odometer is not None:
+        raise ValueError(f"an odometer is only used with localization='ego', not {localization!r}")
+    from sb3_egonav.envs.pointnav import PointNavEnv  # pybullet: not at ``import sb3_egonav``
+
+    env: gym.Env = PointNavEnv(
+        preset, split, episodes=episodes, render_mode=render_mode,
+        episodes_per_scene=episodes_per_scene, **overrides,
+    )
+    if seed is not None:
+        env.np_random, _ = seeding.np_random(int(seed))
+        env.action_space.seed(int(seed))
+
+    env = make_localization(env, localization, odometer=odometer, expose_pose=expose_pose)
+    if privileged is not None:
+        env = PrivilegedTargets(env, kind=privileged)
+    return env
+
+
+def make_vec_env(
+    n_envs: int = 2,
+    preset: str = "habitat2019",
+    split: str = "train",
+    *,
+    seed: int = 0,
+    vec_env_cls: str = "subproc",
+    monitor: bool = True,
+    workers: int | None = None,
+    **kwargs: Any,
+):
+    """An SB3 ``VecEnv`` of ``n_envs`` PointNav envs (env ``i`` seeded with ``seed + i``).
+
+    Args:
+        n_envs: number of environments (>= 1).
+        vec_env_cls: ``"subproc"`` (one process per env), ``"dummy"`` (in this process) or
+            ``"batched"`` (:class:`~sb3_egonav.envs.batched.BatchedVecEnv`: ``n_envs // workers``
+            envs in each of ``workers`` processes, observations in shared memory).
+        monitor: wrap each env in SB3's ``Monitor`` (episode returns and lengths for logging).
+        workers: for ``"batched"``: worker processes, dividing ``n_envs`` (default: the most that
+            fit the usable cores).
+        **kwargs: passed to :func:`make_env` (odometers must be picklable: pass a checkpoint path).
+
+    Whichever ``vec_env_cls``, env ``i`` is built and seeded the same way, so the same actions
+    give the same trajectories.
+
+    Subprocess envs run torch (an odometer's network) on one thread each: a batch-1 prediction
+    gains nothing from more, and ``n_envs`` processes with torch's default thread count each
+    oversubscribe the cores, which slows every step many times over.
+    """
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    if n_envs < 1:
+        raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+    if vec_env_cls not in VEC_ENV_CHOICES:
+        raise ValueError(f"unknown vec_env_cls {vec_env_cls!r}; choose one of {VEC_ENV_CHOICES}")
+    if workers is not None and vec_env_cls != "batched":
+        raise ValueError(f"workers is only used with vec_env_cls='batched', not {vec_env_cls!r}")
+    # validate the arguments once here, so errors surface in this process
+
+    resolve_config(preset, **{k: v for k, v in kwargs.items() if k not in _MAKE_ENV_KEYS})
+
+    if vec_env_cls == "batched":
+        from sb3_egonav.envs.batched import check_workers
+
+        workers = check_workers(n_envs, workers)
+    subproc = vec_env_cls == "subproc" and n_envs > 1
+
+    def factory(i: int):
+        def _init():
+            env = make_env(preset, split, seed=seed + i, **kwargs)
+            if subproc and "torch" in sys.modules:  # a worker process that runs an odometer
+                sys.modules["torch"].set_num_threads(1)
+            return Monitor(env) if monitor else env
+
+        return _init
+
+    fns = [factory(i) for i in range(n_envs)]
+    if vec_env_cls == "batched":
+        from sb3_egonav.envs.batched import BatchedVecEnv
+
+        if kwargs.get("odometer") is not None:
+            _check_picklable(kwargs["odometer"])
+        return BatchedVecEnv(fns, workers=workers, start_method="forkserver")
+    if vec_env_cls == "dummy" or n_envs == 1:
+        return DummyVecEnv(fns)
+    return SubprocVecEnv(fns, start_method="forkserver")
+
+
+_MAKE_ENV_KEYS = {"localization", "odometer", "render_mode", "expose_pose", "privileged", "episodes",
+                  "episodes_per_scene"}
+
+
+def _check_picklable(odometer: Any) -> None:
+    """Raise a ValueError naming the odometer if it cannot be sent to a worker process."""
+    import cloudpickle
+
+    try:
+        cloudpickle.dumps(odometer)
+    except Exception as exc:
+        raise ValueError(
+            f"the odometer {type(odometer).__name__} cannot be pickled for a worker process "
+            f"({type(exc).__name__}: {exc}); pass a checkpoint path or 'pretrained:<name>'"
+        ) from exc
+
+
+def register_envs() -> None:
+    """Register the ids of :data:`ENV_IDS` with gymnasium (idempotent, lazy entry points)."""
+    for env_id, preset in ENV_IDS.items():
+        if env_id in gym.registry:
+            continue
+        gym.register(
+            id=env_id,
+            entry_point="sb3_egonav.make:make_env",
+            kwargs={"preset": preset},
+            max_episode_steps=500,
+        )

@@ -1,0 +1,492 @@
+"""Behaviour-cloning warm start of a recurrent PPO policy from the shortest-path expert.
+
+:func:`behaviour_cloning` rolls out episodes, labels every step with the expert's action
+(:class:`sb3_egonav.agents.ShortestPathExpert` ``.act()``), and trains the policy's action logits
+with cross-entropy over whole episodes through the LSTM (and, with ``value_coef > 0``, the critic
+on the episodes' discounted returns, so PPO fine-tuning starts from a matching critic instead of
+wrecking the cloned policy with random advantages). With ``dagger_iters > 0`` it then runs
+DAgger-style rounds: the learner acts with probability ``beta`` (the expert otherwise), every
+visited state is labelled by the expert, the data is aggregated and the policy retrained.
+A policy with an auxiliary head (the aux-loss baselines) also trains that head on the
+``privileged`` targets during cloning. ``n_workers > 1`` collects the episodes in that many
+spawned processes. Afterwards train the model as usual (``model.learn``) to fine-tune with PPO.
+"""
+
+from __future__ import annotations
+
+import inspect
+import multiprocessing as mp
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from sb3_contrib import RecurrentPPO
+from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
+from stable_baselines3.common.preprocessing import preprocess_obs
+
+from sb3_egonav.policies.fast_recurrent import fast_process_sequence
+
+__all__ = ["behaviour_cloning", "BCResult", "collect_expert_episodes", "collect_parallel"]
+
+#: Hard bound on the steps of one collected episode when the env reports no step limit.
+_MAX_EPISODE_STEPS = 10_000
+
+
+@dataclass
+class _Episode:
+    obs: dict[str, np.ndarray]
+    labels: np.ndarray
+    returns: np.ndarray
+
+
+@dataclass
+class BCResult:
+    """Outcome of :func:`behaviour_cloning`.
+
+    Attributes:
+        n_episodes: Episodes in the aggregated dataset.
+        n_steps: Labelled steps in the aggregated dataset.
+        losses: Mean cross-entropy of every epoch (all rounds, in order).
+        accuracy: Share of dataset steps where the policy's most likely action is the expert's,
+            after training.
+        expert_success: Success rate of the episodes of round 0 (pure expert).
+        mixed_success: Success rate of every DAgger round's episodes (learner acting with
+            probability ``beta``), in order: how the cloned policy improves.
+    """
+
+    n_episodes: int
+    n_steps: int
+    losses: list[float] = field(default_factory=list)
+    accuracy: float = 0.0
+    expert_success: float = 0.0
+    mixed_success: list[float] = field(default_factory=list)
+
+
+def _default_expert(env: gym.Env) -> Any:
+    from sb3_egonav.agents import ShortestPathExpert
+
+    return ShortestPathExpert(env)
+
+
+def _reset_agent(agent: Any, seed: int | None) -> None:
+    reset = getattr(agent, "reset", None)
+    if reset is None:
+        return
+    params = inspect.signature(reset).parameters
+    if "seed" in params:
+        reset(seed=seed)
+    else:
+        reset()
+
+
+def _step_limit(env: gym.Env) -> int:
+    spec = getattr(env, "spec", None)
+    limit = getattr(spec, "max_episode_steps", None) if spec is not None else None
+    return int(limit) if limit else _MAX_EPISODE_STEPS
+
+
+def collect_expert_episodes(
+    env: gym.Env,
+    expert: Any,
+    n_episodes: int,
+    policy: RecurrentActorCriticPolicy | None = None,
+    beta: float = 0.0,
+    gamma: float = 0.99,
+    seed: int = 0,
+    first_index: int = 0,
+    max_steps: int | None = None,
+    learner_deterministic: bool = False,
+) -> tuple[list[_Episode], list[float]]:
+    """Roll out ``n_episodes`` episodes labelled by ``expert.act()``.
+
+    Image observations (float arrays of rank 3 per step, such as ``depth``) are stored as
+    float16 to halve the dataset's memory; :func:`behaviour_cloning` casts them back.
+
+    Args:
+        env: A single (not vectorized) env the expert is bound to.
+        expert: Object with ``act() -> int`` reading the env's privileged state.
+        n_episodes: Number of episodes.
+        policy: The learner, acting with probability ``beta`` (needed when ``beta > 0``).
+        beta: Probability of executing the learner's (sampled) action instead of the expert's.
+        gamma: Discount of the stored returns.
+        seed: Base seed: episode ``i`` is reset with ``seed + i``; also seeds the mixing.
+        first_index: Index ``i`` of the first episode (workers of a parallel collection take
+            disjoint index ranges, so the episodes do not depend on the number of workers).
+        max_steps: Cut every episode after this many steps (default: the env's step limit). A
+            cut episode keeps its labels; it only reports no success.
+        learner_deterministic: The learner acts by its most likely action instead of a sampled
+            one, so the states where a greedy policy gets stuck (e.g. turning left and right
+            in place) are visited and relabelled.
+
+    Returns:
+        The episodes and the ``is_success`` flag of every episode that reported one.
+
+    Raises:
+        ValueError: On ``n_episodes < 1``, ``beta`` outside [0, 1] or ``beta > 0`` with no policy.
+    """
+    if n_episodes < 1:
+        raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+    if not 0.0 <= beta <= 1.0:
+        raise ValueError(f"beta must be in [0, 1], got {beta}")
+    if beta > 0 and policy is None:
+        raise ValueError("beta > 0 needs the learner policy")
+    if max_steps is not None and max_steps < 1:
+        raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+    rng = np.random.default_rng([seed, first_index])
+    limit = _step_limit(env) if max_steps is None else min(_step_limit(env), int(max_steps))
+    episodes: list[_Episode] = []
+    successes: list[float] = []
+    for i in range(first_index, first_index + n_episodes):
+        obs, _ = env.reset(seed=seed + i)
+        _reset_agent(expert, seed + i)
+        state = None
+        start = np.ones((1,), dtype=bool)
+        steps: list[dict[str, Any]] = []
+        labels: list[int] = []
+        rewards: list[float] = []
+        for _ in range(limit):
+            label = int(np.asarray(expert.act()).reshape(-1)[0])
+            action = label
+            if policy is not None and beta > 0:
+                learner, state = policy.predict(obs, state, start, deterministic=learner_deterministic)
+                if rng.random() < beta:
+                    action = int(np.asarray(learner).reshape(-1)[0])
+            start = np.zeros((1,), dtype=bool)
+            steps.append({k: np.array(v, copy=True) for k, v in obs.items()})
+            labels.append(label)
+            obs, reward, terminated, truncated, info = env.step(action)
+            rewards.append(float(reward))
+            if terminated or truncated:
+                if "is_success" in info:
+                    successes.append(float(info["is_success"]))
+                break
+        returns = np.zeros(len(rewards), dtype=np.float32)
+        acc = 0.0
+        for t in range(len(rewards) - 1, -1, -1):
+            acc = rewards[t] + gamma * acc
+            returns[t] = acc
+        stacked = {k: _compact(np.stack([s[k] for s in steps])) for k in steps[0]}
+        episodes.append(_Episode(stacked, np.asarray(labels, dtype=np.int64), returns))
+    return episodes, successes
+
+
+def _compact(arr: np.ndarray) -> np.ndarray:
+    """Float images ``(T, C, H, W)`` as float16; everything else unchanged."""
+    if arr.ndim == 4 and arr.dtype == np.float32:
+        return arr.astype(np.float16)
+    return arr
+
+
+def _collect_worker(
+    env_fn: Callable[[], gym.Env],
+    expert_fn: Callable[[gym.Env], Any] | None,
+    n_episodes: int,
+    first_index: int,
+    policy_path: str | None,
+    policy_cls: type | None,
+    beta: float,
+    gamma: float,
+    seed: int,
+    max_steps: int | None,
+    learner_deterministic: bool = False,
+) -> tuple[list[_Episode], list[float]]:
+    """One worker process of :func:`collect_parallel` (one env, one thread)."""
+    th.set_num_threads(1)
+    policy = None
+    if policy_path is not None and policy_cls is not None:
+        policy = policy_cls.load(policy_path, device="cpu")
+        policy.set_training_mode(False)
+    env = env_fn()
+    try:
+        expert = (expert_fn or _default_expert)(env)
+        return collect_expert_episodes(
+            env, expert, n_episodes, policy=policy, beta=beta, gamma=gamma, seed=seed,
+            first_index=first_index, max_steps=max_steps, learner_deterministic=learner_deterministic,
+        )
+    finally:
+        env.close()
+
+
+def collect_parallel(
+    env_fn: Callable[[], gym.Env],
+    n_episodes: int,
+    n_workers: int,
+    expert_fn: Callable[[gym.Env], Any] | None = None,
+    policy: RecurrentActorCriticPolicy | None = None,
+    beta: float = 0.0,
+    gamma: float = 0.99,
+    seed: int = 0,
+    first_index: int = 0,
+    max_steps: int | None = None,
+    learner_deterministic: bool = False,
+) -> tuple[list[_Episode], list[float]]:
+    """:func:`collect_expert_episodes` split over ``n_workers`` processes (spawned).
+
+    ``env_fn`` and ``expert_fn`` must be picklable (module-level functions or
+    ``functools.partial`` of them); the learner ``policy`` travels as a saved file. The
+    episodes are the same as one process would collect with the same ``seed`` and indices.
+
+    Raises:
+        ValueError: On ``n_workers < 1`` or the arguments :func:`collect_expert_episodes` rejects.
+    """
+    if n_workers < 1:
+        raise ValueError(f"n_workers must be >= 1, got {n_workers}")
+    if n_episodes < 1:
+        raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+    n_workers = min(n_workers, n_episodes)
+    bounds = np.linspace(0, n_episodes, n_workers + 1).round().astype(int)
+    with tempfile.TemporaryDirectory(prefix="sb3_egonav_bc_") as tmp:
+        policy_path = None
+        if policy is not None and beta > 0:
+            policy_path = os.path.join(tmp, "policy.pt")
+            policy.save(policy_path)
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(n_workers) as pool:
+            jobs = [
+                pool.apply_async(
+                    _collect_worker,
+                    (env_fn, expert_fn, int(hi - lo), first_index + int(lo), policy_path,
+                     type(policy) if policy_path else None, beta, gamma, seed, max_steps,
+                     learner_deterministic),
+                )
+                for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)
+            ]
+            results = [job.get() for job in jobs]
+    episodes = [ep for eps, _ in results for ep in eps]
+    successes = [s for _, succ in results for s in succ]
+    return episodes, successes
+
+
+def _sequence_outputs(
+    policy: RecurrentActorCriticPolicy, batch: list[_Episode]
+) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor, th.Tensor | None]:
+    """Logits, values, labels, returns and auxiliary loss of a batch of whole episodes.
+
+    All over valid steps only; the auxiliary loss (``None`` without an auxiliary head) is the
+    policy's own ``compute_aux_loss`` on the actor LSTM outputs, so the aux-loss baselines'
+    heads learn during cloning too.
+    """
+    device = policy.device
+    lengths = [len(ep.labels) for ep in batch]
+    n_seq, max_len = len(batch), max(lengths)
+    valid = th.zeros((n_seq, max_len), dtype=th.bool)
+    for j, n in enumerate(lengths):
+        valid[j, :n] = True
+    valid = valid.reshape(-1).to(device)
+    idx = th.nonzero(valid).flatten()
+    obs = {}
+    for k in batch[0].obs:
+        arr = np.concatenate([ep.obs[k] for ep in batch])
+        obs[k] = th.as_tensor(arr.astype(np.float32) if arr.dtype == np.float16 else arr, device=device)
+    obs = preprocess_obs(obs, policy.observation_space, normalize_images=policy.normalize_images)
+    feats = policy.features_extractor(obs) if policy.share_features_extractor else None
+    if feats is None:
+        pi_f = policy.pi_features_extractor(obs)
+        vf_f = policy.vf_features_extractor(obs)
+    else:
+        pi_f = vf_f = feats
+
+    def padded(f: th.Tensor) -> th.Tensor:
+        return f.new_zeros((n_seq * max_len, f.shape[1])).index_copy(0, idx, f)
+
+    starts = th.zeros((n_seq, max_len), device=device)
+    starts[:, 0] = 1.0
+    starts = starts.reshape(-1)
+    lstm = policy.lstm_actor
+    zeros = th.zeros((lstm.num_layers, n_seq, lstm.hidden_size), device=device)
+    latent_pi, _ = fast_process_sequence(padded(pi_f), (zeros, zeros), starts, lstm)
+    if policy.lstm_critic is not None:
+        latent_vf, _ = fast_process_sequence(padded(vf_f), (zeros, zeros), starts, policy.lstm_critic)
+    elif policy.shared_lstm:
+        latent_vf = latent_pi.detach()
+    else:
+        latent_vf = policy.critic(padded(vf_f))
+    lstm_pi = latent_pi[idx]
+    aux = None
+    if getattr(policy, "aux_dim", 0) and isinstance(obs, dict):
+        aux = policy.compute_aux_loss(obs, lstm_pi)
+    latent_pi = policy.mlp_extractor.forward_actor(lstm_pi)
+    latent_vf = policy.mlp_extractor.forward_critic(latent_vf[idx])
+    logits = policy.action_net(latent_pi)
+    values = policy.value_net(latent_vf).flatten()
+    labels = th.as_tensor(np.concatenate([ep.labels for ep in batch]), device=device)
+    returns = th.as_tensor(np.concatenate([ep.returns for ep in batch]), device=device)
+    return logits, values, labels, returns, aux
+
+
+def _train(
+    policy: RecurrentActorCriticPolicy,
+    data: list[_Episode],
+    epochs: int,
+    batch_episodes: int,
+    optimizer: th.optim.Optimizer,
+    value_coef: float,
+    max_grad_norm: float,
+    rng: np.random.Generator,
+) -> list[float]:
+    losses = []
+    policy.set_training_mode(True)
+    for _ in range(epochs):
+        order = rng.permutation(len(data))
+        epoch_losses = []
+        for b in range(0, len(order), batch_episodes):
+            batch = [data[k] for k in order[b : b + batch_episodes]]
+            logits, values, labels, returns, aux = _sequence_outputs(policy, batch)
+            ce = th.nn.functional.cross_entropy(logits, labels)
+            loss = ce
+            if aux is not None:
+                loss = loss + policy.aux_coef * aux
+            if value_coef > 0:
+                loss = loss + value_coef * th.nn.functional.mse_loss(values, returns)
+            optimizer.zero_grad()
+            loss.backward()
+            th.nn.utils.clip_grad_norm_(policy.parameters(), max_grad_norm)
+            optimizer.step()
+            epoch_losses.append(float(ce.detach()))
+        losses.append(float(np.mean(epoch_losses)))
+    policy.set_training_mode(False)
+    return losses
+
+
+def _accuracy(policy: RecurrentActorCriticPolicy, data: list[_Episode], batch_episodes: int) -> float:
+    correct = total = 0
+    with th.no_grad():
+        for b in range(0, len(data), batch_episodes):
+            logits, _, labels, _, _ = _sequence_outputs(policy, data[b : b + batch_episodes])
+            correct += int((logits.argmax(dim=1) == labels).sum())
+            total += int(labels.numel())
+    return correct / max(total, 1)
+
+
+def behaviour_cloning(
+    model: RecurrentPPO,
+    env_fn: Callable[[], gym.Env],
+    n_episodes: int,
+    epochs: int = 20,
+    dagger_iters: int = 0,
+    beta: float = 0.5,
+    dagger_episodes: int | None = None,
+    batch_episodes: int = 4,
+    learning_rate: float = 1e-3,
+    value_coef: float = 0.5,
+    max_grad_norm: float = 0.5,
+    expert_fn: Callable[[gym.Env], Any] | None = None,
+    seed: int = 0,
+    verbose: int = 0,
+    n_workers: int = 1,
+    dagger_epochs: int | None = None,
+    dagger_max_steps: int | None = None,
+    checkpoint_path: str | os.PathLike | None = None,
+    dagger_deterministic: bool = False,
+) -> BCResult:
+    """Warm-start ``model.policy`` by behaviour cloning (plus optional DAgger rounds).
+
+    Args:
+        model: A ``RecurrentPPO`` (or subclass) model; its policy is trained in place.
+        env_fn: Builds one single env (same observation space as the model's), e.g.
+            ``functools.partial(sb3_egonav.make_env, split="train", seed=0)``.
+        n_episodes: Expert episodes of round 0.
+        epochs: Passes over the dataset in round 0.
+        dagger_iters: DAgger rounds after round 0.
+        beta: Probability that the learner acts in a DAgger round.
+        dagger_episodes: Episodes per DAgger round (default ``n_episodes``).
+        batch_episodes: Episodes per gradient step.
+        learning_rate: Adam learning rate of the cloning steps.
+        value_coef: Weight of the critic's regression on discounted returns (0: actor only).
+        max_grad_norm: Gradient-norm clip.
+        expert_fn: ``expert_fn(env) -> expert`` (default :class:`sb3_egonav.agents.ShortestPathExpert`).
+        seed: Seed of episodes, shuffling and mixing.
+        verbose: 1 prints one line per round.
+        n_workers: Processes that collect episodes (``> 1`` needs a picklable ``env_fn`` and
+            ``expert_fn``, e.g. ``functools.partial`` of module-level functions).
+        dagger_epochs: Passes over the aggregated dataset per DAgger round (default ``epochs``).
+        dagger_max_steps: Cut DAgger episodes after this many steps (default: the env's limit):
+            a lost learner's long wandering adds many similar states for little gain.
+        checkpoint_path: Save the model there (``model.save``) after every round, so a long
+            cloning run that is interrupted keeps its last finished round.
+        dagger_deterministic: In DAgger rounds the learner acts by its most likely action
+            (default: sampled). A greedy policy's own failure modes (e.g. turning left and
+            right in place), which sampling hides, then get expert labels.
+
+    Returns:
+        A :class:`BCResult`.
+
+    Raises:
+        ValueError: On a bad count, an env whose observation space differs from the model's,
+            or a model that is not recurrent.
+    """
+    if n_episodes < 1 or epochs < 1 or batch_episodes < 1 or dagger_iters < 0 or n_workers < 1:
+        raise ValueError(
+            "n_episodes, epochs, batch_episodes and n_workers must be >= 1 and dagger_iters >= 0, "
+            f"got {n_episodes}, {epochs}, {batch_episodes}, {n_workers}, {dagger_iters}"
+        )
+    if dagger_epochs is not None and dagger_epochs < 1:
+        raise ValueError(f"dagger_epochs must be >= 1, got {dagger_epochs}")
+    if dagger_max_steps is not None and dagger_max_steps < 1:
+        raise ValueError(f"dagger_max_steps must be >= 1, got {dagger_max_steps}")
+    policy = model.policy
+    if not isinstance(policy, RecurrentActorCriticPolicy):
+        raise ValueError("behaviour_cloning needs a recurrent (RecurrentPPO) policy")
+    env = env_fn()
+    try:
+        if env.observation_space != policy.observation_space:
+            raise ValueError(
+                "env_fn's observation space differs from the model's: "
+                f"{env.observation_space} vs {policy.observation_space}"
+            )
+
+        def collect(count: int, round_seed: int, learner: Any, mix: float) -> tuple[list[_Episode], list[float]]:
+            cap = dagger_max_steps if learner is not None else None
+            if n_workers > 1:
+                return collect_parallel(
+                    env_fn, count, n_workers, expert_fn=expert_fn, policy=learner, beta=mix,
+                    gamma=model.gamma, seed=round_seed, max_steps=cap,
+                    learner_deterministic=dagger_deterministic,
+                )
+            expert = (expert_fn or _default_expert)(env)
+            return collect_expert_episodes(
+                env, expert, count, policy=learner, beta=mix, gamma=model.gamma, seed=round_seed,
+                max_steps=cap, learner_deterministic=dagger_deterministic,
+            )
+
+        rng = np.random.default_rng(seed)
+        optimizer = th.optim.Adam(policy.parameters(), lr=learning_rate)
+        data, succ = collect(n_episodes, seed, None, 0.0)
+        expert_success = float(np.mean(succ)) if succ else float("nan")
+        losses = _train(policy, data, epochs, batch_episodes, optimizer, value_coef, max_grad_norm, rng)
+        if checkpoint_path is not None:
+            model.save(checkpoint_path)
+        if verbose:
+            print(f"BC round 0: {len(data)} episodes, expert success {expert_success:.3f}, "
+                  f"loss {losses[-1]:.3f}", flush=True)
+        per_round = dagger_episodes or n_episodes
+        mixed_success: list[float] = []
+        for it in range(1, dagger_iters + 1):
+            new, succ = collect(per_round, seed + 100_003 * it, policy, beta)
+            mixed_success.append(float(np.mean(succ)) if succ else float("nan"))
+            data += new
+            losses += _train(
+                policy, data, dagger_epochs or epochs, batch_episodes, optimizer, value_coef,
+                max_grad_norm, rng,
+            )
+            if checkpoint_path is not None:
+                model.save(checkpoint_path)
+            if verbose:
+                print(f"DAgger round {it}: {len(data)} episodes, success while mixing "
+                      f"{mixed_success[-1]:.3f}, loss {losses[-1]:.3f}", flush=True)
+        accuracy = _accuracy(policy, data, batch_episodes)
+    finally:
+        env.close()
+    return BCResult(
+        n_episodes=len(data),
+        n_steps=int(sum(len(ep.labels) for ep in data)),
+        losses=losses,
+        accuracy=accuracy,
+        expert_success=expert_success,
+        mixed_success=mixed_success,
+    )

@@ -1,0 +1,422 @@
+"""Train a visual odometer on an egomotion dataset (smooth-L1 regression, Adam, LR schedule).
+
+Python API: :func:`train_odometer`. Command line::
+
+    sb3-egonav train-odometer DATASET_DIR OUT.pt --model paper --epochs 20
+
+Every epoch writes the odometer checkpoint (``OUT.pt``, usable at once) and a training state
+(``OUT.pt.train_state``: optimizer, schedule, RNG, history) atomically; a later call with
+``resume=True`` continues from the last finished epoch.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from sb3_egonav.actions import NO_ACTION
+from sb3_egonav.odometry.dataset import EgomotionDataset, atomic_write_bytes
+from sb3_egonav.odometry.models import build_model, default_model_config, flip_batch
+from sb3_egonav.odometry.odometer import Odometer, _resolve_device, check_contract
+from sb3_egonav.odometry.warp import GEOMETRY_KEYS
+from sb3_egonav.pretrained import resolve_spec
+
+__all__ = ["train_odometer", "normalization_std", "dataset_geometry"]
+
+_STD_FLOOR = 1e-4
+_VAL_SPLITS = ("val-seen", "val-unseen")
+
+
+def normalization_std(egomotion: np.ndarray, flip_augment: bool) -> np.ndarray:
+    """Per-component std of the regression targets (of the mirrored set too when flipping).
+
+    Components that never vary (``dz`` of a ground robot) get a small floor so that their
+    normalized target is 0 and their prediction stays tiny.
+    """
+    y = np.asarray(egomotion, dtype=np.float64)
+    if flip_augment:
+        y = np.concatenate([y, y * np.array([1.0, -1.0, 1.0, -1.0])])
+    return np.maximum(y.std(axis=0), _STD_FLOOR).astype(np.float32)
+
+
+def dataset_geometry(dataset: EgomotionDataset) -> dict[str, float]:
+    """The camera and nominal motion of a dataset, as a geometric-input model's ``geometry``."""
+
+    sc = dict(dataset.manifest.get("sensor_contract", {}))
+    forward_step, turn_angle = dataset.nominal_motion
+    sc.update(forward_step=forward_step, turn_angle=turn_angle)
+    missing = [k for k in GEOMETRY_KEYS if k not in sc]
+    if missing:
+        raise ValueError(f"dataset manifest lacks {missing} in its sensor contract (needed for geometric inputs)")
+    return {k: float(sc[k]) for k in GEOMETRY_KEYS}
+
+
+def _iterate(n: int, batch_size: int, rng: np.random.Generator | None) -> list[np.ndarray]:
+    idx = rng.permutation(n) if rng is not None else np.arange(n)
+    return [idx[i : i + batch_size] for i in range(0, n, batch_size)]
+
+
+@torch.no_grad()
+def _validate(
+    model: torch.nn.Module,
+    data: EgomotionDataset,
+    std_t: torch.Tensor,
+    device: torch.device,
+    batch_size: int,
+    action_conditioning: bool,
+) -> dict[str, float]:
+    model.eval()
+    tot_norm, tot_raw, n = 0.0, 0.0, 0
+    abs_err = torch.zeros(4, dtype=torch.float64)
+    refines = hasattr(model, "sample_reference")
+    for batch_no, idx in enumerate(_iterate(len(data), batch_size, None)):
+        b = data.get_batch(idx)
+        x = torch.from_numpy(b["x"]).to(device)
+        a = torch.from_numpy(b["action"]).to(device)
+        y = torch.from_numpy(b["egomotion"]).to(device)
+        multi = a == NO_ACTION
+        if refines and bool(multi.any()):
+            # a multi-step pair has no nominal motion: refine from its true motion perturbed by
+            # 1 cm / 1 deg (seeded), like a keyframe's chained estimate at inference
+            gen = torch.Generator().manual_seed(10_007 + batch_no)
+            noise = torch.randn(len(idx), 3, generator=gen) * torch.tensor([0.01, 0.01, math.radians(1.0)])
+            init = torch.where(multi.view(-1, 1), y[:, [0, 1, 3]] + noise.to(device), model.nominal(a))
+            pred = model(x, a, initial=init)
+        else:
+            pred = model(x, a if action_conditioning else None)
+        tot_norm += float(F.smooth_l1_loss(pred, y / std_t, reduction="sum")) / 4.0
+        raw = pred * std_t
+        tot_raw += float(F.smooth_l1_loss(raw, y, reduction="sum")) / 4.0
+        abs_err += (raw - y).abs().sum(0).double().cpu()
+        n += len(idx)
+    mae = (abs_err / max(n, 1)).tolist()
+    return {
+        "loss": tot_norm / max(n, 1),
+        "smooth_l1": tot_raw / max(n, 1),
+        "mae_x": mae[0],
+        "mae_y": mae[1],
+        "mae_z": mae[2],
+        "mae_yaw": mae[3],
+    }
+
+
+def _mean_baseline_loss(train: EgomotionDataset, val: EgomotionDataset, std: np.ndarray) -> float:
+    mean = train.egomotion.mean(0) / std
+    y = val.egomotion / std
+    d = np.abs(y - mean)
+    return float(np.where(d < 1.0, 0.5 * d**2, d - 0.5).mean())
+
+
+def _initial_odometer(
+    init_from: str | Path,
+    config: dict[str, Any],
+    train: EgomotionDataset,
+    model: str | dict[str, Any],
+    model_kwargs: dict[str, Any] | None,
+    geometric_inputs: bool,
+) -> tuple[Odometer, dict[str, Any]]:
+    """The odometer to fine-tune from and the network configuration to train (its own)."""
+
+    spec = str(init_from)
+    path = resolve_spec(spec, kind="odometer")
+    init = Odometer.load(path)
+    problems = check_contract(init.contract, train.manifest["sensor_contract"])
+    if problems:
+        raise ValueError(f"init_from {spec}: its camera does not match the dataset's: " + "; ".join(problems))
+    own = dict(init.model_config)
+    customised = isinstance(model, dict) or bool(model_kwargs) or geometric_inputs or model != "paper"
+    if customised:
+        skip = {"iterations"}
+        diff = sorted(k for k in set(own) | set(config) if k not in skip and own.get(k) != config.get(k))
+        if diff:
+            raise ValueError(
+                f"init_from {spec} holds another network than the one asked for (differs in "
+                f"{', '.join(diff)}); leave model / model_kwargs / geometric_inputs at their "
+                "defaults to fine-tune that network as it is"
+            )
+    if "iterations" in config and "iterations" in own:
+        own["iterations"] = config["iterations"]
+    return init, own
+
+
+def train_odometer(
+    dataset_dir: str | Path,
+    out_path: str | Path,
+    model: str | dict[str, Any] = "paper",
+    epochs: int = 20,
+    batch_size: int = 128,
+    lr: float = 5e-4,
+    weight_decay: float = 0.0,
+    schedule: str = "cosine",
+    device: str = "auto",
+    flip_augment: bool = True,
+    action_conditioning: bool = True,
+    channels: str = "depth",
+    dropout: float = 0.0,
+    seed: int = 0,
+    resume: bool = True,
+    log_dir: str | Path | None = None,
+    progress: bool = True,
+    model_kwargs: dict[str, Any] | None = None,
+    geometric_inputs: bool = False,
+    refine_iterations: int = 4,
+    init_from: str | Path | None = None,
+) -> Path:
+    """Train an odometer and write its checkpoint.
+
+    Args:
+        dataset_dir: Egomotion dataset root with ``train`` (and optionally ``val-seen`` /
+            ``val-unseen``) splits.
+        out_path: Checkpoint file to write (an :class:`~sb3_egonav.odometry.odometer.Odometer`
+            checkpoint, rewritten after every epoch).
+        model: ``"paper"``, ``"resnet"`` or a full :func:`build_model` configuration dict.
+        epochs: Number of epochs.
+        batch_size: Pairs per batch.
+        lr: Adam learning rate.
+        weight_decay: Adam weight decay.
+        schedule: ``"cosine"`` (to 5% of ``lr``), ``"step"`` (x0.1 at 60% and 85%) or ``"none"``.
+        device: ``"auto"``, ``"cpu"`` or ``"cuda"``.
+        flip_augment: Mirror half of every batch left-right (negating dy and dyaw, swapping
+            the turn actions).
+        action_conditioning: Condition the network on the action.
+        channels: ``"depth"`` or ``"rgbd"``.
+        dropout: Dropout before the head.
+        seed: Seed of weights, batch order and augmentation.
+        resume: Continue from ``out_path``'s training state when it exists.
+        log_dir: TensorBoard log directory (``None``: no logging).
+        progress: Show a tqdm progress bar.
+        model_kwargs: Extra model constructor arguments (e.g. ``{"base_width": 16}``).
+        geometric_inputs: Feed the network the source depth warped by the action's nominal
+            motion (:mod:`sb3_egonav.odometry.warp`; camera and motion taken from the dataset)
+            and train it to refine a reference motion; needs action conditioning.
+        refine_iterations: Refinement passes of a geometric-input model at inference.
+        init_from: Start from this odometer checkpoint's weights (a path or
+            ``"pretrained:<name>"``) instead of random ones: fine-tuning, e.g. re-calibrating an
+            odometer to noisy actuation. Its network and output normalization are kept; its
+            camera must match the dataset's, and ``model`` / ``model_kwargs`` /
+            ``geometric_inputs`` must describe the same network (or be left at their defaults).
+
+    Returns:
+        ``out_path``.
+
+    Raises:
+        ValueError: Bad numbers, an unknown schedule, a model for another image size, or an
+            ``init_from`` checkpoint for another camera or network.
+        FileNotFoundError: A missing dataset split or ``init_from`` checkpoint.
+    """
+    if epochs < 1 or batch_size < 1 or lr <= 0:
+        raise ValueError("epochs and batch_size must be >= 1 and lr > 0")
+    if schedule not in ("cosine", "step", "none"):
+        raise ValueError(f"unknown schedule {schedule!r}; choose 'cosine', 'step' or 'none'")
+    dataset_dir, out_path = Path(dataset_dir), Path(out_path)
+    state_path = out_path.with_name(out_path.name + ".train_state")
+    dev = _resolve_device(device)
+    train = EgomotionDataset(dataset_dir, "train", channels=channels)
+    vals = {
+        s: EgomotionDataset(dataset_dir, s, channels=channels)
+        for s in _VAL_SPLITS
+        if (dataset_dir / s / "manifest.json").is_file()
+    }
+    extra = dict(model_kwargs or {})
+    if geometric_inputs:
+        if not action_conditioning:
+            raise ValueError("geometric_inputs needs action_conditioning=True (the warp uses the action)")
+        if int(refine_iterations) < 1:
+            raise ValueError(f"refine_iterations must be >= 1, got {refine_iterations}")
+        extra.setdefault("geometry", dataset_geometry(train))
+        extra.setdefault("iterations", int(refine_iterations))
+    if isinstance(model, dict):
+        config = dict(model)
+    else:
+        config = default_model_config(
+            model,
+            height=train.height,
+            width=train.width,
+            channels=channels,
+            action_conditioning=action_conditioning,
+            dropout=dropout,
+            **extra,
+        )
+    if (int(config["height"]), int(config["width"])) != (train.height, train.width):
+        raise ValueError(
+            f"model expects {config['width']}x{config['height']} input, dataset has "
+            f"{train.width}x{train.height}"
+        )
+    init = None
+    if init_from is not None:
+        init, config = _initial_odometer(init_from, config, train, model, model_kwargs, geometric_inputs)
+    action_conditioning = bool(config.get("action_conditioning", False))
+    std = init.std if init is not None else normalization_std(train.egomotion, flip_augment)
+    hparams = {
+        "epochs": epochs,
+        "batch_size": batch_size,
+        "lr": lr,
+        "weight_decay": weight_decay,
+        "schedule": schedule,
+        "flip_augment": flip_augment,
+        "seed": seed,
+    }
+    if init_from is not None:
+        hparams["init_from"] = str(init_from)
+
+    torch.manual_seed(seed)
+    net = build_model(config).to(dev)
+    if init is not None:
+        net.load_state_dict(init.model.state_dict())
+    if hasattr(net, "set_output_scale"):
+        net.set_output_scale(std)
+    refines = hasattr(net, "sample_reference")
+    opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
+    sched = _make_schedule(opt, schedule, epochs)
+    rng = np.random.default_rng(seed)
+    history: list[dict[str, Any]] = []
+    start_epoch = 0
+    if resume and state_path.is_file():
+        st = torch.load(state_path, map_location="cpu", weights_only=False)
+        if st["model_config"] != config or st["hparams"] != hparams:
+            raise ValueError(
+                f"training state {state_path} was made with another configuration; "
+                "pass resume=False or delete it"
+            )
+        net.load_state_dict(st["model"])
+        opt.load_state_dict(st["optimizer"])
+        sched.load_state_dict(st["scheduler"])
+        rng.bit_generator.state = st["rng"]
+        torch.set_rng_state(st["torch_rng"])
+        history = list(st["history"])
+        start_epoch = int(st["epoch"]) + 1
+
+    writer = None
+    if log_dir is not None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(log_dir))
+    std_t = torch.as_tensor(std, device=dev)
+    baseline = {s: _mean_baseline_loss(train, v, std) for s, v in vals.items()}
+    contract = {
+        k: train.manifest["sensor_contract"][k]
+        for k in ("width", "height", "hfov", "camera_height", "camera_tilt", "min_depth", "max_depth")
+    }
+    contract.update(channels=channels, action_conditioning=action_conditioning)
+    sc = train.manifest["sensor_contract"]
+    trained_on = {
+        "preset": train.manifest.get("preset"),
+        "actuation_noise": sc.get("actuation_noise"),
+        "noise_multiplier": sc.get("noise_multiplier"),
+        "depth_noise": sc.get("depth_noise"),
+        "dataset": str(dataset_dir),
+        "n_train_pairs": len(train),
+        "gaps": list(train.manifest.get("collection", {}).get("gaps", [1])),
+    }
+
+    from tqdm.auto import tqdm
+
+    n_batches = math.ceil(len(train) / batch_size)
+    bar = tqdm(
+        total=(epochs - start_epoch) * n_batches, disable=not progress, desc="train VO", unit="batch"
+    )
+    global_step = start_epoch * n_batches
+    for epoch in range(start_epoch, epochs):
+        net.train()
+        t0 = time.perf_counter()
+        run_loss, seen = 0.0, 0
+        for idx in _iterate(len(train), batch_size, rng):
+            b = train.get_batch(idx)
+            x = torch.from_numpy(b["x"]).to(dev)
+            a = torch.from_numpy(b["action"]).to(dev)
+            y = torch.from_numpy(b["egomotion"]).to(dev)
+            if flip_augment:
+                mask = torch.from_numpy(rng.random(len(idx)) < 0.5).to(dev)
+                x, a, y = flip_batch(x, a, y, mask)
+            if refines:
+                pred = net(x, a, reference=net.sample_reference(y, a))
+            else:
+                pred = net(x, a if action_conditioning else None)
+            loss = F.smooth_l1_loss(pred, y / std_t)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            loss_value = float(loss.detach())
+            run_loss += loss_value * len(idx)
+            seen += len(idx)
+            global_step += 1
+            bar.update(1)
+            bar.set_postfix(epoch=epoch, loss=f"{run_loss / seen:.4f}")
+            if writer is not None:
+                writer.add_scalar("train/loss", loss_value, global_step)
+        sched.step()
+        record: dict[str, Any] = {
+            "epoch": epoch,
+            "train_loss": run_loss / max(seen, 1),
+            "lr": opt.param_groups[0]["lr"],
+            "seconds": time.perf_counter() - t0,
+        }
+        for split, data in vals.items():
+            metrics = _validate(net, data, std_t, dev, max(batch_size, 256), action_conditioning)
+            metrics["mean_baseline_loss"] = baseline[split]
+            record[split] = metrics
+            if writer is not None:
+                for k, v in metrics.items():
+                    writer.add_scalar(f"{split}/{k}", v, epoch)
+        history.append(record)
+        if writer is not None:
+            writer.add_scalar("train/epoch_loss", record["train_loss"], epoch)
+            writer.add_scalar("train/lr", record["lr"], epoch)
+            writer.flush()
+        odo = Odometer(
+            net,
+            config,
+            contract,
+            std,
+            trained_on=trained_on,
+            motion=train.manifest.get("motion"),
+            train_info={"hparams": hparams, "history": history, "epochs_done": epoch + 1},
+            device=dev,
+        )
+        odo.save(out_path)
+        net.train()
+        buf = io.BytesIO()
+        torch.save(
+            {
+                "model_config": config,
+                "hparams": hparams,
+                "model": net.state_dict(),
+                "optimizer": opt.state_dict(),
+                "scheduler": sched.state_dict(),
+                "rng": rng.bit_generator.state,
+                "torch_rng": torch.get_rng_state(),
+                "history": history,
+                "epoch": epoch,
+            },
+            buf,
+        )
+        atomic_write_bytes(state_path, buf.getvalue())
+        if progress:
+            summary = ", ".join(
+                f"{s} loss {record[s]['loss']:.4f} (mean-baseline {baseline[s]:.4f})" for s in vals
+            )
+            bar.write(f"epoch {epoch}: train loss {record['train_loss']:.4f}; {summary}")
+    bar.close()
+    if writer is not None:
+        writer.close()
+    if start_epoch >= epochs and not out_path.is_file():
+        raise ValueError(f"training state {state_path} says training finished but {out_path} is missing")
+    return out_path
+
+
+def _make_schedule(opt: torch.optim.Optimizer, schedule: str, epochs: int) -> Any:
+    if schedule == "cosine":
+        return torch.optim.lr_scheduler.CosineAnnealingLR(
+            opt, T_max=epochs, eta_min=opt.param_groups[0]["lr"] * 0.05
+        )
+    if schedule == "step":
+        milestones = sorted({max(1, int(epochs * 0.6)), max(1, int(epochs * 0.85))})
+        return torch.optim.lr_scheduler.MultiStepLR(opt, milestones=milestones, gamma=0.1)
+    return torch.optim.lr_scheduler.LambdaLR(opt, lambda _e: 1.0)

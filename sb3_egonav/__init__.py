@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 from sb3_egonav.envs import ENV_IDS
-from sb3_egonav.envs.config import PRESET_DESCRIPTIONS as presets
+from sb3_egonav.envs.config import PRESET_TABLE as presets
 from sb3_egonav.make import register_envs
 
 __version__ = "0.1.0"

@@ -27,7 +27,7 @@ from sb3_egonav.console import (
     command_parser,
     silence_pybullet_banner,
 )
-from sb3_egonav.envs.config import PRESET_DESCRIPTIONS, PRESETS, resolve_config
+from sb3_egonav.envs.config import PRESET_TABLE, PRESETS, resolve_config
 from sb3_egonav.evaluation import episode_seed, evaluate, resolve_agent
 from sb3_egonav.evaluation.evaluate import AGENT_HELP, AGENT_SPEC
 from sb3_egonav.evaluation.video import labelled_frame, replay_record_video
@@ -188,7 +188,7 @@ def _demo_agent(args: argparse.Namespace) -> tuple[str, str, str | None, str]:
 
 
 def _presets(args: argparse.Namespace) -> int:
-    for name, desc in PRESET_DESCRIPTIONS.items():
+    for name, desc in PRESET_TABLE.items():
         print(f"{name:14s} {desc}")
         if args.verbose:
             cfg = resolve_config(name)

@@ -30,9 +30,11 @@ def test_version():
 
 def test_presets_listing():
     assert set(sb3_egonav.presets) == {"habitat2019", "noisy", "challenge2020", "challenge2021"}
-    for name, desc in sb3_egonav.presets.items():
-        assert isinstance(desc, str) and len(desc) > 20, name
-        assert "\n" not in desc
+    for name, preset in sb3_egonav.presets.items():
+        assert preset.name == name and str(preset) == preset.description
+        assert len(preset.description) > 20 and "\n" not in preset.description, name
+        assert preset.config().preset == name
+        assert preset.config(width=32).width == 32
 
 
 def test_lazy_attributes():

@@ -9,11 +9,20 @@ from __future__ import annotations
 from typing import Any
 
 from sb3_egonav._deprecated import moved_name
-from sb3_egonav.envs.config import PRESET_DESCRIPTIONS, PRESETS, EnvConfig, resolve_config
+from sb3_egonav.envs.config import (
+    PRESET_DESCRIPTIONS,
+    PRESET_TABLE,
+    PRESETS,
+    EnvConfig,
+    Preset,
+    resolve_config,
+)
 
 __all__ = [
     "PointNavEnv",
     "EnvConfig",
+    "Preset",
+    "PRESET_TABLE",
     "PRESETS",
     "PRESET_DESCRIPTIONS",
     "resolve_config",

@@ -16,11 +16,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
-__all__ = ["EnvConfig", "PRESETS", "PRESET_DESCRIPTIONS", "resolve_config", "CONTROLLER_CHOICES"]
+__all__ = ["EnvConfig", "Preset", "PRESET_TABLE", "PRESETS", "PRESET_DESCRIPTIONS", "resolve_config", "CONTROLLER_CHOICES"]
 
 CONTROLLER_CHOICES = ("none", "ilqr", "proportional", "movebase")
 
@@ -120,27 +121,48 @@ _CHALLENGE2020: dict[str, Any] = dict(
     max_depth=10.0,
 )
 
-#: Preset name -> constructor keywords.
-PRESETS: MappingProxyType = MappingProxyType(
-    {
-        "habitat2019": MappingProxyType(_HABITAT2019),
-        "noisy": MappingProxyType(dict(actuation_noise="ilqr", noise_multiplier=1.0)),
-        "challenge2020": MappingProxyType(_CHALLENGE2020),
-        "challenge2021": MappingProxyType(dict(_CHALLENGE2020, camera_tilt=-20.0)),
-    }
-)
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    """A named setting: a one-line description and the :class:`EnvConfig` fields it changes.
 
-#: Preset name -> one-line description.
-PRESET_DESCRIPTIONS: MappingProxyType = MappingProxyType(
-    {
-        "habitat2019": "the paper's noiseless setting (Habitat 2019): 10° turns, 0.25 m steps, sliding, "
-        "0.2 m success, 90° camera at 1.25 m",
-        "noisy": "the paper's noisy setting: habitat2019 with LoCoBot ILQR actuation noise x1.0",
-        "challenge2020": "Habitat challenge 2020: 30° turns, no sliding, LoCoBot Proportional x0.5, depth "
-        "and RGB noise, 0.36 m success, 0.18/0.88 m agent, 70° 16:9 camera at 0.88 m",
-        "challenge2021": "Habitat challenge 2021: challenge2020 with the camera tilted down 20°",
-    }
+    Attributes:
+        name: the preset's name (part of the public interface).
+        description: one line for listings (``sb3-egonav presets``).
+        overrides: the :class:`EnvConfig` fields that differ from the defaults.
+    """
+
+    name: str
+    description: str
+    overrides: Mapping[str, Any]
+
+    def config(self, **overrides: Any) -> EnvConfig:
+        """This preset's configuration with keyword ``overrides`` applied (validated)."""
+        return resolve_config(self.name, **overrides)
+
+    def __str__(self) -> str:
+        return self.description
+
+
+def _presets(*presets: Preset) -> MappingProxyType:
+    return MappingProxyType({p.name: p for p in presets})
+
+
+#: Preset name -> :class:`Preset` (``sb3_egonav.presets``).
+PRESET_TABLE: MappingProxyType = _presets(
+    Preset("habitat2019", "the paper's noiseless setting (Habitat 2019): 10° turns, 0.25 m steps, sliding, "
+           "0.2 m success, 90° camera at 1.25 m", MappingProxyType(_HABITAT2019)),
+    Preset("noisy", "the paper's noisy setting: habitat2019 with LoCoBot ILQR actuation noise x1.0",
+           MappingProxyType(dict(actuation_noise="ilqr", noise_multiplier=1.0))),
+    Preset("challenge2020", "Habitat challenge 2020: 30° turns, no sliding, LoCoBot Proportional x0.5, depth "
+           "and RGB noise, 0.36 m success, 0.18/0.88 m agent, 70° 16:9 camera at 0.88 m",
+           MappingProxyType(_CHALLENGE2020)),
+    Preset("challenge2021", "Habitat challenge 2021: challenge2020 with the camera tilted down 20°",
+           MappingProxyType(dict(_CHALLENGE2020, camera_tilt=-20.0))),
 )
+#: Preset name -> constructor keywords (a view of :data:`PRESET_TABLE`).
+PRESETS: MappingProxyType = MappingProxyType({n: p.overrides for n, p in PRESET_TABLE.items()})
+#: Preset name -> one-line description (a view of :data:`PRESET_TABLE`).
+PRESET_DESCRIPTIONS: MappingProxyType = MappingProxyType({n: p.description for n, p in PRESET_TABLE.items()})
 
 
 def resolve_config(preset: str = "habitat2019", **overrides: Any) -> EnvConfig:

@@ -22,7 +22,6 @@ _EXPORTS = {
     "default_model_config": "models",
     "flip_batch": "models",
     "EgomotionDataset": "dataset",
-    "make_synthetic_dataset": "dataset",
     "SPLITS": "dataset",
     "BaseOdometer": "odometer",
     "Odometer": "odometer",

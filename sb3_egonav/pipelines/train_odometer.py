@@ -14,6 +14,7 @@ from __future__ import annotations
 import io
 import math
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +29,7 @@ from sb3_egonav.odometry.odometer import Odometer, _resolve_device, check_contra
 from sb3_egonav.odometry.warp import GEOMETRY_KEYS
 from sb3_egonav.pretrained import resolve_spec
 
-__all__ = ["train_odometer", "normalization_std", "dataset_geometry"]
+__all__ = ["train_odometer", "TrainOdometerConfig", "network_config", "normalization_std", "dataset_geometry"]
 
 _STD_FLOOR = 1e-4
 _VAL_SPLITS = ("val-seen", "val-unseen")
@@ -146,37 +147,17 @@ def _initial_odometer(
     return init, own
 
 
-def train_odometer(
-    dataset_dir: str | Path,
-    out_path: str | Path,
-    model: str | dict[str, Any] = "paper",
-    epochs: int = 20,
-    batch_size: int = 128,
-    lr: float = 5e-4,
-    weight_decay: float = 0.0,
-    schedule: str = "cosine",
-    device: str = "auto",
-    flip_augment: bool = True,
-    action_conditioning: bool = True,
-    channels: str = "depth",
-    dropout: float = 0.0,
-    seed: int = 0,
-    resume: bool = True,
-    log_dir: str | Path | None = None,
-    progress: bool = True,
-    model_kwargs: dict[str, Any] | None = None,
-    geometric_inputs: bool = False,
-    refine_iterations: int = 4,
-    init_from: str | Path | None = None,
-) -> Path:
-    """Train an odometer and write its checkpoint.
+@dataclass
+class TrainOdometerConfig:
+    """What :func:`train_odometer` trains, on which data, and how.
 
-    Args:
+    Attributes:
         dataset_dir: Egomotion dataset root with ``train`` (and optionally ``val-seen`` /
             ``val-unseen``) splits.
         out_path: Checkpoint file to write (an :class:`~sb3_egonav.odometry.odometer.Odometer`
             checkpoint, rewritten after every epoch).
-        model: ``"paper"``, ``"resnet"`` or a full :func:`build_model` configuration dict.
+        model: ``"paper"``, ``"resnet"`` or a full :func:`~sb3_egonav.odometry.build_model`
+            configuration dict.
         epochs: Number of epochs.
         batch_size: Pairs per batch.
         lr: Adam learning rate.
@@ -203,212 +184,259 @@ def train_odometer(
             camera must match the dataset's, and ``model`` / ``model_kwargs`` /
             ``geometric_inputs`` must describe the same network (or be left at their defaults).
 
-    Returns:
-        ``out_path``.
+    Raises:
+        ValueError: Bad numbers, an unknown schedule, or geometric inputs without action
+            conditioning.
+    """
+
+    dataset_dir: str | Path
+    out_path: str | Path
+    model: str | dict[str, Any] = "paper"
+    epochs: int = 20
+    batch_size: int = 128
+    lr: float = 5e-4
+    weight_decay: float = 0.0
+    schedule: str = "cosine"
+    device: str = "auto"
+    flip_augment: bool = True
+    action_conditioning: bool = True
+    channels: str = "depth"
+    dropout: float = 0.0
+    seed: int = 0
+    resume: bool = True
+    log_dir: str | Path | None = None
+    progress: bool = True
+    model_kwargs: dict[str, Any] | None = None
+    geometric_inputs: bool = False
+    refine_iterations: int = 4
+    init_from: str | Path | None = None
+
+    def __post_init__(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0:
+            raise ValueError("epochs and batch_size must be >= 1 and lr > 0")
+        if self.schedule not in ("cosine", "step", "none"):
+            raise ValueError(f"unknown schedule {self.schedule!r}; choose 'cosine', 'step' or 'none'")
+        if self.geometric_inputs:
+            if not self.action_conditioning:
+                raise ValueError("geometric_inputs needs action_conditioning=True (the warp uses the action)")
+            if int(self.refine_iterations) < 1:
+                raise ValueError(f"refine_iterations must be >= 1, got {self.refine_iterations}")
+        self.dataset_dir, self.out_path = Path(self.dataset_dir), Path(self.out_path)
+
+    @property
+    def state_path(self) -> Path:
+        """The training state beside the checkpoint (optimizer, schedule, RNG, history)."""
+        return self.out_path.with_name(self.out_path.name + ".train_state")
+
+    def hparams(self) -> dict[str, Any]:
+        """The settings a resumed run must share with the run it continues."""
+        out: dict[str, Any] = {k: getattr(self, k) for k in
+                               ("epochs", "batch_size", "lr", "weight_decay", "schedule", "flip_augment", "seed")}
+        if self.init_from is not None:
+            out["init_from"] = str(self.init_from)
+        return out
+
+
+@dataclass
+class _Run:
+    """One training run's data, network and optimisation state."""
+
+    cfg: TrainOdometerConfig
+    train: EgomotionDataset
+    vals: dict[str, EgomotionDataset]
+    config: dict[str, Any]
+    std: np.ndarray
+    net: torch.nn.Module
+    opt: torch.optim.Optimizer
+    sched: Any
+    rng: np.random.Generator
+    device: torch.device
+    history: list[dict[str, Any]] = field(default_factory=list)
+    start_epoch: int = 0
+
+    @property
+    def action_conditioning(self) -> bool:
+        return bool(self.config.get("action_conditioning", False))
+
+
+def train_odometer(*args: Any, **kwargs: Any) -> Path:
+    """Train an odometer and write its checkpoint; returns ``out_path``.
+
+    Takes the fields of :class:`TrainOdometerConfig`, or one :class:`TrainOdometerConfig`.
+    Steps: load the datasets and choose the network (:func:`network_config`), build or resume
+    the optimisation (:func:`_start`), then per epoch train, validate and save the checkpoint
+    and training state (:func:`_epoch`, :func:`_save`).
 
     Raises:
         ValueError: Bad numbers, an unknown schedule, a model for another image size, or an
             ``init_from`` checkpoint for another camera or network.
         FileNotFoundError: A missing dataset split or ``init_from`` checkpoint.
     """
-    if epochs < 1 or batch_size < 1 or lr <= 0:
-        raise ValueError("epochs and batch_size must be >= 1 and lr > 0")
-    if schedule not in ("cosine", "step", "none"):
-        raise ValueError(f"unknown schedule {schedule!r}; choose 'cosine', 'step' or 'none'")
-    dataset_dir, out_path = Path(dataset_dir), Path(out_path)
-    state_path = out_path.with_name(out_path.name + ".train_state")
-    dev = _resolve_device(device)
-    train = EgomotionDataset(dataset_dir, "train", channels=channels)
-    vals = {
-        s: EgomotionDataset(dataset_dir, s, channels=channels)
-        for s in _VAL_SPLITS
-        if (dataset_dir / s / "manifest.json").is_file()
-    }
-    extra = dict(model_kwargs or {})
-    if geometric_inputs:
-        if not action_conditioning:
-            raise ValueError("geometric_inputs needs action_conditioning=True (the warp uses the action)")
-        if int(refine_iterations) < 1:
-            raise ValueError(f"refine_iterations must be >= 1, got {refine_iterations}")
-        extra.setdefault("geometry", dataset_geometry(train))
-        extra.setdefault("iterations", int(refine_iterations))
-    if isinstance(model, dict):
-        config = dict(model)
-    else:
-        config = default_model_config(
-            model,
-            height=train.height,
-            width=train.width,
-            channels=channels,
-            action_conditioning=action_conditioning,
-            dropout=dropout,
-            **extra,
-        )
-    if (int(config["height"]), int(config["width"])) != (train.height, train.width):
-        raise ValueError(
-            f"model expects {config['width']}x{config['height']} input, dataset has "
-            f"{train.width}x{train.height}"
-        )
-    init = None
-    if init_from is not None:
-        init, config = _initial_odometer(init_from, config, train, model, model_kwargs, geometric_inputs)
-    action_conditioning = bool(config.get("action_conditioning", False))
-    std = init.std if init is not None else normalization_std(train.egomotion, flip_augment)
-    hparams = {
-        "epochs": epochs,
-        "batch_size": batch_size,
-        "lr": lr,
-        "weight_decay": weight_decay,
-        "schedule": schedule,
-        "flip_augment": flip_augment,
-        "seed": seed,
-    }
-    if init_from is not None:
-        hparams["init_from"] = str(init_from)
-
-    torch.manual_seed(seed)
-    net = build_model(config).to(dev)
-    if init is not None:
-        net.load_state_dict(init.model.state_dict())
-    if hasattr(net, "set_output_scale"):
-        net.set_output_scale(std)
-    refines = hasattr(net, "sample_reference")
-    opt = torch.optim.Adam(net.parameters(), lr=lr, weight_decay=weight_decay)
-    sched = _make_schedule(opt, schedule, epochs)
-    rng = np.random.default_rng(seed)
-    history: list[dict[str, Any]] = []
-    start_epoch = 0
-    if resume and state_path.is_file():
-        st = torch.load(state_path, map_location="cpu", weights_only=False)
-        if st["model_config"] != config or st["hparams"] != hparams:
-            raise ValueError(
-                f"training state {state_path} was made with another configuration; "
-                "pass resume=False or delete it"
-            )
-        net.load_state_dict(st["model"])
-        opt.load_state_dict(st["optimizer"])
-        sched.load_state_dict(st["scheduler"])
-        rng.bit_generator.state = st["rng"]
-        torch.set_rng_state(st["torch_rng"])
-        history = list(st["history"])
-        start_epoch = int(st["epoch"]) + 1
-
+    cfg = args[0] if len(args) == 1 and not kwargs and isinstance(args[0], TrainOdometerConfig) else \
+        TrainOdometerConfig(*args, **kwargs)
+    run = _start(cfg)
     writer = None
-    if log_dir is not None:
+    if cfg.log_dir is not None:
         from torch.utils.tensorboard import SummaryWriter
 
-        writer = SummaryWriter(str(log_dir))
-    std_t = torch.as_tensor(std, device=dev)
-    baseline = {s: _mean_baseline_loss(train, v, std) for s, v in vals.items()}
-    contract = {
-        k: train.manifest["sensor_contract"][k]
-        for k in ("width", "height", "hfov", "camera_height", "camera_tilt", "min_depth", "max_depth")
-    }
-    contract.update(channels=channels, action_conditioning=action_conditioning)
-    sc = train.manifest["sensor_contract"]
-    trained_on = {
-        "preset": train.manifest.get("preset"),
-        "actuation_noise": sc.get("actuation_noise"),
-        "noise_multiplier": sc.get("noise_multiplier"),
-        "depth_noise": sc.get("depth_noise"),
-        "dataset": str(dataset_dir),
-        "n_train_pairs": len(train),
-        "gaps": list(train.manifest.get("collection", {}).get("gaps", [1])),
-    }
-
+        writer = SummaryWriter(str(cfg.log_dir))
     from tqdm.auto import tqdm
 
-    n_batches = math.ceil(len(train) / batch_size)
-    bar = tqdm(
-        total=(epochs - start_epoch) * n_batches, disable=not progress, desc="train VO", unit="batch"
-    )
-    global_step = start_epoch * n_batches
-    for epoch in range(start_epoch, epochs):
-        net.train()
-        t0 = time.perf_counter()
-        run_loss, seen = 0.0, 0
-        for idx in _iterate(len(train), batch_size, rng):
-            b = train.get_batch(idx)
-            x = torch.from_numpy(b["x"]).to(dev)
-            a = torch.from_numpy(b["action"]).to(dev)
-            y = torch.from_numpy(b["egomotion"]).to(dev)
-            if flip_augment:
-                mask = torch.from_numpy(rng.random(len(idx)) < 0.5).to(dev)
-                x, a, y = flip_batch(x, a, y, mask)
-            if refines:
-                pred = net(x, a, reference=net.sample_reference(y, a))
-            else:
-                pred = net(x, a if action_conditioning else None)
-            loss = F.smooth_l1_loss(pred, y / std_t)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            loss_value = float(loss.detach())
-            run_loss += loss_value * len(idx)
-            seen += len(idx)
-            global_step += 1
-            bar.update(1)
-            bar.set_postfix(epoch=epoch, loss=f"{run_loss / seen:.4f}")
-            if writer is not None:
-                writer.add_scalar("train/loss", loss_value, global_step)
-        sched.step()
-        record: dict[str, Any] = {
-            "epoch": epoch,
-            "train_loss": run_loss / max(seen, 1),
-            "lr": opt.param_groups[0]["lr"],
-            "seconds": time.perf_counter() - t0,
-        }
-        for split, data in vals.items():
-            metrics = _validate(net, data, std_t, dev, max(batch_size, 256), action_conditioning)
-            metrics["mean_baseline_loss"] = baseline[split]
-            record[split] = metrics
-            if writer is not None:
-                for k, v in metrics.items():
-                    writer.add_scalar(f"{split}/{k}", v, epoch)
-        history.append(record)
-        if writer is not None:
-            writer.add_scalar("train/epoch_loss", record["train_loss"], epoch)
-            writer.add_scalar("train/lr", record["lr"], epoch)
-            writer.flush()
-        odo = Odometer(
-            net,
-            config,
-            contract,
-            std,
-            trained_on=trained_on,
-            motion=train.manifest.get("motion"),
-            train_info={"hparams": hparams, "history": history, "epochs_done": epoch + 1},
-            device=dev,
-        )
-        odo.save(out_path)
-        net.train()
-        buf = io.BytesIO()
-        torch.save(
-            {
-                "model_config": config,
-                "hparams": hparams,
-                "model": net.state_dict(),
-                "optimizer": opt.state_dict(),
-                "scheduler": sched.state_dict(),
-                "rng": rng.bit_generator.state,
-                "torch_rng": torch.get_rng_state(),
-                "history": history,
-                "epoch": epoch,
-            },
-            buf,
-        )
-        atomic_write_bytes(state_path, buf.getvalue())
-        if progress:
+    n_batches = math.ceil(len(run.train) / cfg.batch_size)
+    bar = tqdm(total=(cfg.epochs - run.start_epoch) * n_batches, disable=not cfg.progress, desc="train VO",
+               unit="batch")
+    baseline = {s: _mean_baseline_loss(run.train, v, run.std) for s, v in run.vals.items()}
+    for epoch in range(run.start_epoch, cfg.epochs):
+        record = _epoch(run, epoch, bar, writer, baseline)
+        run.history.append(record)
+        _save(run, epoch)
+        if cfg.progress:
             summary = ", ".join(
-                f"{s} loss {record[s]['loss']:.4f} (mean-baseline {baseline[s]:.4f})" for s in vals
+                f"{s} loss {record[s]['loss']:.4f} (mean-baseline {baseline[s]:.4f})" for s in run.vals
             )
             bar.write(f"epoch {epoch}: train loss {record['train_loss']:.4f}; {summary}")
     bar.close()
     if writer is not None:
         writer.close()
-    if start_epoch >= epochs and not out_path.is_file():
-        raise ValueError(f"training state {state_path} says training finished but {out_path} is missing")
-    return out_path
+    if run.start_epoch >= cfg.epochs and not cfg.out_path.is_file():
+        raise ValueError(f"training state {cfg.state_path} says training finished but {cfg.out_path} is missing")
+    return cfg.out_path
+
+
+def network_config(
+    cfg: TrainOdometerConfig, train: EgomotionDataset
+) -> tuple[dict[str, Any], Odometer | None]:
+    """The network configuration to train, and the odometer to fine-tune from (``init_from``)."""
+    extra = dict(cfg.model_kwargs or {})
+    if cfg.geometric_inputs:
+        extra.setdefault("geometry", dataset_geometry(train))
+        extra.setdefault("iterations", int(cfg.refine_iterations))
+    if isinstance(cfg.model, dict):
+        config = dict(cfg.model)
+    else:
+        config = default_model_config(cfg.model, height=train.height, width=train.width, channels=cfg.channels,
+                                      action_conditioning=cfg.action_conditioning, dropout=cfg.dropout, **extra)
+    if (int(config["height"]), int(config["width"])) != (train.height, train.width):
+        raise ValueError(
+            f"model expects {config['width']}x{config['height']} input, dataset has "
+            f"{train.width}x{train.height}"
+        )
+    if cfg.init_from is None:
+        return config, None
+    init, config = _initial_odometer(cfg.init_from, config, train, cfg.model, cfg.model_kwargs,
+                                     cfg.geometric_inputs)
+    return config, init
+
+
+def _start(cfg: TrainOdometerConfig) -> _Run:
+    """Datasets, network, optimiser, schedule and RNG, resumed from the training state if any."""
+    dev = _resolve_device(cfg.device)
+    train = EgomotionDataset(cfg.dataset_dir, "train", channels=cfg.channels)
+    vals = {s: EgomotionDataset(cfg.dataset_dir, s, channels=cfg.channels)
+            for s in _VAL_SPLITS if (cfg.dataset_dir / s / "manifest.json").is_file()}
+    config, init = network_config(cfg, train)
+    std = init.std if init is not None else normalization_std(train.egomotion, cfg.flip_augment)
+    torch.manual_seed(cfg.seed)
+    net = build_model(config).to(dev)
+    if init is not None:
+        net.load_state_dict(init.model.state_dict())
+    if hasattr(net, "set_output_scale"):
+        net.set_output_scale(std)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    run = _Run(cfg, train, vals, config, std, net, opt, _make_schedule(opt, cfg.schedule, cfg.epochs),
+               np.random.default_rng(cfg.seed), dev)
+    if cfg.resume and cfg.state_path.is_file():
+        st = torch.load(cfg.state_path, map_location="cpu", weights_only=False)
+        if st["model_config"] != config or st["hparams"] != cfg.hparams():
+            raise ValueError(
+                f"training state {cfg.state_path} was made with another configuration; "
+                "pass resume=False or delete it"
+            )
+        net.load_state_dict(st["model"])
+        opt.load_state_dict(st["optimizer"])
+        run.sched.load_state_dict(st["scheduler"])
+        run.rng.bit_generator.state = st["rng"]
+        torch.set_rng_state(st["torch_rng"])
+        run.history = list(st["history"])
+        run.start_epoch = int(st["epoch"]) + 1
+    return run
+
+
+def _epoch(run: _Run, epoch: int, bar: Any, writer: Any, baseline: dict[str, float]) -> dict[str, Any]:
+    """One pass over the train split, then the validation of every val split."""
+    cfg, net, dev = run.cfg, run.net, run.device
+    std_t = torch.as_tensor(run.std, device=dev)
+    refines = hasattr(net, "sample_reference")
+    net.train()
+    t0 = time.perf_counter()
+    run_loss, seen = 0.0, 0
+    global_step = epoch * math.ceil(len(run.train) / cfg.batch_size)
+    for idx in _iterate(len(run.train), cfg.batch_size, run.rng):
+        b = run.train.get_batch(idx)
+        x, a, y = (torch.from_numpy(b[k]).to(dev) for k in ("x", "action", "egomotion"))
+        if cfg.flip_augment:
+            mask = torch.from_numpy(run.rng.random(len(idx)) < 0.5).to(dev)
+            x, a, y = flip_batch(x, a, y, mask)
+        if refines:
+            pred = net(x, a, reference=net.sample_reference(y, a))
+        else:
+            pred = net(x, a if run.action_conditioning else None)
+        loss = F.smooth_l1_loss(pred, y / std_t)
+        run.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        run.opt.step()
+        loss_value = float(loss.detach())
+        run_loss += loss_value * len(idx)
+        seen += len(idx)
+        global_step += 1
+        bar.update(1)
+        bar.set_postfix(epoch=epoch, loss=f"{run_loss / seen:.4f}")
+        if writer is not None:
+            writer.add_scalar("train/loss", loss_value, global_step)
+    run.sched.step()
+    record: dict[str, Any] = {"epoch": epoch, "train_loss": run_loss / max(seen, 1),
+                              "lr": run.opt.param_groups[0]["lr"], "seconds": time.perf_counter() - t0}
+    for split, data in run.vals.items():
+        metrics = _validate(net, data, std_t, dev, max(cfg.batch_size, 256), run.action_conditioning)
+        metrics["mean_baseline_loss"] = baseline[split]
+        record[split] = metrics
+        if writer is not None:
+            for k, v in metrics.items():
+                writer.add_scalar(f"{split}/{k}", v, epoch)
+    if writer is not None:
+        writer.add_scalar("train/epoch_loss", record["train_loss"], epoch)
+        writer.add_scalar("train/lr", record["lr"], epoch)
+        writer.flush()
+    return record
+
+
+def _save(run: _Run, epoch: int) -> None:
+    """Write the odometer checkpoint, then the training state (both atomically)."""
+    cfg, train = run.cfg, run.train
+    sc = train.manifest["sensor_contract"]
+    contract = {k: sc[k] for k in ("width", "height", "hfov", "camera_height", "camera_tilt", "min_depth",
+                                   "max_depth")}
+    contract.update(channels=cfg.channels, action_conditioning=run.action_conditioning)
+    trained_on = {
+        "preset": train.manifest.get("preset"),
+        "actuation_noise": sc.get("actuation_noise"),
+        "noise_multiplier": sc.get("noise_multiplier"),
+        "depth_noise": sc.get("depth_noise"),
+        "dataset": str(cfg.dataset_dir),
+        "n_train_pairs": len(train),
+        "gaps": list(train.manifest.get("collection", {}).get("gaps", [1])),
+    }
+    hparams = cfg.hparams()
+    Odometer(run.net, run.config, contract, run.std, trained_on=trained_on, motion=train.manifest.get("motion"),
+             train_info={"hparams": hparams, "history": run.history, "epochs_done": epoch + 1},
+             device=run.device).save(cfg.out_path)
+    run.net.train()
+    buf = io.BytesIO()
+    torch.save({"model_config": run.config, "hparams": hparams, "model": run.net.state_dict(),
+                "optimizer": run.opt.state_dict(), "scheduler": run.sched.state_dict(),
+                "rng": run.rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "history": run.history,
+                "epoch": epoch}, buf)
+    atomic_write_bytes(cfg.state_path, buf.getvalue())
 
 
 def _make_schedule(opt: torch.optim.Optimizer, schedule: str, epochs: int) -> Any:

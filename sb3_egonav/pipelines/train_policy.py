@@ -19,6 +19,7 @@ import functools
 import json
 import re
 from collections.abc import Callable, Mapping
+from dataclasses import KW_ONLY, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +40,10 @@ from sb3_egonav.wrappers.localization import LOCALIZATION_KINDS
 
 __all__ = [
     "train_policy",
+    "TrainPolicyConfig",
+    "build_model",
+    "warm_start",
+    "callbacks",
     "NavEvalCallback",
     "CriticWarmupCallback",
     "latest_checkpoint",
@@ -205,41 +210,11 @@ def _make_eval_fn(
     return eval_fn
 
 
-def train_policy(
-    localization: str = "gt",
-    preset: str = "habitat2019",
-    total_timesteps: int = 1_000_000,
-    n_envs: int = 2,
-    odometer: str | Path | None = None,
-    aux: str | None = None,
-    warm_start_bc_episodes: int = 0,
-    seed: int = 0,
-    out_dir: str | Path | None = None,
-    eval_freq: int = 50_000,
-    eval_episodes: int = 20,
-    resume: bool = True,
-    progress: bool = True,
-    device: str = "auto",
-    env_kwargs: Mapping[str, Any] | None = None,
-    *,
-    split: str = "train",
-    eval_split: str = "val",
-    checkpoint_freq: int = 100_000,
-    policy: str | type = EgoNavLstmPolicy,
-    policy_kwargs: Mapping[str, Any] | None = None,
-    aux_coef: float = 0.5,
-    bc_kwargs: Mapping[str, Any] | None = None,
-    fast: bool = True,
-    vec_env_cls: str = "subproc",
-    workers: int | None = None,
-    verbose: int = 0,
-    init_from: str | Path | None = None,
-    critic_warmup_steps: int = 0,
-    **ppo_kwargs: Any,
-) -> Path:
-    """Train a recurrent PPO navigation policy; returns the path of ``final_model.zip``.
+@dataclass
+class TrainPolicyConfig:
+    """What :func:`train_policy` trains: the env, the agent variant, PPO and the run's files.
 
-    Args:
+    Attributes:
         localization: ``"gt"``, ``"none"``, ``"dead_reckoning"`` or ``"ego"`` (frozen odometer in
             the env wrapper, as the paper).
         preset: Env preset (``habitat2019``, ``noisy``, ``challenge2020``, ``challenge2021``).
@@ -275,107 +250,188 @@ def train_policy(
         critic_warmup_steps: PPO env steps during which only the critic learns (the actor is
             frozen, see :class:`CriticWarmupCallback`); for fine-tuning a cloned or
             ``init_from`` policy.
-        **ppo_kwargs: Overrides of :func:`paper_ppo_kwargs` / other ``RecurrentPPO`` arguments.
-
-    Returns:
-        Path of the saved final model.
+        ppo_kwargs: Overrides of :func:`~sb3_egonav.policies.paper_ppo_kwargs` / other
+            ``RecurrentPPO`` arguments.
 
     Raises:
         ValueError: On an unknown localization/aux, bad counts, or ``"ego"`` without odometer.
     """
-    if localization not in LOCALIZATIONS:
-        raise ValueError(f"unknown localization {localization!r}; valid choices: {', '.join(LOCALIZATIONS)}")
-    if aux is not None and aux not in AUX_KINDS:
-        raise ValueError(f"unknown aux {aux!r}; valid choices: None, {', '.join(AUX_KINDS)}")
-    if localization == "ego" and odometer is None:
-        raise ValueError("localization='ego' needs an odometer (checkpoint path or 'pretrained:<name>')")
-    if (
-        total_timesteps < 0
-        or (total_timesteps == 0 and warm_start_bc_episodes == 0)
-        or n_envs < 1
-        or warm_start_bc_episodes < 0
-        or eval_episodes < 1
-        or critic_warmup_steps < 0
-    ):
-        raise ValueError(
-            "n_envs and eval_episodes must be >= 1, warm_start_bc_episodes and critic_warmup_steps >= 0, and "
-            "total_timesteps >= 1 (or 0 for a behaviour-cloning-only policy)"
+
+    localization: str = "gt"
+    preset: str = "habitat2019"
+    total_timesteps: int = 1_000_000
+    n_envs: int = 2
+    odometer: str | Path | None = None
+    aux: str | None = None
+    warm_start_bc_episodes: int = 0
+    seed: int = 0
+    out_dir: str | Path | None = None
+    eval_freq: int = 50_000
+    eval_episodes: int = 20
+    resume: bool = True
+    progress: bool = True
+    device: str = "auto"
+    env_kwargs: Mapping[str, Any] | None = None
+    _: KW_ONLY
+    split: str = "train"
+    eval_split: str = "val"
+    checkpoint_freq: int = 100_000
+    policy: str | type = EgoNavLstmPolicy
+    policy_kwargs: Mapping[str, Any] | None = None
+    aux_coef: float = 0.5
+    bc_kwargs: Mapping[str, Any] | None = None
+    fast: bool = True
+    vec_env_cls: str = "subproc"
+    workers: int | None = None
+    verbose: int = 0
+    init_from: str | Path | None = None
+    critic_warmup_steps: int = 0
+    ppo_kwargs: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.localization not in LOCALIZATIONS:
+            raise ValueError(
+                f"unknown localization {self.localization!r}; valid choices: {', '.join(LOCALIZATIONS)}"
+            )
+        if self.aux is not None and self.aux not in AUX_KINDS:
+            raise ValueError(f"unknown aux {self.aux!r}; valid choices: None, {', '.join(AUX_KINDS)}")
+        if self.localization == "ego" and self.odometer is None:
+            raise ValueError("localization='ego' needs an odometer (checkpoint path or 'pretrained:<name>')")
+        if (
+            self.total_timesteps < 0
+            or (self.total_timesteps == 0 and self.warm_start_bc_episodes == 0)
+            or self.n_envs < 1
+            or self.warm_start_bc_episodes < 0
+            or self.eval_episodes < 1
+            or self.critic_warmup_steps < 0
+        ):
+            raise ValueError(
+                "n_envs and eval_episodes must be >= 1, warm_start_bc_episodes and critic_warmup_steps >= 0, "
+                "and total_timesteps >= 1 (or 0 for a behaviour-cloning-only policy)"
+            )
+        self.env_kwargs = dict(self.env_kwargs or {})
+
+    @property
+    def variant(self) -> str:
+        """The agent variant: the localization, or ``aux-<kind>``."""
+        return self.localization if self.aux is None else f"aux-{self.aux}"
+
+    @property
+    def run_dir(self) -> Path:
+        """The run's folder."""
+        if self.out_dir is not None:
+            return Path(self.out_dir)
+        return Path("runs") / f"{self.variant}_{self.preset}_s{self.seed}"
+
+    @property
+    def env_args(self) -> dict[str, Any]:
+        """:func:`~sb3_egonav.make_env` arguments besides preset, split and seed."""
+        return dict(localization=self.localization, odometer=self.odometer, privileged=self.aux, **self.env_kwargs)
+
+    def summary(self) -> dict[str, Any]:
+        """The settings written to ``config.json`` (JSON values)."""
+        return dict(
+            localization=self.localization, preset=self.preset, total_timesteps=int(self.total_timesteps),
+            n_envs=self.n_envs, odometer=None if self.odometer is None else str(self.odometer), aux=self.aux,
+            warm_start_bc_episodes=self.warm_start_bc_episodes, seed=self.seed, env_kwargs=self.env_kwargs,
+            split=self.split, eval_split=self.eval_split, fast=self.fast,
+            init_from=None if self.init_from is None else str(self.init_from),
+            critic_warmup_steps=int(self.critic_warmup_steps),
+            ppo_kwargs={k: repr(v) for k, v in self.ppo_kwargs.items()},
+            policy_kwargs={k: repr(v) for k, v in (self.policy_kwargs or {}).items()},
         )
 
-    env_kwargs = dict(env_kwargs or {})
-    variant = localization if aux is None else f"aux-{aux}"
-    out = Path(out_dir) if out_dir is not None else Path("runs") / f"{variant}_{preset}_s{seed}"
+
+def train_policy(*args: Any, **kwargs: Any) -> Path:
+    """Train a recurrent PPO navigation policy; returns the path of ``final_model.zip``.
+
+    Takes the fields of :class:`TrainPolicyConfig` (any further keyword is a ``RecurrentPPO``
+    argument, collected into ``ppo_kwargs``), or one :class:`TrainPolicyConfig`. Steps: write
+    ``config.json``, build the vector env, build or resume the model (:func:`build_model`),
+    warm-start it (:func:`warm_start`), then train with the run's callbacks (:func:`callbacks`)
+    and save ``final_model.zip``.
+
+    Raises:
+        ValueError: On an unknown localization/aux, bad counts, or ``"ego"`` without odometer.
+    """
+    if len(args) == 1 and not kwargs and isinstance(args[0], TrainPolicyConfig):
+        cfg = args[0]
+    else:
+        names = {f.name for f in fields(TrainPolicyConfig)}
+        ppo = {**kwargs.pop("ppo_kwargs", {}), **{k: kwargs.pop(k) for k in list(kwargs) if k not in names}}
+        cfg = TrainPolicyConfig(*args, **kwargs, ppo_kwargs=ppo)
+    out = cfg.run_dir
     out.mkdir(parents=True, exist_ok=True)
-    ckpt_dir = out / "checkpoints"
-    env_args = dict(localization=localization, odometer=odometer, privileged=aux, **env_kwargs)
-    config = dict(
-        localization=localization, preset=preset, total_timesteps=int(total_timesteps),
-        n_envs=n_envs, odometer=None if odometer is None else str(odometer), aux=aux,
-        warm_start_bc_episodes=warm_start_bc_episodes, seed=seed, env_kwargs=env_kwargs,
-        split=split, eval_split=eval_split, fast=fast,
-        init_from=None if init_from is None else str(init_from),
-        critic_warmup_steps=int(critic_warmup_steps),
-        ppo_kwargs={k: repr(v) for k, v in ppo_kwargs.items()},
-        policy_kwargs={k: repr(v) for k, v in (policy_kwargs or {}).items()},
-    )
-    (out / "config.json").write_text(json.dumps(config, indent=2))
-
-    vec_env = make_vec_env(n_envs, preset, split, seed=seed, vec_env_cls=vec_env_cls, workers=workers,
-                           **env_args)
+    (out / "config.json").write_text(json.dumps(cfg.summary(), indent=2))
+    vec_env = make_vec_env(cfg.n_envs, cfg.preset, cfg.split, seed=cfg.seed, vec_env_cls=cfg.vec_env_cls,
+                           workers=cfg.workers, **cfg.env_args)
     try:
-        algo: type[RecurrentPPO] = FastRecurrentPPO if fast else RecurrentPPO
-        extra: dict[str, Any] = {}
-        if aux is not None:
-            algo, extra = AuxLossRecurrentPPO, {"aux": aux, "aux_coef": aux_coef}
-        last = latest_checkpoint(ckpt_dir) if resume else None
-        if last is not None:
-            model = algo.load(last, env=vec_env, device=device, tensorboard_log=str(out / "tb"))
-            if verbose:
-                print(f"resuming from {last} at {model.num_timesteps} steps")
-        else:
-            kwargs = {**paper_ppo_kwargs(n_envs, ppo_kwargs.get("n_steps", 128)), **ppo_kwargs}
-            model = algo(
-                policy, vec_env, seed=seed, device=device, tensorboard_log=str(out / "tb"),
-                policy_kwargs=dict(policy_kwargs or {}), verbose=verbose, **extra, **kwargs,
-            )
-            if init_from is not None:
-                _init_policy(model, init_from)
-                if verbose:
-                    print(f"policy initialised from {init_from}")
-            if warm_start_bc_episodes > 0:
-                # a partial of a module-level function: picklable for parallel collection
-                env_fn = functools.partial(make_env, preset, split, seed=seed + 10_000, **env_args)
-
-                bc_args = {"checkpoint_path": out / "bc_model.zip", **dict(bc_kwargs or {})}
-                result = behaviour_cloning(
-                    model, env_fn, warm_start_bc_episodes, seed=seed, verbose=verbose, **bc_args
-                )
-                (out / "bc.json").write_text(json.dumps(result.__dict__, indent=2))
-                model.save(out / "bc_model.zip")  # the warm start alone, kept for comparison
-        callbacks: list[BaseCallback] = []
-        if critic_warmup_steps > 0:
-            callbacks.append(CriticWarmupCallback(critic_warmup_steps, verbose=verbose))
-        if checkpoint_freq > 0:
-            callbacks.append(
-                CheckpointCallback(max(checkpoint_freq // n_envs, 1), str(ckpt_dir), name_prefix="model")
-            )
-        if eval_freq > 0:
-            eval_fn = _make_eval_fn(preset, localization, odometer, eval_episodes, env_kwargs, eval_split, seed)
-            callbacks.append(NavEvalCallback(eval_fn, eval_freq, out, verbose=verbose))
-        remaining = int(total_timesteps) - int(model.num_timesteps)
+        model, resumed = build_model(cfg, vec_env)
+        if not resumed:
+            warm_start(cfg, model)
+        remaining = int(cfg.total_timesteps) - int(model.num_timesteps)
         if remaining > 0:
-            model.learn(
-                remaining,
-                callback=CallbackList(callbacks),
-                reset_num_timesteps=last is None,
-                progress_bar=progress,
-                tb_log_name=variant,
-            )
+            model.learn(remaining, callback=CallbackList(callbacks(cfg)), reset_num_timesteps=not resumed,
+                        progress_bar=cfg.progress, tb_log_name=cfg.variant)
         final = out / "final_model.zip"
         model.save(final)
     finally:
         vec_env.close()
     return final
+
+
+def build_model(cfg: TrainPolicyConfig, vec_env: Any) -> tuple[RecurrentPPO, bool]:
+    """The model: resumed from the latest checkpoint (``True``), or new with the paper's PPO
+    hyper-parameters and ``cfg.ppo_kwargs`` (``False``)."""
+    algo: type[RecurrentPPO] = FastRecurrentPPO if cfg.fast else RecurrentPPO
+    extra: dict[str, Any] = {}
+    if cfg.aux is not None:
+        algo, extra = AuxLossRecurrentPPO, {"aux": cfg.aux, "aux_coef": cfg.aux_coef}
+    tb = str(cfg.run_dir / "tb")
+    last = latest_checkpoint(cfg.run_dir / "checkpoints") if cfg.resume else None
+    if last is not None:
+        model = algo.load(last, env=vec_env, device=cfg.device, tensorboard_log=tb)
+        if cfg.verbose:
+            print(f"resuming from {last} at {model.num_timesteps} steps")
+        return model, True
+    kwargs = {**paper_ppo_kwargs(cfg.n_envs, cfg.ppo_kwargs.get("n_steps", 128)), **cfg.ppo_kwargs}
+    model = algo(cfg.policy, vec_env, seed=cfg.seed, device=cfg.device, tensorboard_log=tb,
+                 policy_kwargs=dict(cfg.policy_kwargs or {}), verbose=cfg.verbose, **extra, **kwargs)
+    if cfg.init_from is not None:
+        _init_policy(model, cfg.init_from)
+        if cfg.verbose:
+            print(f"policy initialised from {cfg.init_from}")
+    return model, False
+
+
+def warm_start(cfg: TrainPolicyConfig, model: RecurrentPPO) -> None:
+    """Behaviour cloning of ``cfg.warm_start_bc_episodes`` expert episodes (if any); the cloned
+    model is kept as ``bc_model.zip`` and its figures in ``bc.json``."""
+    if cfg.warm_start_bc_episodes <= 0:
+        return
+    out = cfg.run_dir
+    # a partial of a module-level function: picklable for parallel collection
+    env_fn = functools.partial(make_env, cfg.preset, cfg.split, seed=cfg.seed + 10_000, **cfg.env_args)
+    bc_args = {"checkpoint_path": out / "bc_model.zip", **dict(cfg.bc_kwargs or {})}
+    result = behaviour_cloning(model, env_fn, cfg.warm_start_bc_episodes, seed=cfg.seed, verbose=cfg.verbose,
+                               **bc_args)
+    (out / "bc.json").write_text(json.dumps(result.__dict__, indent=2))
+    model.save(out / "bc_model.zip")  # the warm start alone, kept for comparison
+
+
+def callbacks(cfg: TrainPolicyConfig) -> list[BaseCallback]:
+    """The run's callbacks: critic warm-up, checkpoints, periodic evaluation (as configured)."""
+    out: list[BaseCallback] = []
+    if cfg.critic_warmup_steps > 0:
+        out.append(CriticWarmupCallback(cfg.critic_warmup_steps, verbose=cfg.verbose))
+    if cfg.checkpoint_freq > 0:
+        out.append(CheckpointCallback(max(cfg.checkpoint_freq // cfg.n_envs, 1), str(cfg.run_dir / "checkpoints"),
+                                      name_prefix="model"))
+    if cfg.eval_freq > 0:
+        eval_fn = _make_eval_fn(cfg.preset, cfg.localization, cfg.odometer, cfg.eval_episodes, cfg.env_kwargs,
+                                cfg.eval_split, cfg.seed)
+        out.append(NavEvalCallback(eval_fn, cfg.eval_freq, cfg.run_dir, verbose=cfg.verbose))
+    return out
 
 
 def _init_policy(model: RecurrentPPO, source: str | Path) -> None:

@@ -10,8 +10,9 @@ import torch
 
 from sb3_egonav.actions import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
 from sb3_egonav.evaluation.odometry import evaluate_odometer, odometry_drift
-from sb3_egonav.odometry.dataset import EgomotionDataset, make_synthetic_dataset
+from sb3_egonav.odometry.dataset import EgomotionDataset
 from sb3_egonav.pipelines.train_odometer import train_odometer
+from tests.odometry.synthetic import make_synthetic_dataset
 
 
 def test_evaluate_odometer_reports_and_plots(tmp_path: Path) -> None:

@@ -13,11 +13,11 @@ from sb3_egonav.odometry.dataset import (
     add_shard,
     decode_depth,
     encode_depth,
-    make_synthetic_dataset,
     new_manifest,
     write_manifest,
     write_shard,
 )
+from tests.odometry.synthetic import make_synthetic_dataset
 
 
 def test_depth_encodings_round_trip() -> None:

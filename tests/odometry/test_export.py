@@ -9,11 +9,12 @@ import pytest
 import torch
 
 from sb3_egonav.cli import main as cli_main
-from sb3_egonav.odometry.dataset import EgomotionDataset, make_synthetic_dataset
+from sb3_egonav.odometry.dataset import EgomotionDataset
 from sb3_egonav.odometry.export import export_odometer
 from sb3_egonav.odometry.models import flip_actions
 from sb3_egonav.odometry.odometer import Odometer
 from sb3_egonav.pipelines.train_odometer import train_odometer
+from tests.odometry.synthetic import make_synthetic_dataset
 
 
 @pytest.fixture(scope="module")

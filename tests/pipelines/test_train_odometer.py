@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from sb3_egonav.odometry.dataset import EgomotionDataset, make_synthetic_dataset
+from sb3_egonav.odometry.dataset import EgomotionDataset
 from sb3_egonav.odometry.odometer import Odometer
 from sb3_egonav.pipelines.train_odometer import normalization_std, train_odometer
+from tests.odometry.synthetic import make_synthetic_dataset
 
 
 @pytest.fixture(scope="module")
@@ -152,3 +153,17 @@ def test_init_from_errors(synthetic: Path, tmp_path: Path) -> None:
     other = make_synthetic_dataset(tmp_path / "other", {"train": 64}, width=48, height=48)
     with pytest.raises(ValueError, match="camera does not match"):
         train_odometer(other, tmp_path / "a.pt", epochs=1, progress=False, init_from=base)
+
+
+def test_config_validates_before_reading_the_dataset(tmp_path) -> None:
+    from sb3_egonav.pipelines.train_odometer import TrainOdometerConfig
+
+    with pytest.raises(ValueError, match="epochs and batch_size must be >= 1"):
+        TrainOdometerConfig(tmp_path / "missing", tmp_path / "o.pt", epochs=0)
+    with pytest.raises(ValueError, match="unknown schedule 'linear'"):
+        TrainOdometerConfig(tmp_path / "missing", tmp_path / "o.pt", schedule="linear")
+    with pytest.raises(ValueError, match="needs action_conditioning"):
+        TrainOdometerConfig(tmp_path / "missing", tmp_path / "o.pt", geometric_inputs=True, action_conditioning=False)
+    cfg = TrainOdometerConfig(str(tmp_path / "d"), str(tmp_path / "o.pt"), init_from="pretrained:noisy")
+    assert cfg.state_path == tmp_path / "o.pt.train_state"
+    assert cfg.hparams()["init_from"] == "pretrained:noisy"

@@ -153,3 +153,19 @@ def test_train_policy_command_passes_the_vec_env_flags(monkeypatch) -> None:
     monkeypatch.setattr(train_mod, "train_policy", lambda **kw: seen.update(kw) or "final_model.zip")
     cli.main(["train-policy", "--n-envs", "8", "--vec-env", "batched", "--workers", "2", "--no-progress"])
     assert (seen["vec_env_cls"], seen["workers"], seen["n_envs"]) == ("batched", 2, 8)
+
+
+def test_config_validates_and_collects_ppo_arguments(tmp_path) -> None:
+    from sb3_egonav.pipelines.train_policy import TrainPolicyConfig
+
+    with pytest.raises(ValueError, match="unknown localization 'bogus'"):
+        TrainPolicyConfig(localization="bogus")
+    with pytest.raises(ValueError, match="needs an odometer"):
+        TrainPolicyConfig(localization="ego")
+    with pytest.raises(ValueError, match="n_envs and eval_episodes must be >= 1"):
+        TrainPolicyConfig(n_envs=0)
+    cfg = TrainPolicyConfig("none", aux="goal", seed=3, out_dir=tmp_path, ppo_kwargs={"n_steps": 16})
+    assert cfg.variant == "aux-goal" and cfg.run_dir == tmp_path
+    assert cfg.env_args == {"localization": "none", "odometer": None, "privileged": "goal"}
+    assert cfg.summary()["ppo_kwargs"] == {"n_steps": "16"}
+    assert TrainPolicyConfig(preset="noisy").run_dir.as_posix() == "runs/gt_noisy_s0"

@@ -167,13 +167,6 @@ class ObstacleMapper:
             int(math.floor((float(xy[1]) - self.origin[1]) / self.cell_size)),
         )
 
-    def cell_to_world(self, ix: float, iy: float) -> tuple[float, float]:
-        """Map-frame centre of cell ``(ix, iy)``."""
-        return (
-            float(self.origin[0] + (ix + 0.5) * self.cell_size),
-            float(self.origin[1] + (iy + 0.5) * self.cell_size),
-        )
-
     def ensure_contains(self, xy_min: Sequence[float], xy_max: Sequence[float]) -> None:
         """Grow the grid so the box ``[xy_min, xy_max]`` (map frame, metres) lies inside it."""
         rows, cols = self.shape

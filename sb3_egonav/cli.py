@@ -270,20 +270,9 @@ def _sub(sub: Any, name: str, help_text: str, description: str | None = None) ->
                           formatter_class=HelpFormatter, allow_abbrev=False, epilog=EXIT_STATUS_HELP)
 
 
-def _build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
-    """The top-level parser and the parser of each built-in command."""
-
-    presets = tuple(PRESETS)
-    p = argparse.ArgumentParser(
-        prog="sb3-egonav", description="Realistic PointNav for Stable-Baselines3.",
-        formatter_class=HelpFormatter, allow_abbrev=False,
-        epilog="Run 'sb3-egonav COMMAND --help' for a command's flags and defaults. " + EXIT_STATUS_HELP,
-    )
-    p.add_argument("--version", action="version", version=f"sb3_egonav {__version__}")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND")
-    parsers: dict[str, argparse.ArgumentParser] = {}
-
-    d = parsers["demo"] = _sub(
+def _add_demo(sub: Any) -> argparse.ArgumentParser:
+    """The ``demo`` command."""
+    d = _sub(
         sub, "demo", "evaluate the bundled agent on the val houses (metrics, figure, video)",
         "Evaluate the bundled agent without GPS+Compass: the metrics table, records, a trajectory "
         "figure and a video of the first episode, in --out. Interrupted, it keeps the finished "
@@ -292,7 +281,7 @@ def _build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argumen
                    help="auto: the bundled ego-localization policy (the classic agent where none is "
                    "bundled); ego: that policy; classic: mapping + planning with the bundled odometer; "
                    "expert: the shortest-path expert with GT localization")
-    d.add_argument("--preset", choices=presets, default="habitat2019",
+    d.add_argument("--preset", choices=tuple(PRESETS), default="habitat2019",
                    help="env preset (noisy: the models re-trained for actuation noise)")
     d.add_argument("--split", choices=_SPLITS, default="val", help="episode split")
     d.add_argument("--episodes", type=_positive, default=50, help="number of episodes, from the start of the split")
@@ -307,26 +296,38 @@ def _build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argumen
                    help="start over, replacing the records in --out, instead of resuming from them")
     d.add_argument("--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=_demo)
+    return d
 
-    pr = parsers["presets"] = _sub(sub, "presets", "list the presets")
+
+def _add_presets(sub: Any) -> argparse.ArgumentParser:
+    """The ``presets`` command."""
+    pr = _sub(sub, "presets", "list the presets")
     pr.add_argument("-v", "--verbose", action="store_true", help="print every field")
     pr.set_defaults(func=_presets)
+    return pr
 
-    g = parsers["generate-episodes"] = _sub(sub, "generate-episodes", "generate a split's episode file (gzipped JSON)")
+
+def _add_generate_episodes(sub: Any) -> argparse.ArgumentParser:
+    """The ``generate-episodes`` command."""
+    g = _sub(sub, "generate-episodes", "generate a split's episode file (gzipped JSON)")
     g.add_argument("split", choices=_SPLITS, help="which split's houses")
     g.add_argument("out", help="output .json.gz path")
-    g.add_argument("--preset", choices=presets, default="habitat2019", help="preset whose agent size is used")
+    g.add_argument("--preset", choices=tuple(PRESETS), default="habitat2019", help="preset whose agent size is used")
     g.add_argument("--episodes", type=_positive, default=None, help="number of episodes (default: the split's)")
     g.add_argument("--seed", type=_non_negative, default=None, help="episode seed (default: the split's)")
     g.set_defaults(func=_generate_episodes)
+    return g
 
-    e = parsers["evaluate"] = _sub(
+
+def _add_evaluate(sub: Any) -> argparse.ArgumentParser:
+    """The ``evaluate`` command."""
+    e = _sub(
         sub, "evaluate", "evaluate an agent (expert, random, classic, a bundled policy or an SB3 .zip)",
         "Evaluate an agent on the first --episodes episodes of a split and print its metrics "
         "(mean and 95% bootstrap interval). With --records each finished episode is kept in "
         "the file at once; interrupted, the same command resumes from it.")
     e.add_argument("agent", metavar="AGENT", help=f"{AGENT_SPEC} ({AGENT_HELP})")
-    e.add_argument("--preset", choices=presets, default="habitat2019", help="env preset")
+    e.add_argument("--preset", choices=tuple(PRESETS), default="habitat2019", help="env preset")
     e.add_argument("--split", choices=_SPLITS, default="val", help="episode split")
     e.add_argument("--localization", default="gt", choices=LOCALIZATION_KINDS,
                    help="where the policy's goal vector comes from: gt (GPS+Compass), none (the goal at "
@@ -348,12 +349,16 @@ def _build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argumen
                    help="argmax actions for a policy (default: sampled, seeded per episode, as habitat)")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_evaluate)
+    return e
 
-    r = parsers["render"] = _sub(
+
+def _add_render(sub: Any) -> argparse.ArgumentParser:
+    """The ``render`` command."""
+    r = _sub(
         sub, "render", "render a labelled frame of an episode (views + top-down map) to PNG",
         "Play the shortest-path expert for --steps steps of one episode and save a frame: RGB, "
         "depth (viridis over the frame's range, in metres) and the top-down map, labelled.")
-    r.add_argument("--preset", choices=presets, default="habitat2019", help="env preset")
+    r.add_argument("--preset", choices=tuple(PRESETS), default="habitat2019", help="env preset")
     r.add_argument("--split", choices=_SPLITS, default="val", help="episode split")
     r.add_argument("--episode", type=_non_negative, default=0,
                    help="index of the episode in the split (an index, not a count)")
@@ -363,7 +368,25 @@ def _build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argumen
                    help="evaluation seed (the episode is reset as evaluate resets it)")
     r.add_argument("--out", default="frame.png", help="output PNG")
     r.set_defaults(func=_render)
+    return r
 
+
+def _build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.ArgumentParser]]:
+    """The top-level parser and the parser of each built-in command."""
+    p = argparse.ArgumentParser(
+        prog="sb3-egonav", description="Realistic PointNav for Stable-Baselines3.",
+        formatter_class=HelpFormatter, allow_abbrev=False,
+        epilog="Run 'sb3-egonav COMMAND --help' for a command's flags and defaults. " + EXIT_STATUS_HELP,
+    )
+    p.add_argument("--version", action="version", version=f"sb3_egonav {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    parsers = {
+        "demo": _add_demo(sub),
+        "presets": _add_presets(sub),
+        "generate-episodes": _add_generate_episodes(sub),
+        "evaluate": _add_evaluate(sub),
+        "render": _add_render(sub),
+    }
     for name, (help_text, _, _) in _PIPELINE_COMMANDS.items():
         sub.add_parser(name, help=help_text, add_help=False)  # the full parser: _pipeline_parser
     return p, parsers

@@ -124,16 +124,98 @@ def _exit_with_parent(period_s: float = 1.0) -> None:
     threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
+class _WorkerEnvs:
+    """A worker's envs and their shared-memory observation views; one method per command."""
+
+    def __init__(self, envs: list[gym.Env]) -> None:
+        self.envs = envs
+        self.shms: list[shared_memory.SharedMemory] = []
+        self.views: dict[Any, np.ndarray] = {}
+
+    def _write(self, j: int, obs: Any) -> None:
+        for key, view in self.views.items():
+            view[j] = obs if key is None else obs[key]
+
+    def step(self, actions: Any) -> Any:
+        rews = np.zeros(len(self.envs), dtype=np.float32)
+        dones = np.zeros(len(self.envs), dtype=bool)
+        infos, reset_infos = [], {}
+        for j, env in enumerate(self.envs):
+            obs, rew, terminated, truncated, info = env.step(actions[j])
+            done = terminated or truncated
+            info["TimeLimit.truncated"] = truncated and not terminated
+            if done:
+                info["terminal_observation"] = obs
+                obs, reset_infos[j] = env.reset()
+            self._write(j, obs)
+            rews[j], dones[j] = rew, done
+            infos.append(info)
+        return rews, dones, infos, reset_infos
+
+    def reset(self, data: Any) -> list[dict[str, Any]]:
+        result = []
+        for j, (env, seed, options) in enumerate(zip(self.envs, *data)):
+            obs, info = env.reset(seed=seed, **({"options": options} if options else {}))
+            self._write(j, obs)
+            result.append(info)
+        return result
+
+    def env_method(self, data: Any) -> list[Any]:
+        name, args, kwargs, local = data
+        return [self.envs[j].get_wrapper_attr(name)(*args, **kwargs) for j in local]
+
+    def get_attr(self, data: Any) -> list[Any]:
+        return [self.envs[j].get_wrapper_attr(data[0]) for j in data[1]]
+
+    def has_attr(self, data: Any) -> list[bool]:
+        return [_has_wrapper_attr(self.envs[j], data[0]) for j in data[1]]
+
+    def set_attr(self, data: Any) -> None:
+        for j in data[2]:
+            setattr(self.envs[j], data[0], data[1])
+
+    def is_wrapped(self, data: Any) -> list[bool]:
+        from stable_baselines3.common.env_util import is_wrapped
+
+        return [is_wrapped(self.envs[j], data[0]) for j in data[1]]
+
+    def render(self, data: Any) -> list[Any]:
+        return [env.render() for env in self.envs]
+
+    def attach(self, data: Any) -> None:
+        layout, first = data
+        for key, (name, shape, dtype) in layout.items():
+            shm = shared_memory.SharedMemory(name=name)
+            self.shms.append(shm)
+            full = np.ndarray(shape, dtype=dtype, buffer=shm.buf)
+            self.views[key] = full[first : first + len(self.envs)]
+
+    COMMANDS = ("step", "reset", "env_method", "get_attr", "has_attr", "set_attr", "is_wrapped", "render", "attach")
+
+    def run(self, cmd: str, data: Any) -> Any:
+        """The result of one command."""
+        if cmd not in self.COMMANDS:
+            raise NotImplementedError(f"unknown worker command {cmd!r}")
+        return getattr(self, cmd)(data)
+
+    def close(self) -> None:
+        for env in self.envs:
+            try:
+                env.close()
+            except Exception:  # noqa: BLE001 - closing anyway
+                pass
+        self.views.clear()
+        for shm in self.shms:
+            shm.close()
+
+
 def _worker(conn: Any, parent_conn: Any, payloads: list[bytes], torch_threads: int | None) -> None:
     """Worker process: builds its envs, then answers one command per message until ``close``."""
-    from stable_baselines3.common.env_util import is_wrapped
     from stable_baselines3.common.vec_env.patch_gym import _patch_env
 
     _exit_with_parent()
     parent_conn.close()
     envs: list[gym.Env] = []
-    shms: list[shared_memory.SharedMemory] = []
-    views: dict[Any, np.ndarray] = {}
     try:
         for payload in payloads:
             envs.append(_patch_env(cloudpickle.loads(payload)()))
@@ -146,77 +228,20 @@ def _worker(conn: Any, parent_conn: Any, payloads: list[bytes], torch_threads: i
             env.close()
         conn.close()
         return
-
-    def write(j: int, obs: Any) -> None:
-        for key, view in views.items():
-            view[j] = obs if key is None else obs[key]
-
+    worker = _WorkerEnvs(envs)
     try:
         while True:
             cmd, data = conn.recv()
             if cmd == "close":
                 break
             try:
-                if cmd == "step":
-                    rews = np.zeros(len(envs), dtype=np.float32)
-                    dones = np.zeros(len(envs), dtype=bool)
-                    infos, reset_infos = [], {}
-                    for j, env in enumerate(envs):
-                        obs, rew, terminated, truncated, info = env.step(data[j])
-                        done = terminated or truncated
-                        info["TimeLimit.truncated"] = truncated and not terminated
-                        if done:
-                            info["terminal_observation"] = obs
-                            obs, reset_infos[j] = env.reset()
-                        write(j, obs)
-                        rews[j], dones[j] = rew, done
-                        infos.append(info)
-                    result: Any = (rews, dones, infos, reset_infos)
-                elif cmd == "reset":
-                    result = []
-                    for j, (env, seed, options) in enumerate(zip(envs, *data)):
-                        obs, info = env.reset(seed=seed, **({"options": options} if options else {}))
-                        write(j, obs)
-                        result.append(info)
-                elif cmd == "env_method":
-                    name, args, kwargs, local = data
-                    result = [envs[j].get_wrapper_attr(name)(*args, **kwargs) for j in local]
-                elif cmd == "get_attr":
-                    result = [envs[j].get_wrapper_attr(data[0]) for j in data[1]]
-                elif cmd == "has_attr":
-                    result = [_has_wrapper_attr(envs[j], data[0]) for j in data[1]]
-                elif cmd == "set_attr":
-                    for j in data[2]:
-                        setattr(envs[j], data[0], data[1])
-                    result = None
-                elif cmd == "is_wrapped":
-                    result = [is_wrapped(envs[j], data[0]) for j in data[1]]
-                elif cmd == "render":
-                    result = [env.render() for env in envs]
-                elif cmd == "attach":
-                    layout, first = data
-                    for key, (name, shape, dtype) in layout.items():
-                        shm = shared_memory.SharedMemory(name=name)
-                        shms.append(shm)
-                        full = np.ndarray(shape, dtype=dtype, buffer=shm.buf)
-                        views[key] = full[first : first + len(envs)]
-                    result = None
-                else:
-                    raise NotImplementedError(f"unknown worker command {cmd!r}")
-                conn.send(("ok", result))
+                conn.send(("ok", worker.run(cmd, data)))
             except Exception as exc:  # noqa: BLE001 - reported to the main process
                 _send_error(conn, exc)
     except (EOFError, KeyboardInterrupt, BrokenPipeError):
         pass
     finally:
-        for env in envs:
-            try:
-                env.close()
-            except Exception:  # noqa: BLE001 - closing anyway
-                pass
-        views.clear()
-        for shm in shms:
-            shm.close()
+        worker.close()
         conn.close()
 
 

@@ -29,6 +29,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -196,32 +197,29 @@ def _resolve_urdf_mesh(filename: str, urdf: Path) -> Path:
     )
 
 
-def _urdf_parts(path: Path) -> list[_Part]:
-    """The visual geometry of a URDF file, placed by link, joint and visual origins."""
-    import trimesh
-
-    try:
-        root = ET.parse(path).getroot()
-    except (ET.ParseError, OSError) as exc:
-        raise ValueError(f"cannot read URDF file {path}: {exc}") from exc
-    if root.tag != "robot":
-        raise ValueError(f"{path}: not a URDF file (root element <{root.tag}>, expected <robot>)")
-
-    def rgba_of(mat: ET.Element | None) -> tuple[float, ...] | None:
-        if mat is None:
-            return None
-        color = mat.find("color")
-        if color is not None:
-            return _floats(color.get("rgba"), 4, _DEFAULT_RGBA, "material rgba")
-        return named.get(mat.get("name", ""))
-
+def _urdf_materials(root: ET.Element) -> dict[str, tuple[float, ...]]:
+    """The URDF's named top-level materials -> RGBA."""
     named: dict[str, tuple[float, ...]] = {}
     for mat in root.findall("material"):
         color = mat.find("color")
         if color is not None and mat.get("name"):
             named[mat.get("name")] = _floats(color.get("rgba"), 4, _DEFAULT_RGBA, "material rgba")
+    return named
 
-    links = {link.get("name"): link for link in root.findall("link")}
+
+def _urdf_rgba(mat: ET.Element | None, named: dict[str, tuple[float, ...]]) -> tuple[float, ...] | None:
+    """The RGBA of a visual's ``<material>`` (inline colour, or a named material)."""
+    if mat is None:
+        return None
+    color = mat.find("color")
+    if color is not None:
+        return _floats(color.get("rgba"), 4, _DEFAULT_RGBA, "material rgba")
+    return named.get(mat.get("name", ""))
+
+
+def _urdf_link_poses(root: ET.Element, path: Path) -> dict[str, np.ndarray]:
+    """Each link's pose in the robot frame, through the joints' origins."""
+    links = [link.get("name") for link in root.findall("link")]
     parent_of: dict[str, tuple[str, np.ndarray]] = {}
     for joint in root.findall("joint"):
         par, chi = joint.find("parent"), joint.find("child")
@@ -237,16 +235,52 @@ def _urdf_parts(path: Path) -> list[_Part]:
         par, t = parent_of[name]
         return link_pose(par, depth + 1) @ t
 
+    return {name: link_pose(name) for name in links}
+
+
+def _urdf_primitive(shape: ET.Element, path: Path, link: str) -> Any:
+    """The trimesh of a ``<box>``, ``<cylinder>`` or ``<sphere>``."""
+    import trimesh
+
+    if shape.tag == "box":
+        if shape.get("size") is None:
+            raise ValueError(f"{path}: <box> without size in link {link!r}")
+        return trimesh.creation.box(extents=_floats(shape.get("size"), 3, (), "box size"))
+    if shape.tag == "cylinder":
+        radius = float(shape.get("radius", "nan"))
+        length = float(shape.get("length", "nan"))
+        if not (radius > 0 and length > 0):
+            raise ValueError(f"{path}: bad <cylinder> in link {link!r}")
+        return trimesh.creation.cylinder(radius=radius, height=length, sections=24)
+    if shape.tag == "sphere":
+        radius = float(shape.get("radius", "nan"))
+        if not radius > 0:
+            raise ValueError(f"{path}: bad <sphere> in link {link!r}")
+        return trimesh.creation.icosphere(subdivisions=2, radius=radius)
+    raise ValueError(
+        f"{path}: unsupported URDF geometry <{shape.tag}> in link {link!r} "
+        "(supported: mesh, box, cylinder, sphere)"
+    )
+
+
+def _urdf_parts(path: Path) -> list[_Part]:
+    """The visual geometry of a URDF file, placed by link, joint and visual origins."""
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError) as exc:
+        raise ValueError(f"cannot read URDF file {path}: {exc}") from exc
+    if root.tag != "robot":
+        raise ValueError(f"{path}: not a URDF file (root element <{root.tag}>, expected <robot>)")
+    named = _urdf_materials(root)
+    poses = _urdf_link_poses(root, path)
     parts: list[_Part] = []
-    for name, link in links.items():
-        pose = link_pose(name)
-        elems = link.findall("visual") or link.findall("collision")
-        for vis in elems:
+    for name, link in {link.get("name"): link for link in root.findall("link")}.items():
+        for vis in link.findall("visual") or link.findall("collision"):
             geom = vis.find("geometry")
             if geom is None or len(geom) == 0:
                 continue
-            t = pose @ _origin(vis.find("origin"), f"link {name!r}")
-            rgba = rgba_of(vis.find("material"))
+            t = poses[name] @ _origin(vis.find("origin"), f"link {name!r}")
+            rgba = _urdf_rgba(vis.find("material"), named)
             shape = geom[0]
             if shape.tag == "mesh":
                 fname = shape.get("filename")
@@ -258,26 +292,7 @@ def _urdf_parts(path: Path) -> list[_Part]:
                         fc = np.tile(np.asarray(rgba, dtype=np.float64), (len(f), 1))
                     parts.append((_apply(t, v * scale), f, vc, fc))
                 continue
-            if shape.tag == "box":
-                if shape.get("size") is None:
-                    raise ValueError(f"{path}: <box> without size in link {name!r}")
-                prim = trimesh.creation.box(extents=_floats(shape.get("size"), 3, (), "box size"))
-            elif shape.tag == "cylinder":
-                radius = float(shape.get("radius", "nan"))
-                length = float(shape.get("length", "nan"))
-                if not (radius > 0 and length > 0):
-                    raise ValueError(f"{path}: bad <cylinder> in link {name!r}")
-                prim = trimesh.creation.cylinder(radius=radius, height=length, sections=24)
-            elif shape.tag == "sphere":
-                radius = float(shape.get("radius", "nan"))
-                if not radius > 0:
-                    raise ValueError(f"{path}: bad <sphere> in link {name!r}")
-                prim = trimesh.creation.icosphere(subdivisions=2, radius=radius)
-            else:
-                raise ValueError(
-                    f"{path}: unsupported URDF geometry <{shape.tag}> in link {name!r} "
-                    "(supported: mesh, box, cylinder, sphere)"
-                )
+            prim = _urdf_primitive(shape, path, name)
             f = np.asarray(prim.faces, dtype=np.int64)
             fc = np.tile(np.asarray(rgba or _DEFAULT_RGBA, dtype=np.float64), (len(f), 1))
             parts.append((_apply(t, np.asarray(prim.vertices, np.float64)), f, None, fc))

@@ -24,6 +24,7 @@ from __future__ import annotations
 import colorsys
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -766,6 +767,55 @@ def _round_box(b: Box) -> Box:
 # --------------------------------------------------------------------------- public
 
 
+def _room_range(seed: Any, size: str, min_rooms: int | None, max_rooms: int | None) -> tuple[int, int]:
+    """The checked seed, size and room range of :func:`generate_house`: ``(min, max)`` rooms."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be an int, got {type(seed).__name__}")
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    if size not in _SIZE_PARAMS:
+        raise ValueError(f"unknown size {size!r}; valid sizes: {', '.join(SIZES)}")
+    base = _SIZE_PARAMS[size]
+    lo = base.rooms[0] if min_rooms is None else int(min_rooms)
+    hi = base.rooms[1] if max_rooms is None else int(max_rooms)
+    if not 1 <= lo <= hi <= 12:
+        raise ValueError(
+            f"need 1 <= min_rooms <= max_rooms <= 12, got min_rooms={lo}, max_rooms={hi}"
+        )
+    return lo, hi
+
+
+def _metadata(
+    seed: int, size: str, shape: str, rooms: list[Any], doors: list[Any], t: float, n_walls: int, n_boxes: int
+) -> dict[str, Any]:
+    """The ``metadata`` of a generated house (see :func:`generate_house`)."""
+    return {
+        "generator": "sb3_egonav.scenes.procedural",
+        "version": GENERATOR_VERSION,
+        "seed": int(seed),
+        "size": size,
+        "shape": shape,
+        "num_rooms": len(rooms),
+        "rooms": [
+            {"rect": (r.x0, r.y0, r.x1, r.y1), "kind": r.kind, "type": r.type} for r in rooms
+        ],
+        "doors": [
+            {
+                "rooms": (d.a, d.b),
+                "axis": d.axis,
+                "center": (d.center, d.line) if d.axis == "x" else (d.line, d.center),
+                "width": d.width,
+            }
+            for d in doors
+        ],
+        "footprint_area": float(sum(r.area for r in rooms)),
+        "interior_area": float(sum((r.x1 - r.x0 - t) * (r.y1 - r.y0 - t) for r in rooms)),
+        "wall_thickness": t,
+        "num_walls": n_walls,
+        "num_boxes": n_boxes,
+    }
+
+
 def generate_house(
     seed: int,
     scene_id: str | None = None,
@@ -797,20 +847,8 @@ def generate_house(
         ValueError: on a bad ``size``, a negative seed or a bad room range, or when no layout
             could be made within the attempt budget.
     """
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise TypeError(f"seed must be an int, got {type(seed).__name__}")
-    if seed < 0:
-        raise ValueError(f"seed must be >= 0, got {seed}")
-    if size not in _SIZE_PARAMS:
-        raise ValueError(f"unknown size {size!r}; valid sizes: {', '.join(SIZES)}")
-    base = _SIZE_PARAMS[size]
-    lo = base.rooms[0] if min_rooms is None else int(min_rooms)
-    hi = base.rooms[1] if max_rooms is None else int(max_rooms)
-    if not 1 <= lo <= hi <= 12:
-        raise ValueError(
-            f"need 1 <= min_rooms <= max_rooms <= 12, got min_rooms={lo}, max_rooms={hi}"
-        )
-    p = base
+    lo, hi = _room_range(seed, size, min_rooms, max_rooms)
+    p = _SIZE_PARAMS[size]
     rng = np.random.Generator(np.random.PCG64(int(seed)))
     wall_height = float(rng.uniform(2.4, 3.0))
     t = float(rng.uniform(0.10, 0.15))
@@ -845,37 +883,11 @@ def generate_house(
     y1 = max(r.y1 for r in rooms) + t / 2
     bounds = (round(x0 - 0.5, 4), round(y0 - 0.5, 4), round(x1 + 0.5, 4), round(y1 + 0.5, 4))
     regions = _union_rects(rooms)
-    footprint = sum(r.area for r in rooms)
-    interior = sum((r.x1 - r.x0 - t) * (r.y1 - r.y0 - t) for r in rooms)
     if rng.random() < 0.6:
         floor_color = _hsv(rng.uniform(0.05, 0.11), rng.uniform(0.25, 0.55), rng.uniform(0.35, 0.7))
     else:
         floor_color = _hsv(rng.uniform(0, 1), rng.uniform(0.0, 0.12), rng.uniform(0.45, 0.8))
-    metadata = {
-        "generator": "sb3_egonav.scenes.procedural",
-        "version": GENERATOR_VERSION,
-        "seed": int(seed),
-        "size": size,
-        "shape": shape,
-        "num_rooms": len(rooms),
-        "rooms": [
-            {"rect": (r.x0, r.y0, r.x1, r.y1), "kind": r.kind, "type": r.type} for r in rooms
-        ],
-        "doors": [
-            {
-                "rooms": (d.a, d.b),
-                "axis": d.axis,
-                "center": (d.center, d.line) if d.axis == "x" else (d.line, d.center),
-                "width": d.width,
-            }
-            for d in doors
-        ],
-        "footprint_area": float(footprint),
-        "interior_area": float(interior),
-        "wall_thickness": t,
-        "num_walls": n_walls,
-        "num_boxes": len(boxes),
-    }
+    metadata = _metadata(seed, size, shape, rooms, doors, t, n_walls, len(boxes))
     if scene_id is None:
         scene_id = f"house_{seed}" if size == "full" else f"tiny_house_{seed}"
     return SceneSpec(

@@ -49,6 +49,7 @@ def moved_module(old: str, new: str) -> Callable[[str], Any]:
     return __getattr__
 
 
-def moved_name(package: str, name: str, new_module: str) -> Any:
-    """``new_module.name``, for a package's ``__getattr__`` whose ``name`` moved to ``new_module``."""
-    return _forward(f"{package}.{name}", new_module, name, stacklevel=4)
+def moved_name(package: str, name: str, new_module: str, new_name: str | None = None) -> Any:
+    """``new_module.new_name`` (default: the same name), for a package's ``__getattr__`` whose
+    ``name`` moved to ``new_module``."""
+    return _forward(f"{package}.{name}", new_module, new_name or name, stacklevel=4)

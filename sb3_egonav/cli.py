@@ -25,7 +25,6 @@ from sb3_egonav.console import (
     EXIT_USAGE,
     HelpFormatter,
     command_parser,
-    silence_pybullet_banner,
 )
 from sb3_egonav.envs.config import PRESET_TABLE, PRESETS, resolve_config
 from sb3_egonav.evaluation import episode_seed, evaluate, resolve_agent
@@ -36,6 +35,7 @@ from sb3_egonav.odometry.dataset import DEPTH_ENCODINGS, SPLITS
 from sb3_egonav.odometry.export import export_odometer
 from sb3_egonav.pipelines.collect import collect_splits
 from sb3_egonav.pretrained import available, model_info, pretrained_path
+from sb3_egonav.sim.world import import_pybullet
 from sb3_egonav.wrappers.localization import LOCALIZATION_KINDS
 
 __all__ = ["main", "COMMANDS", "UsageError", "DEFAULT_WORKERS"]
@@ -701,7 +701,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 0
     if command != "presets":
-        silence_pybullet_banner()
+        import_pybullet()
     try:
         return int(args.func(args) or 0)
     except UsageError as exc:

@@ -7,7 +7,7 @@ abbreviated flags and document the exit status (:data:`EXIT_STATUS_HELP`).
 pybullet's extension module prints ``pybullet build time: <date>`` on standard error (file
 descriptor 2, from C, so ``sys.stderr`` redirection does not catch it) the first time it is
 imported in a process, which in a run with worker processes interleaves one banner per worker with
-the progress bars. :func:`silence_pybullet_banner` imports it once with that one line filtered out;
+the progress bars. :func:`sb3_egonav.sim.world.import_pybullet` imports it with :func:`drop_c_output_lines`: that one line filtered out;
 every other line written during the import (a real warning or error) is written back unchanged.
 """
 
@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib
 import os
 import re
 import sys
 import tempfile
 from collections.abc import Iterator
 from typing import Any
+
+from sb3_egonav._deprecated import moved_name
 
 __all__ = [
     "EXIT_OK",
@@ -32,7 +33,6 @@ __all__ = [
     "HelpFormatter",
     "command_parser",
     "drop_c_output_lines",
-    "silence_pybullet_banner",
     "PYBULLET_BANNER",
 ]
 
@@ -126,16 +126,7 @@ def drop_c_output_lines(pattern: str, fd: int = 2) -> Iterator[None]:
                 os.write(fd, b"".join(kept))
 
 
-def silence_pybullet_banner() -> None:
-    """Import pybullet now with its build-time banner filtered out (nothing else is hidden).
-
-    Does nothing when pybullet is already imported or is not installed (the import that needs it
-    then raises as usual).
-    """
-    if "pybullet" in sys.modules:
-        return
-    with drop_c_output_lines(PYBULLET_BANNER, fd=2):
-        try:
-            importlib.import_module("pybullet")
-        except ImportError:
-            pass
+def __getattr__(name: str) -> Any:
+    if name == "silence_pybullet_banner":  # the simulator imports pybullet without its banner
+        return moved_name(__name__, name, "sb3_egonav.sim.world", "import_pybullet")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -15,8 +15,8 @@ def test_banner_is_dropped_and_other_lines_kept() -> None:
         "    os.write(2, b'b3Error: a real problem\\n')\n"
         "    print('from python', file=sys.stderr)\n"
         "print('stdout untouched')\n"
-        "from sb3_egonav.console import silence_pybullet_banner\n"
-        "silence_pybullet_banner()\n"
+        "from sb3_egonav.sim.world import import_pybullet\n"
+        "import_pybullet()\n"
         "import pybullet\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)

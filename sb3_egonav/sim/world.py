@@ -18,14 +18,16 @@ import os
 import sys
 import tempfile
 from collections import defaultdict
+from typing import Any
 
 import numpy as np
 
+from sb3_egonav.console import PYBULLET_BANNER, drop_c_output_lines
 from sb3_egonav.scenes.mesh import load_mesh
 from sb3_egonav.scenes.spec import Box, SceneSpec
 from sb3_egonav.sim.camera import CameraSpec
 
-__all__ = ["BulletWorld", "RENDERERS", "box_triangles"]
+__all__ = ["BulletWorld", "RENDERERS", "box_triangles", "import_pybullet"]
 
 RENDERERS = ("tiny", "egl")
 
@@ -59,6 +61,20 @@ def _quiet_stdout():
     finally:
         os.dup2(saved, 1)
         os.close(saved)
+
+
+def import_pybullet() -> Any:
+    """The ``pybullet`` module, imported (the first time in a process) with its build-time
+    banner filtered out of standard error; nothing else it prints is hidden.
+
+    pybullet's extension prints ``pybullet build time: <date>`` from C when it is first imported,
+    which in a run with worker processes (evaluation, egomotion collection, vector envs)
+    interleaves one banner per worker with the progress bars.
+    """
+    if "pybullet" not in sys.modules:
+        with drop_c_output_lines(PYBULLET_BANNER, fd=2):
+            import pybullet  # noqa: F401
+    return sys.modules["pybullet"]
 
 
 class _BoxArrays:
@@ -191,8 +207,8 @@ class BulletWorld:
         self._tmpdir: tempfile.TemporaryDirectory | None = None
         self._egl_plugin = None
         self.client = None
+        p = import_pybullet()
         with _quiet_stdout():
-            import pybullet as p
             from pybullet_utils import bullet_client
 
         if renderer not in RENDERERS:

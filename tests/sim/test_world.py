@@ -281,3 +281,26 @@ def test_walls_stay_rasterised_for_tilted_or_rgb_cameras():
     finally:
         w.close()
         rgb.close()
+
+
+def test_no_pybullet_banner_from_worker_processes(tmp_path) -> None:
+    """pybullet's build-time banner reaches neither the terminal of egomotion collection nor that
+    of vector envs, whose worker processes each import pybullet (other output is kept)."""
+    import subprocess
+    import sys
+
+    code = f"""
+import sys
+from sb3_egonav.pipelines.collect import collect_egomotion
+from sb3_egonav.make import make_vec_env
+collect_egomotion({str(tmp_path)!r}, split="train", pairs_per_scene=4, scenes=2, n_workers=2, progress=False)
+for cls in ("subproc", "batched"):
+    venv = make_vec_env(2, split="tiny", seed=0, vec_env_cls=cls, height=32, width=32)
+    venv.reset()
+    venv.close()
+print("kept line", file=sys.stderr)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "pybullet build time" not in out.stdout + out.stderr
+    assert "kept line" in out.stderr

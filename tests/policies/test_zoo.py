@@ -54,3 +54,8 @@ def test_zoo_train_and_enjoy(tmp_path, name: str, env_kwargs: list[str]) -> None
     assert saved, res.stdout[-2000:]
     res = _run(["rl_zoo3.enjoy", *common, "-n", "20", "--no-render", "--num-threads", "1"], tmp_path)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    # sampled actions, as sb3-egonav evaluates (README): episodes end and enjoy reports them
+    res = _run(["rl_zoo3.enjoy", *common, "-n", "300", "--no-render", "--num-threads", "1", "--stochastic"],
+               tmp_path)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "Success rate:" in res.stdout and "Episodes" in res.stdout, res.stdout[-2000:]

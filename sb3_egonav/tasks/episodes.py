@@ -12,6 +12,7 @@ long, bundled for comparison only); 2, the current geometry (exact for box scene
 
 from __future__ import annotations
 
+import dataclasses
 import gzip
 import io
 import json
@@ -19,6 +20,7 @@ import math
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -27,6 +29,7 @@ from sb3_egonav.sim.navgrid import NavGrid
 
 __all__ = [
     "Episode",
+    "EpisodeCriteria",
     "sample_episodes",
     "save_episodes",
     "load_episodes",
@@ -75,27 +78,64 @@ class Episode:
         return ep
 
 
+@dataclass(frozen=True)
+class EpisodeCriteria:
+    """What a sampled episode must satisfy (Habitat's generator settings).
+
+    Attributes:
+        min_geodesic, max_geodesic: the geodesic start-goal distance range, metres.
+        min_ratio: least geodesic / euclidean ratio (near-straight episodes are rejected ...).
+        straight_keep_prob: ... except with this probability.
+        min_island_area: least area of the navigable island of start and goal, m².
+        max_goal_tries: goals drawn per episode before giving up.
+        starts_per_goal: start candidates drawn per goal.
+
+    Raises:
+        ValueError: a nonsensical range or ratio.
+    """
+
+    min_geodesic: float = 1.0
+    max_geodesic: float = 30.0
+    min_ratio: float = 1.1
+    straight_keep_prob: float = 0.02
+    min_island_area: float = 2.0
+    max_goal_tries: int = 200
+    starts_per_goal: int = 128
+
+    def __post_init__(self) -> None:
+        if not (0 < self.min_geodesic < self.max_geodesic):
+            raise ValueError(
+                f"need 0 < min_geodesic < max_geodesic, got {self.min_geodesic}, {self.max_geodesic}"
+            )
+        if self.min_ratio < 1.0:
+            raise ValueError(f"min_ratio must be >= 1, got {self.min_ratio}")
+
+
 def sample_episodes(
     grid: NavGrid,
     scene_id: str,
     n: int,
     rng: np.random.Generator,
+    criteria: EpisodeCriteria | None = None,
     *,
-    min_geodesic: float = 1.0,
-    max_geodesic: float = 30.0,
-    min_ratio: float = 1.1,
-    straight_keep_prob: float = 0.02,
-    min_island_area: float = 2.0,
-    max_goal_tries: int = 200,
-    starts_per_goal: int = 128,
     id_prefix: str | None = None,
+    **criteria_fields: Any,
 ) -> list[Episode]:
     """Sample ``n`` episodes in one scene.
 
-    Each episode draws a goal (one shortest-path solve), then ``starts_per_goal`` start
-    candidates on the goal's island, keeping the first that passes the filters: geodesic
+    Each episode draws a goal (one shortest-path solve), then ``criteria.starts_per_goal``
+    start candidates on the goal's island, keeping the first that passes the filters: geodesic
     distance in ``[min_geodesic, max_geodesic]`` and geodesic / euclidean ``>= min_ratio``
     (a candidate below the ratio passes with probability ``straight_keep_prob``).
+
+    Args:
+        grid: the scene's navigation grid.
+        scene_id: the scene's id (and the episode ids' prefix unless ``id_prefix``).
+        n: how many episodes.
+        rng: the random generator (the same state gives the same episodes).
+        criteria: the filters (default :class:`EpisodeCriteria`).
+        id_prefix: prefix of the episode ids.
+        **criteria_fields: :class:`EpisodeCriteria` fields overriding ``criteria``'s.
 
     Raises:
         ValueError: bad arguments, or no valid episode could be found within the bounded number
@@ -103,10 +143,13 @@ def sample_episodes(
     """
     if n < 0:
         raise ValueError(f"number of episodes must be >= 0, got {n}")
-    if not (0 < min_geodesic < max_geodesic):
-        raise ValueError(f"need 0 < min_geodesic < max_geodesic, got {min_geodesic}, {max_geodesic}")
-    if min_ratio < 1.0:
-        raise ValueError(f"min_ratio must be >= 1, got {min_ratio}")
+    try:
+        c = dataclasses.replace(criteria or EpisodeCriteria(), **criteria_fields)
+    except TypeError as exc:
+        raise ValueError(f"unknown episode criteria {sorted(criteria_fields)}: {exc}") from None
+    min_geodesic, max_geodesic, min_ratio = c.min_geodesic, c.max_geodesic, c.min_ratio
+    straight_keep_prob, min_island_area = c.straight_keep_prob, c.min_island_area
+    max_goal_tries, starts_per_goal = c.max_goal_tries, c.starts_per_goal
     labels, areas = grid.islands()
     good_islands = np.nonzero(areas >= min_island_area)[0]
     good_islands = good_islands[good_islands > 0]

@@ -166,3 +166,16 @@ def test_bad_files(tmp_path):
     _write_gz(wrong, {"format": EPISODE_FORMAT, "version": 1, "episodes": [rec]})
     with pytest.raises(ValueError, match="malformed episode"):
         load_episodes(wrong)
+
+
+def test_criteria_object_and_keywords_agree(divided_room) -> None:
+    from sb3_egonav.tasks.episodes import EpisodeCriteria
+
+    crit = EpisodeCriteria(min_geodesic=2.0, straight_keep_prob=0.5)
+    a = sample_episodes(divided_room, "s", 6, np.random.default_rng(4), crit)
+    b = sample_episodes(divided_room, "s", 6, np.random.default_rng(4), min_geodesic=2.0, straight_keep_prob=0.5)
+    assert a == b and all(e.geodesic_distance >= 2.0 for e in a)
+    with pytest.raises(ValueError, match="unknown episode criteria"):
+        sample_episodes(divided_room, "s", 1, np.random.default_rng(0), max_distance=3.0)
+    with pytest.raises(ValueError, match="min_ratio must be >= 1"):
+        EpisodeCriteria(min_ratio=0.5)

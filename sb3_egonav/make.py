@@ -20,7 +20,7 @@ __all__ = ["make_env", "make_vec_env", "register_envs", "LOCALIZATION_CHOICES", 
 
 LOCALIZATION_CHOICES = LOCALIZATION_KINDS
 #: The ``vec_env_cls`` values of :func:`make_vec_env`.
-VEC_ENV_CHOICES = ("subproc", "dummy", "batched")
+VEC_ENV_CHOICES = ("subproc", "dummy", "batched", "ray")
 
 
 def make_env(
@@ -87,18 +87,22 @@ def make_vec_env(
     vec_env_cls: str = "subproc",
     monitor: bool = True,
     workers: int | None = None,
+    ray_address: str | None = None,
     **kwargs: Any,
 ):
     """An SB3 ``VecEnv`` of ``n_envs`` PointNav envs (env ``i`` seeded with ``seed + i``).
 
     Args:
         n_envs: number of environments (>= 1).
-        vec_env_cls: ``"subproc"`` (one process per env), ``"dummy"`` (in this process) or
+        vec_env_cls: ``"subproc"`` (one process per env), ``"dummy"`` (in this process),
             ``"batched"`` (:class:`~sb3_egonav.envs.batched.BatchedVecEnv`: ``n_envs // workers``
-            envs in each of ``workers`` processes, observations in shared memory).
+            envs in each of ``workers`` processes, observations in shared memory) or ``"ray"``
+            (:class:`~sb3_egonav.envs.ray_vec_env.RayVecEnv`: as ``"batched"``, in Ray actors).
         monitor: wrap each env in SB3's ``Monitor`` (episode returns and lengths for logging).
-        workers: for ``"batched"``: worker processes, dividing ``n_envs`` (default: the most that
-            fit the usable cores).
+        workers: for ``"batched"`` and ``"ray"``: worker processes or actors, dividing ``n_envs``
+            (default: the most that fit the usable cores).
+        ray_address: for ``"ray"``: the cluster to join (``"HOST:PORT"`` or ``"auto"``; default: the
+            Ray instance of this process, else a new local one).
         **kwargs: passed to :func:`make_env` (odometers must be picklable: pass a checkpoint path).
 
     Whichever ``vec_env_cls``, env ``i`` is built and seeded the same way, so the same actions
@@ -115,13 +119,15 @@ def make_vec_env(
         raise ValueError(f"n_envs must be >= 1, got {n_envs}")
     if vec_env_cls not in VEC_ENV_CHOICES:
         raise ValueError(f"unknown vec_env_cls {vec_env_cls!r}; choose one of {VEC_ENV_CHOICES}")
-    if workers is not None and vec_env_cls != "batched":
-        raise ValueError(f"workers is only used with vec_env_cls='batched', not {vec_env_cls!r}")
+    if workers is not None and vec_env_cls not in ("batched", "ray"):
+        raise ValueError(f"workers is only used with vec_env_cls='batched' or 'ray', not {vec_env_cls!r}")
+    if ray_address is not None and vec_env_cls != "ray":
+        raise ValueError(f"ray_address is only used with vec_env_cls='ray', not {vec_env_cls!r}")
     # validate the arguments once here, so errors surface in this process
 
     resolve_config(preset, **{k: v for k, v in kwargs.items() if k not in _MAKE_ENV_KEYS})
 
-    if vec_env_cls == "batched":
+    if vec_env_cls in ("batched", "ray"):
         from sb3_egonav.envs.batched import check_workers
 
         workers = check_workers(n_envs, workers)
@@ -143,6 +149,12 @@ def make_vec_env(
         if kwargs.get("odometer") is not None:
             _check_picklable(kwargs["odometer"])
         return BatchedVecEnv(fns, workers=workers, start_method="forkserver")
+    if vec_env_cls == "ray":
+        from sb3_egonav.envs.ray_vec_env import RayVecEnv  # ray: an optional extra
+
+        if kwargs.get("odometer") is not None:
+            _check_picklable(kwargs["odometer"])
+        return RayVecEnv(fns, workers=workers, address=ray_address)
     if vec_env_cls == "dummy" or n_envs == 1:
         return DummyVecEnv(fns)
     return SubprocVecEnv(fns, start_method="forkserver")

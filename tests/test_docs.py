@@ -28,6 +28,7 @@ DOCUMENTED_PACKAGES = (
     "sb3_egonav.pretrained",
     "sb3_egonav.policies",
     "sb3_egonav.agents",
+    "sb3_egonav.rollout",
     "sb3_egonav.evaluation",
     "sb3_egonav.scenes",
     "sb3_egonav.tasks",

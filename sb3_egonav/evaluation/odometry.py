@@ -21,11 +21,14 @@ from typing import Any
 
 import numpy as np
 
+from sb3_egonav.actions import STOP
 from sb3_egonav.geometry import compose, egomotion, wrap_angle
 from sb3_egonav.make import make_env
 from sb3_egonav.odometry.dataset import EgomotionDataset
 from sb3_egonav.odometry.odometer import DeadReckoningOdometer, Odometer
 from sb3_egonav.odometry.spec import nominal_motion, resolve_odometer
+from sb3_egonav.rollout.agents import make_runner
+from sb3_egonav.rollout.loop import Step, play_episode
 
 __all__ = ["evaluate_odometer", "odometry_drift", "plot_errors"]
 
@@ -148,6 +151,31 @@ def plot_errors(errors: np.ndarray, path: str | Path, title: str = "egomotion er
     return path
 
 
+class _Drift:
+    """The integrated estimates of one episode (the odometer's and dead reckoning's) and their
+    position and heading errors against the true motion, taken from every step."""
+
+    def __init__(self, odo: Any, dr: DeadReckoningOdometer, curves: dict[str, np.ndarray],
+                 final: dict[str, np.ndarray], e: int) -> None:
+        self.odo, self.dr, self.curves, self.final, self.e = odo, dr, curves, final, e
+
+    def start(self, obs: Any, info: dict[str, Any]) -> None:
+        if callable(getattr(self.odo, "reset", None)):
+            self.odo.reset()
+        self.start_pose = np.asarray(info["pose"], dtype=np.float64)
+        self.est = {"ego": (0.0, 0.0, 0.0), "dead_reckoning": (0.0, 0.0, 0.0)}
+
+    def step(self, step: Step) -> None:
+        a, info, est = step.action, step.info, self.est
+        est["ego"] = compose(est["ego"], self.odo.predict(step.obs, step.next_obs, a, info=info))
+        est["dead_reckoning"] = compose(est["dead_reckoning"], self.dr.motion(a))
+        true_rel = egomotion(self.start_pose, info["pose"])
+        for k, p in est.items():
+            pos_err = math.hypot(p[0] - true_rel[0], p[1] - true_rel[1])
+            self.curves[k][self.e, step.t + 1] = pos_err
+            self.final[k][self.e] = (pos_err, abs(wrap_angle(p[2] - true_rel[3])))
+
+
 def odometry_drift(
     odometer: Any,
     preset: str = "habitat2019",
@@ -162,8 +190,11 @@ def odometry_drift(
     """Integrated localization error along expert episodes, against dead reckoning.
 
     Each episode is unrolled by the shortest-path expert (at most ``steps`` steps, never
-    STOP); the odometer's and dead reckoning's estimates are integrated from the start pose
-    along the same trajectory.
+    STOP) in the rollout engine's episode loop; the odometer's and dead reckoning's estimates
+    are integrated from the start pose along the same trajectory. The episodes are one
+    sequential stream (the first is reset with ``seed``, the next ones continue the env's
+    random stream, and the expert's exploration stream runs on), so they are played in order in
+    this process.
 
     Args:
         odometer: An odometer object, checkpoint path, ``"oracle"`` or ``"dead_reckoning"``.
@@ -192,34 +223,18 @@ def odometry_drift(
         if hasattr(odo, "check_compatible"):
             odo.check_compatible(env.unwrapped.sensor_contract())
         dr = DeadReckoningOdometer(*nominal_motion(env))
-        expert = ShortestPathExpert(env, exploration=exploration, seed=seed)
+        expert = make_runner(ShortestPathExpert(env, exploration=exploration, seed=seed), env)
         n_eps = min(n_episodes, len(env.unwrapped.episodes))
         curves = {"ego": np.zeros((n_eps, steps + 1)), "dead_reckoning": np.zeros((n_eps, steps + 1))}
         final = {k: np.zeros((n_eps, 2)) for k in curves}
         lengths = []
         for e in range(n_eps):
-            obs, info = env.reset(seed=seed + e if e == 0 else None, options={"episode_index": e})
-            if callable(getattr(odo, "reset", None)):
-                odo.reset()
-            start = np.asarray(info["pose"], dtype=np.float64)
-            est = {"ego": (0.0, 0.0, 0.0), "dead_reckoning": (0.0, 0.0, 0.0)}
-            t = 0
-            for t in range(1, steps + 1):
-                a = int(expert.act())
-                if a == 0:  # the expert would STOP: the trajectory ends here
-                    t -= 1
-                    break
-                nobs, _r, term, trunc, info = env.step(a)
-                est["ego"] = compose(est["ego"], odo.predict(obs, nobs, a, info=info))
-                est["dead_reckoning"] = compose(est["dead_reckoning"], dr.motion(a))
-                true_rel = egomotion(start, info["pose"])
-                for k, p in est.items():
-                    pos_err = math.hypot(p[0] - true_rel[0], p[1] - true_rel[1])
-                    curves[k][e, t] = pos_err
-                    final[k][e] = (pos_err, abs(wrap_angle(p[2] - true_rel[3])))
-                obs = nobs
-                if term or trunc:
-                    break
+            drift = _Drift(odo, dr, curves, final, e)
+            end = play_episode(
+                env, expert, seed=seed + e if e == 0 else None, options={"episode_index": e},
+                max_steps=steps, on_reset=drift.start, on_step=drift.step, stop_action=STOP,
+            )
+            t = end.steps  # the expert would STOP: the trajectory ends there, not stepped
             for k in curves:  # hold the last error after an early end
                 curves[k][e, t + 1 :] = curves[k][e, t]
             lengths.append(t)

@@ -23,8 +23,10 @@ import numpy as np
 
 from sb3_egonav.actions import ACTION_NAMES
 from sb3_egonav.envs.topdown import topdown_map
-from sb3_egonav.evaluation.evaluate import _agent_seed, episode_seed, make_runner
 from sb3_egonav.evaluation.records import EpisodeRecord
+from sb3_egonav.rollout.agents import make_runner
+from sb3_egonav.rollout.loop import play_episode
+from sb3_egonav.rollout.seeding import agent_seed, episode_seed
 
 __all__ = ["record_episode_video", "replay_record_video", "labelled_frame", "ffmpeg_available"]
 
@@ -275,19 +277,19 @@ def record_episode_video(
     writer = _Writer(path, fps)
     runner = make_runner(agent, env, deterministic)
     index = int(episode_index)
-    obs, info = env.reset(seed=episode_seed(seed, index), options={"episode_index": index})
-    runner.reset(_agent_seed(seed, index))
-    estimated = [_estimate(info)]
+    estimated: list[list[float]] = []
+
+    def frame(obs: Any, info: dict[str, Any], k: int, action: int | None) -> None:
+        estimated.append(_estimate(info))
+        writer.add(_labelled(env, obs, info, k, None, action, estimated) if labelled else _frame(env))
+
     try:
-        writer.add(_labelled(env, obs, info, 0, None, None, estimated) if labelled else _frame(env))
-        for k in range(1, int(max_steps) + 1):
-            action = runner.act(obs)
-            obs, _reward, terminated, truncated, info = env.step(action)
-            estimated.append(_estimate(info))
-            frame = _labelled(env, obs, info, k, None, action, estimated) if labelled else _frame(env)
-            writer.add(frame)
-            if terminated or truncated:
-                break
+        play_episode(
+            env, runner, seed=episode_seed(seed, index), options={"episode_index": index},
+            agent_seed=agent_seed(seed, index), max_steps=int(max_steps),
+            on_reset=lambda obs, info: frame(obs, info, 0, None),
+            on_step=lambda step: frame(step.next_obs, step.info, step.t + 1, step.action),
+        )
     finally:
         out = writer.close()
     return out

@@ -8,14 +8,13 @@ wrecking the cloned policy with random advantages). With ``dagger_iters > 0`` it
 DAgger-style rounds: the learner acts with probability ``beta`` (the expert otherwise), every
 visited state is labelled by the expert, the data is aggregated and the policy retrained.
 A policy with an auxiliary head (the aux-loss baselines) also trains that head on the
-``privileged`` targets during cloning. ``n_workers > 1`` collects the episodes in that many
-spawned processes. Afterwards train the model as usual (``model.learn``) to fine-tune with PPO.
+``privileged`` targets during cloning. The episodes are played by the rollout engine
+(:mod:`sb3_egonav.rollout`); ``n_workers > 1`` collects them in that many spawned processes. Afterwards train the model as usual (``model.learn``) to fine-tune with PPO.
 """
 
 from __future__ import annotations
 
-import inspect
-import multiprocessing as mp
+import functools
 import os
 import tempfile
 from collections.abc import Callable
@@ -30,11 +29,11 @@ from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from stable_baselines3.common.preprocessing import preprocess_obs
 
 from sb3_egonav.policies.fast_recurrent import fast_process_sequence
+from sb3_egonav.rollout.agents import reset_agent
+from sb3_egonav.rollout.loop import play_episode, step_limit
+from sb3_egonav.rollout.pool import LocalProcessBackend, Task, run_tasks
 
 __all__ = ["behaviour_cloning", "BCResult", "collect_expert_episodes", "collect_parallel"]
-
-#: Hard bound on the steps of one collected episode when the env reports no step limit.
-_MAX_EPISODE_STEPS = 10_000
 
 
 @dataclass
@@ -73,21 +72,100 @@ def _default_expert(env: gym.Env) -> Any:
     return ShortestPathExpert(env)
 
 
-def _reset_agent(agent: Any, seed: int | None) -> None:
-    reset = getattr(agent, "reset", None)
-    if reset is None:
-        return
-    params = inspect.signature(reset).parameters
-    if "seed" in params:
-        reset(seed=seed)
-    else:
-        reset()
+class _LabellingAgent:
+    """The agent of a collected episode (an :class:`~sb3_egonav.rollout.agents.AgentRunner`):
+    the expert labels every step; with probability ``beta`` the learner's action is executed
+    instead (DAgger). It keeps the observations it saw (copied before the step) and the labels."""
+
+    def __init__(self, expert: Any, policy: Any, beta: float, rng: np.random.Generator,
+                 learner_deterministic: bool) -> None:
+        self.expert, self.policy, self.beta, self.rng = expert, policy, float(beta), rng
+        self.learner_deterministic = learner_deterministic
+
+    def reset(self, seed: int | None) -> None:
+        reset_agent(self.expert, seed, reseed=False)  # the expert keeps its own random stream
+        self.state: Any = None
+        self.start = np.ones((1,), dtype=bool)
+        self.seen: list[dict[str, np.ndarray]] = []
+        self.labels: list[int] = []
+
+    def act(self, obs: Any) -> int:
+        label = int(np.asarray(self.expert.act()).reshape(-1)[0])
+        action = label
+        if self.policy is not None and self.beta > 0:
+            learner, self.state = self.policy.predict(obs, self.state, self.start,
+                                                      deterministic=self.learner_deterministic)
+            if self.rng.random() < self.beta:
+                action = int(np.asarray(learner).reshape(-1)[0])
+        self.start = np.zeros((1,), dtype=bool)
+        self.seen.append({k: np.array(v, copy=True) for k, v in obs.items()})
+        self.labels.append(label)
+        return action
 
 
-def _step_limit(env: gym.Env) -> int:
-    spec = getattr(env, "spec", None)
-    limit = getattr(spec, "max_episode_steps", None) if spec is not None else None
-    return int(limit) if limit else _MAX_EPISODE_STEPS
+@dataclass
+class _ChunkCollector:
+    """A rollout worker of behaviour cloning: a task is a chunk of consecutive episodes (key
+    ``(first index,)``, payload the episode count, seed the collection's base seed: episode
+    ``i`` is reset with ``seed + i``, the DAgger mixing stream is ``default_rng([seed, first])``)."""
+
+    env: gym.Env
+    expert: Any
+    policy: Any = None
+    beta: float = 0.0
+    gamma: float = 0.99
+    max_steps: int | None = None
+    learner_deterministic: bool = False
+    owns_env: bool = False
+
+    def __call__(self, task: Task) -> tuple[list[_Episode], list[float]]:
+        (first,), count, seed = task.key, int(task.payload), int(task.seed)
+        rng = np.random.default_rng([seed, first])
+        agent = _LabellingAgent(self.expert, self.policy, self.beta, rng, self.learner_deterministic)
+        limit = step_limit(self.env) if self.max_steps is None else min(step_limit(self.env), int(self.max_steps))
+        episodes: list[_Episode] = []
+        successes: list[float] = []
+        for i in range(first, first + count):
+            episode, success = self._episode(agent, seed + i, limit)
+            episodes.append(episode)
+            if success is not None:
+                successes.append(success)
+        return episodes, successes
+
+    def _episode(self, agent: _LabellingAgent, seed: int, limit: int) -> tuple[_Episode, float | None]:
+        """One episode reset with ``seed``, and its ``is_success`` flag (``None``: not reported)."""
+        rewards: list[float] = []
+        end = play_episode(self.env, agent, seed=seed, agent_seed=seed, max_steps=limit,
+                           on_step=lambda step: rewards.append(float(step.reward)))
+        success = float(end.info["is_success"]) if end.done and "is_success" in end.info else None
+        stacked = {k: _compact(np.stack([s[k] for s in agent.seen])) for k in agent.seen[0]}
+        labels = np.asarray(agent.labels, dtype=np.int64)
+        return _Episode(stacked, labels, _discounted(rewards, self.gamma)), success
+
+    def close(self) -> None:
+        if self.owns_env:
+            self.env.close()
+
+
+def _discounted(rewards: list[float], gamma: float) -> np.ndarray:
+    """The discounted return from every step."""
+    returns = np.zeros(len(rewards), dtype=np.float32)
+    acc = 0.0
+    for t in range(len(rewards) - 1, -1, -1):
+        acc = rewards[t] + gamma * acc
+        returns[t] = acc
+    return returns
+
+
+def _check_collection(n_episodes: int, beta: float, policy: Any, max_steps: int | None) -> None:
+    if n_episodes < 1:
+        raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+    if not 0.0 <= beta <= 1.0:
+        raise ValueError(f"beta must be in [0, 1], got {beta}")
+    if beta > 0 and policy is None:
+        raise ValueError("beta > 0 needs the learner policy")
+    if max_steps is not None and max_steps < 1:
+        raise ValueError(f"max_steps must be >= 1, got {max_steps}")
 
 
 def collect_expert_episodes(
@@ -102,7 +180,8 @@ def collect_expert_episodes(
     max_steps: int | None = None,
     learner_deterministic: bool = False,
 ) -> tuple[list[_Episode], list[float]]:
-    """Roll out ``n_episodes`` episodes labelled by ``expert.act()``.
+    """Roll out ``n_episodes`` episodes labelled by ``expert.act()`` (in this process, through
+    the rollout engine: one task, the chunk of episodes ``first_index`` onwards).
 
     Image observations (float arrays of rank 3 per step, such as ``depth``) are stored as
     float16 to halve the dataset's memory; :func:`behaviour_cloning` casts them back.
@@ -114,7 +193,9 @@ def collect_expert_episodes(
         policy: The learner, acting with probability ``beta`` (needed when ``beta > 0``).
         beta: Probability of executing the learner's (sampled) action instead of the expert's.
         gamma: Discount of the stored returns.
-        seed: Base seed: episode ``i`` is reset with ``seed + i``; also seeds the mixing.
+        seed: Base seed: episode ``i`` is reset with ``seed + i`` (these seeds predate the rollout
+            engine's rule and are kept, so results stay the same); the DAgger mixing draws come
+            from ``default_rng([seed, first_index])``, one stream for all the episodes.
         first_index: Index ``i`` of the first episode (workers of a parallel collection take
             disjoint index ranges, so the episodes do not depend on the number of workers).
         max_steps: Cut every episode after this many steps (default: the env's step limit). A
@@ -129,50 +210,10 @@ def collect_expert_episodes(
     Raises:
         ValueError: On ``n_episodes < 1``, ``beta`` outside [0, 1] or ``beta > 0`` with no policy.
     """
-    if n_episodes < 1:
-        raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
-    if not 0.0 <= beta <= 1.0:
-        raise ValueError(f"beta must be in [0, 1], got {beta}")
-    if beta > 0 and policy is None:
-        raise ValueError("beta > 0 needs the learner policy")
-    if max_steps is not None and max_steps < 1:
-        raise ValueError(f"max_steps must be >= 1, got {max_steps}")
-    rng = np.random.default_rng([seed, first_index])
-    limit = _step_limit(env) if max_steps is None else min(_step_limit(env), int(max_steps))
-    episodes: list[_Episode] = []
-    successes: list[float] = []
-    for i in range(first_index, first_index + n_episodes):
-        obs, _ = env.reset(seed=seed + i)
-        _reset_agent(expert, seed + i)
-        state = None
-        start = np.ones((1,), dtype=bool)
-        steps: list[dict[str, Any]] = []
-        labels: list[int] = []
-        rewards: list[float] = []
-        for _ in range(limit):
-            label = int(np.asarray(expert.act()).reshape(-1)[0])
-            action = label
-            if policy is not None and beta > 0:
-                learner, state = policy.predict(obs, state, start, deterministic=learner_deterministic)
-                if rng.random() < beta:
-                    action = int(np.asarray(learner).reshape(-1)[0])
-            start = np.zeros((1,), dtype=bool)
-            steps.append({k: np.array(v, copy=True) for k, v in obs.items()})
-            labels.append(label)
-            obs, reward, terminated, truncated, info = env.step(action)
-            rewards.append(float(reward))
-            if terminated or truncated:
-                if "is_success" in info:
-                    successes.append(float(info["is_success"]))
-                break
-        returns = np.zeros(len(rewards), dtype=np.float32)
-        acc = 0.0
-        for t in range(len(rewards) - 1, -1, -1):
-            acc = rewards[t] + gamma * acc
-            returns[t] = acc
-        stacked = {k: _compact(np.stack([s[k] for s in steps])) for k in steps[0]}
-        episodes.append(_Episode(stacked, np.asarray(labels, dtype=np.int64), returns))
-    return episodes, successes
+    _check_collection(n_episodes, beta, policy, max_steps)
+    worker = _ChunkCollector(env, expert, policy, beta, gamma, max_steps, learner_deterministic)
+    task = Task((int(first_index),), int(seed), int(n_episodes))
+    return run_tasks([task], lambda: worker)[0]
 
 
 def _compact(arr: np.ndarray) -> np.ndarray:
@@ -182,20 +223,17 @@ def _compact(arr: np.ndarray) -> np.ndarray:
     return arr
 
 
-def _collect_worker(
+def _start_chunk_collector(
     env_fn: Callable[[], gym.Env],
     expert_fn: Callable[[gym.Env], Any] | None,
-    n_episodes: int,
-    first_index: int,
     policy_path: str | None,
     policy_cls: type | None,
     beta: float,
     gamma: float,
-    seed: int,
     max_steps: int | None,
     learner_deterministic: bool = False,
-) -> tuple[list[_Episode], list[float]]:
-    """One worker process of :func:`collect_parallel` (one env, one thread)."""
+) -> _ChunkCollector:
+    """The worker of one process of :func:`collect_parallel` (one env, one thread)."""
     th.set_num_threads(1)
     policy = None
     if policy_path is not None and policy_cls is not None:
@@ -204,12 +242,10 @@ def _collect_worker(
     env = env_fn()
     try:
         expert = (expert_fn or _default_expert)(env)
-        return collect_expert_episodes(
-            env, expert, n_episodes, policy=policy, beta=beta, gamma=gamma, seed=seed,
-            first_index=first_index, max_steps=max_steps, learner_deterministic=learner_deterministic,
-        )
-    finally:
+    except BaseException:
         env.close()
+        raise
+    return _ChunkCollector(env, expert, policy, beta, gamma, max_steps, learner_deterministic, owns_env=True)
 
 
 def collect_parallel(
@@ -227,9 +263,14 @@ def collect_parallel(
 ) -> tuple[list[_Episode], list[float]]:
     """:func:`collect_expert_episodes` split over ``n_workers`` processes (spawned).
 
+    The episodes are split into ``n_workers`` chunks of consecutive indices, each a task of the
+    rollout engine run in a fresh process
+    (:class:`~sb3_egonav.rollout.pool.LocalProcessBackend` with ``max_tasks_per_worker=1``).
     ``env_fn`` and ``expert_fn`` must be picklable (module-level functions or
-    ``functools.partial`` of them); the learner ``policy`` travels as a saved file. The
-    episodes are the same as one process would collect with the same ``seed`` and indices.
+    ``functools.partial`` of them); the learner ``policy`` travels as a saved file. Without a
+    learner (``beta == 0``) the episodes are those one process collects with the same ``seed``
+    and indices; DAgger's mixing draws come from one stream per chunk, so mixed episodes depend
+    on the number of workers.
 
     Raises:
         ValueError: On ``n_workers < 1`` or the arguments :func:`collect_expert_episodes` rejects.
@@ -240,23 +281,18 @@ def collect_parallel(
         raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
     n_workers = min(n_workers, n_episodes)
     bounds = np.linspace(0, n_episodes, n_workers + 1).round().astype(int)
+    tasks = [Task((first_index + int(lo),), int(seed), int(hi - lo))
+             for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)]
     with tempfile.TemporaryDirectory(prefix="sb3_egonav_bc_") as tmp:
         policy_path = None
         if policy is not None and beta > 0:
             policy_path = os.path.join(tmp, "policy.pt")
             policy.save(policy_path)
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(n_workers) as pool:
-            jobs = [
-                pool.apply_async(
-                    _collect_worker,
-                    (env_fn, expert_fn, int(hi - lo), first_index + int(lo), policy_path,
-                     type(policy) if policy_path else None, beta, gamma, seed, max_steps,
-                     learner_deterministic),
-                )
-                for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)
-            ]
-            results = [job.get() for job in jobs]
+        factory = functools.partial(
+            _start_chunk_collector, env_fn, expert_fn, policy_path,
+            type(policy) if policy_path else None, beta, gamma, max_steps, learner_deterministic,
+        )
+        results = run_tasks(tasks, factory, LocalProcessBackend(n_workers, max_tasks_per_worker=1))
     episodes = [ep for eps, _ in results for ep in eps]
     successes = [s for _, succ in results for s in succ]
     return episodes, successes

@@ -18,19 +18,22 @@ Splits: ``train`` (train houses), ``val-seen`` (train houses, disjoint episodes:
 even-indexed episodes of each house, val-seen the odd ones, and independent random streams),
 ``val-unseen`` (val houses). Each house's pairs go to one shard (or several, of at most
 ``shard_size`` pairs), written atomically by the worker; the manifest is rewritten after each
-shard, so an interrupted collection resumes where it stopped. Command line::
+shard, so an interrupted collection resumes where it stopped.
+
+Each shard is a task of the rollout engine (:mod:`sb3_egonav.rollout`): its random stream is
+``derive_seed(seed, (split code, house index, part))``, so the shards do not depend on the number
+of workers, and its trajectories are played by the engine's episode loop. Command line::
 
     sb3-egonav collect-egomotion OUT_DIR --preset noisy --pairs-per-scene 1000
 """
 
 from __future__ import annotations
 
+import functools
 import json
-import multiprocessing as mp
 import os
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +56,8 @@ from sb3_egonav.odometry.dataset import (
     write_manifest,
     write_shard,
 )
+from sb3_egonav.rollout.loop import Step, play_episode
+from sb3_egonav.rollout.pool import Task, backend_for
 from sb3_egonav.scenes import scene_ids
 
 __all__ = ["collect_egomotion", "collect_splits", "ENV_SPLIT_OF"]
@@ -66,11 +71,6 @@ _MOTION_ACTIONS = np.array([MOVE_FORWARD, TURN_LEFT, TURN_RIGHT])
 _EXPLORATION_PROBS = np.array([0.7, 0.15, 0.15])
 #: Episodes one task may run per requested pair before giving up (bounds the loop).
 _MAX_EPISODES_PER_PAIR = 4
-
-
-def _task_seed(seed: int, split: str, scene_index: int, part: int) -> int:
-    ss = np.random.SeedSequence([int(seed), _SPLIT_CODE.get(split, 0), scene_index, part])
-    return int(ss.generate_state(1)[0])
 
 
 def _make_agent(agent: Any, env: Any) -> Callable[[Any], int]:
@@ -91,6 +91,23 @@ def _make_agent(agent: Any, env: Any) -> Callable[[Any], int]:
         f"unknown agent {agent!r}: use None/'expert', 'random', an SB3 model (has .predict) "
         "or a callable obs -> action"
     )
+
+
+class _ExploringAgent:
+    """The agent of a collected trajectory (an :class:`~sb3_egonav.rollout.agents.AgentRunner`):
+    with probability ``exploration`` a random motion action, else the policy's. It keeps no
+    per-episode state (``reset`` does nothing): the shard's random stream ``rng`` runs on."""
+
+    def __init__(self, policy: Callable[[Any], int], exploration: float, rng: np.random.Generator) -> None:
+        self.policy, self.exploration, self.rng = policy, float(exploration), rng
+
+    def reset(self, seed: int | None) -> None:
+        """Nothing to reset."""
+
+    def act(self, obs: Any) -> int:
+        if self.rng.random() < self.exploration:
+            return int(self.rng.choice(_MOTION_ACTIONS, p=_EXPLORATION_PROBS))
+        return self.policy(obs)
 
 
 class _RenderSwitch:
@@ -168,6 +185,50 @@ class _BlankWorld:
         return getattr(self._world, name)
 
 
+class _Pairs:
+    """The pairs of one shard, filled trajectory by trajectory."""
+
+    def __init__(self, n: int, h: int, w: int, use_rgb: bool) -> None:
+        self.d_src = np.empty((n, 1, h, w), dtype=np.float32)
+        self.d_tgt = np.empty_like(self.d_src)
+        self.r_src = np.empty((n, 3, h, w), dtype=np.uint8) if use_rgb else None
+        self.r_tgt = np.empty_like(self.r_src) if use_rgb else None
+        self.act = np.empty(n, dtype=np.int8)
+        self.ego = np.empty((n, 4), dtype=np.float32)
+        self.col = np.empty(n, dtype=bool)
+        self.steps = np.empty(n, dtype=np.int32)
+        self.ep_ids: list[str] = []
+        self.filled = 0
+
+    def add(self, rec: tuple[Any, ...], episode_id: str) -> None:
+        """Add one pair ``(depth_src, depth_tgt, rgb_src, rgb_tgt, action, egomotion,
+        collided, step)`` of episode ``episode_id``."""
+        i = self.filled
+        self.d_src[i], self.d_tgt[i] = rec[0], rec[1]
+        if self.r_src is not None:
+            self.r_src[i], self.r_tgt[i] = rec[2], rec[3]
+        self.act[i], self.ego[i], self.col[i], self.steps[i] = rec[4], rec[5], rec[6], rec[7]
+        self.ep_ids.append(episode_id)
+        self.filled += 1
+
+    def arrays(self, scene: str, key: Any, lo: float, hi: float, enc: str) -> dict[str, np.ndarray]:
+        """The shard's arrays (depth encoded)."""
+        arrays: dict[str, np.ndarray] = {
+            "depth_src": encode_depth(self.d_src, lo, hi, enc),
+            "depth_tgt": encode_depth(self.d_tgt, lo, hi, enc),
+            "action": self.act,
+            "egomotion": self.ego,
+            "collided": self.col,
+            "scene_id": np.array([scene] * len(self.act)),
+            "episode_id": np.array(self.ep_ids),
+            "step": self.steps,
+            "meta": np.array(json.dumps(key, sort_keys=True)),
+        }
+        if self.r_src is not None:
+            arrays["rgb_src"], arrays["rgb_tgt"] = self.r_src, self.r_tgt
+        return arrays
+
+
 class _Collector:
     """Holds one env (per worker process) and collects shards."""
 
@@ -184,52 +245,42 @@ class _Collector:
         for ep in self.base.episodes:
             self.by_scene.setdefault(ep.scene_id, []).append(ep)
 
-    def _act(self, obs: Any, exploration: float, rng: np.random.Generator) -> int:
-        if rng.random() < exploration:
-            return int(rng.choice(_MOTION_ACTIONS, p=_EXPLORATION_PROBS))
-        return self.policy(obs)
-
     def _trajectory_slow(
-        self, obs: Any, want: int, exploration: float, rng: np.random.Generator
+        self, agent: _ExploringAgent, reset: dict[str, Any], want: int, rng: np.random.Generator
     ) -> list[Any]:
         """Unroll one trajectory, rendering every step; reservoir-sample ``want`` pairs."""
         res: list[Any] = []
-        t = 0
-        while True:
-            a = self._act(obs, exploration, rng)
-            if a == STOP:
-                break
-            nobs, _r, term, trunc, ninfo = self.env.step(a)
+
+        def keep(step: Step) -> None:
             slot = None
             if len(res) < want:
                 slot = len(res)
                 res.append(None)
             else:
-                j = int(rng.integers(t + 1))
+                j = int(rng.integers(step.t + 1))
                 if j < want:
                     slot = j
             if slot is not None:
+                obs, nobs, info = step.obs, step.next_obs, step.info
                 res[slot] = (
                     np.array(obs["depth"]),
                     np.array(nobs["depth"]),
                     None if obs.get("rgb") is None else np.array(obs["rgb"]),
                     None if nobs.get("rgb") is None else np.array(nobs["rgb"]),
-                    a,
-                    np.asarray(ninfo["egomotion"], dtype=np.float32),
-                    bool(ninfo["collided"]),
-                    t,
+                    step.action,
+                    np.asarray(info["egomotion"], dtype=np.float32),
+                    bool(info["collided"]),
+                    step.t,
                 )
-            obs = nobs
-            t += 1
-            if term or trunc:
-                break
-        return [*res, t]
+
+        end = play_episode(self.env, agent, **reset, on_step=keep, stop_action=STOP)
+        return [*res, end.steps]
 
     def _trajectory_fast(
         self,
-        obs: Any,
+        agent: _ExploringAgent,
+        reset: dict[str, Any],
         want: int,
-        exploration: float,
         rng: np.random.Generator,
         gaps: Sequence[int] = (1,),
     ) -> list[Any]:
@@ -238,25 +289,37 @@ class _Collector:
         Uses :class:`_RenderSwitch` (rendering off while stepping, observations at poses). A pair
         starting at step ``t`` spans a gap drawn from ``gaps`` (cut at the trajectory's end).
         """
-
-        base = self.base
         switch = self.render_switch
         assert switch is not None
-        poses = [np.asarray(base.pose, dtype=np.float64)]
+        poses: list[np.ndarray] = []
         steps: list[tuple[int, np.ndarray, bool]] = []
-        switch.off()
+
+        def start(obs: Any, info: dict[str, Any]) -> None:  # the reset's frame is rendered
+            poses.append(np.asarray(self.base.pose, dtype=np.float64))
+            switch.off()
+
+        def keep(step: Step) -> None:
+            info = step.info
+            poses.append(np.asarray(info["pose"], dtype=np.float64))
+            steps.append((step.action, np.asarray(info["egomotion"], dtype=np.float32), bool(info["collided"])))
+
         try:
-            while True:
-                a = self._act(obs, exploration, rng)
-                if a == STOP:
-                    break
-                obs, _r, term, trunc, info = self.env.step(a)
-                poses.append(np.asarray(info["pose"], dtype=np.float64))
-                steps.append((a, np.asarray(info["egomotion"], dtype=np.float32), bool(info["collided"])))
-                if term or trunc:
-                    break
+            play_episode(self.env, agent, **reset, on_reset=start, on_step=keep, stop_action=STOP)
         finally:
             switch.on()
+        return [*self._render_pairs(poses, steps, want, rng, gaps), len(steps)]
+
+    def _render_pairs(
+        self,
+        poses: list[np.ndarray],
+        steps: list[tuple[int, np.ndarray, bool]],
+        want: int,
+        rng: np.random.Generator,
+        gaps: Sequence[int],
+    ) -> list[Any]:
+        """Sample ``want`` pairs of an unrolled trajectory and render their two frames."""
+        switch = self.render_switch
+        assert switch is not None
         chosen = np.sort(rng.choice(len(steps), size=min(want, len(steps)), replace=False))
         res: list[Any] = []
         for t in chosen.tolist():
@@ -271,7 +334,11 @@ class _Collector:
                 ego = np.asarray(egomotion(poses[t][:3], poses[t + k][:3]), dtype=np.float32)
                 col = any(c for _a, _e, c in steps[t : t + k])
             res.append((src["depth"], tgt["depth"], src.get("rgb"), tgt.get("rgb"), a, ego, col, t))
-        return [*res, len(steps)]
+        return res
+
+    def __call__(self, task: Task) -> dict[str, Any]:
+        """A rollout task: one shard (payload: the shard's settings, seed: its stream)."""
+        return self.collect({**task.payload, "seed": task.seed})
 
     def collect(self, task: dict[str, Any]) -> dict[str, Any]:
         """Collect one shard (one house's pairs, or part of them) and write it."""
@@ -283,67 +350,35 @@ class _Collector:
         parity = task["episode_parity"]
         if parity is not None and len(eps) > 1:
             eps = eps[parity::2]
+        gaps = task.get("gaps", (1,))
+        if not self.fast and gaps != (1,):
+            raise ValueError("multi-step pairs (gaps > 1) need a blind agent ('expert' or 'random')")
         n, k = int(task["n_pairs"]), int(task["pairs_per_episode"])
         c = self.contract
-        lo, hi = float(c["min_depth"]), float(c["max_depth"])
-        enc = task["depth_encoding"]
-        h, w = int(c["height"]), int(c["width"])
-        use_rgb = bool(task["rgb"])
-        d_src = np.empty((n, 1, h, w), dtype=np.float32)
-        d_tgt = np.empty_like(d_src)
-        r_src = np.empty((n, 3, h, w), dtype=np.uint8) if use_rgb else None
-        r_tgt = np.empty_like(r_src) if use_rgb else None
-        act = np.empty(n, dtype=np.int8)
-        ego = np.empty((n, 4), dtype=np.float32)
-        col = np.empty(n, dtype=bool)
-        ep_ids: list[str] = []
-        steps = np.empty(n, dtype=np.int32)
-        filled, n_episodes, n_steps = 0, 0, 0
+        pairs = _Pairs(n, int(c["height"]), int(c["width"]), bool(task["rgb"]))
+        n_episodes, n_steps = 0, 0
         order = rng.permutation(len(eps))
-        first = True
         max_episodes = _MAX_EPISODES_PER_PAIR * n + 10
-        exploration = float(task["exploration"])
-        while filled < n:
+        agent = _ExploringAgent(self.policy, float(task["exploration"]), rng)
+        while pairs.filled < n:
             if n_episodes >= max_episodes:
                 raise RuntimeError(
-                    f"scene {scene}: only {filled} of {n} pairs after {n_episodes} episodes "
+                    f"scene {scene}: only {pairs.filled} of {n} pairs after {n_episodes} episodes "
                     "(trajectories too short? lower pairs_per_episode or raise exploration)"
                 )
             ep = eps[order[n_episodes % len(eps)]]
-            obs, info = self.env.reset(
-                seed=int(rng.integers(2**31)) if first else None, options={"episode": ep}
-            )
-            first = False
+            reset = {"seed": int(rng.integers(2**31)) if n_episodes == 0 else None, "options": {"episode": ep}}
             n_episodes += 1
-            want = min(k, n - filled)
+            want = min(k, n - pairs.filled)
             if self.fast:
-                res = self._trajectory_fast(obs, want, exploration, rng, task.get("gaps", (1,)))
-            elif task.get("gaps", (1,)) != (1,):
-                raise ValueError("multi-step pairs (gaps > 1) need a blind agent ('expert' or 'random')")
+                res = self._trajectory_fast(agent, reset, want, rng, gaps)
             else:
-                res = self._trajectory_slow(obs, want, exploration, rng)
+                res = self._trajectory_slow(agent, reset, want, rng)
             n_steps += res.pop()
             for rec in res:
-                i = filled
-                d_src[i], d_tgt[i] = rec[0], rec[1]
-                if use_rgb:
-                    r_src[i], r_tgt[i] = rec[2], rec[3]
-                act[i], ego[i], col[i], steps[i] = rec[4], rec[5], rec[6], rec[7]
-                ep_ids.append(str(ep.episode_id))
-                filled += 1
-        arrays: dict[str, np.ndarray] = {
-            "depth_src": encode_depth(d_src, lo, hi, enc),
-            "depth_tgt": encode_depth(d_tgt, lo, hi, enc),
-            "action": act,
-            "egomotion": ego,
-            "collided": col,
-            "scene_id": np.array([scene] * n),
-            "episode_id": np.array(ep_ids),
-            "step": steps,
-            "meta": np.array(json.dumps(task["key"], sort_keys=True)),
-        }
-        if use_rgb:
-            arrays["rgb_src"], arrays["rgb_tgt"] = r_src, r_tgt
+                pairs.add(rec, str(ep.episode_id))
+        arrays = pairs.arrays(scene, task["key"], float(c["min_depth"]), float(c["max_depth"]),
+                              task["depth_encoding"])
         rec = write_shard(Path(task["path"]), arrays)
         small = {k2: arrays[k2] for k2 in ("action", "collided", "scene_id")}
         return {
@@ -355,21 +390,13 @@ class _Collector:
         }
 
 
-_WORKER: _Collector | None = None
-
-
-def _init_worker(preset: str, env_split: str, agent: Any, overrides: dict[str, Any]) -> None:
-    global _WORKER
+def _start_collector(preset: str, env_split: str, agent: Any, overrides: dict[str, Any]) -> _Collector:
+    """The rollout worker of a collection (in this process or a worker process)."""
     import sys
 
     if "torch" in sys.modules:  # an SB3 agent: one thread per worker process
         sys.modules["torch"].set_num_threads(1)
-    _WORKER = _Collector(preset, env_split, agent, overrides)
-
-
-def _run_task(task: dict[str, Any]) -> dict[str, Any]:
-    assert _WORKER is not None
-    return _WORKER.collect(task)
+    return _Collector(preset, env_split, agent, overrides)
 
 
 def _shard_ok(path: Path, rec: dict[str, Any] | None, key: dict[str, Any]) -> dict[str, Any] | None:
@@ -446,24 +473,9 @@ def collect_egomotion(
     Raises:
         ValueError: Bad arguments, or an existing split collected with other settings.
     """
-    if split not in SPLITS:
-        raise ValueError(f"unknown split {split!r}; choose one of {SPLITS}")
-    if depth_encoding not in DEPTH_ENCODINGS:
-        raise ValueError(f"unknown depth encoding {depth_encoding!r}; choose one of {DEPTH_ENCODINGS}")
-    if pairs_per_scene < 1 or pairs_per_episode < 1 or shard_size < 1:
-        raise ValueError("pairs_per_scene, pairs_per_episode and shard_size must be >= 1")
-    if not 0.0 <= exploration <= 1.0:
-        raise ValueError(f"exploration must be in [0, 1], got {exploration}")
-    gap_list = [int(g) for g in gaps]
-    if not gap_list or any(g < 1 or g != float(h) for g, h in zip(gap_list, gaps)):
-        raise ValueError(f"gaps must be a non-empty list of integers >= 1, got {list(gaps)!r}")
-    if max(gap_list) > 1 and not (agent is None or agent in ("expert", "random")):
-        raise ValueError("multi-step pairs (gaps > 1) need a blind agent: None, 'expert' or 'random'")
-    for bad in ("localization", "odometer", "seed", "split"):
-        if bad in env_overrides:
-            raise ValueError(f"{bad!r} is not an env override for collection")
+    gap_list = _check_arguments(split, depth_encoding, pairs_per_scene, pairs_per_episode, shard_size,
+                                exploration, gaps, agent, env_overrides)
     env_split = env_split or ENV_SPLIT_OF[split]
-
     cfg = resolve_config(preset, **env_overrides)
     if scenes is None or isinstance(scenes, int):
         scene_list = list(scene_ids(env_split, scenes))
@@ -490,135 +502,168 @@ def collect_egomotion(
     if gap_list != [1]:  # absent for consecutive pairs, so older datasets still resume
         settings["gaps"] = gap_list
     settings = json.loads(json.dumps(settings))
+    tasks = _shard_tasks(split, split_dir, scene_list, settings, gap_list)
+    man = _SplitManifest(split_dir, split, preset, cfg, settings, tasks)
+    from tqdm.auto import tqdm
+
+    total = sum(t.payload["n_pairs"] for t in tasks)
+    done_pairs = total - sum(t.payload["n_pairs"] for t in man.todo)
+    with tqdm(total=total, initial=done_pairs, disable=not progress, unit="pair",
+              desc=f"egomotion {split}") as bar:
+        t0 = time.perf_counter()
+
+        def handle(task: Task, result: dict[str, Any]) -> None:
+            man.add(result)
+            bar.update(result["record"]["n"])
+
+        factory = functools.partial(_start_collector, preset, env_split, agent, dict(env_overrides))
+        # spawn (not fork) processes: pybullet clients and torch threads do not survive a fork
+        backend_for(n_workers).run(man.todo, factory, handle)
+    elapsed = time.perf_counter() - t0
+    manifest = man.finish(len(tasks), elapsed)
+    if progress:
+        _print_summary(split, manifest, len(scene_list), elapsed)
+    return split_dir
+
+
+def _check_arguments(
+    split: str, depth_encoding: str, pairs_per_scene: int, pairs_per_episode: int, shard_size: int,
+    exploration: float, gaps: Sequence[int], agent: Any, env_overrides: dict[str, Any],
+) -> list[int]:
+    """Raise ``ValueError`` on bad :func:`collect_egomotion` arguments; return the gaps."""
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; choose one of {SPLITS}")
+    if depth_encoding not in DEPTH_ENCODINGS:
+        raise ValueError(f"unknown depth encoding {depth_encoding!r}; choose one of {DEPTH_ENCODINGS}")
+    if pairs_per_scene < 1 or pairs_per_episode < 1 or shard_size < 1:
+        raise ValueError("pairs_per_scene, pairs_per_episode and shard_size must be >= 1")
+    if not 0.0 <= exploration <= 1.0:
+        raise ValueError(f"exploration must be in [0, 1], got {exploration}")
+    gap_list = [int(g) for g in gaps]
+    if not gap_list or any(g < 1 or g != float(h) for g, h in zip(gap_list, gaps)):
+        raise ValueError(f"gaps must be a non-empty list of integers >= 1, got {list(gaps)!r}")
+    if max(gap_list) > 1 and not (agent is None or agent in ("expert", "random")):
+        raise ValueError("multi-step pairs (gaps > 1) need a blind agent: None, 'expert' or 'random'")
+    for bad in ("localization", "odometer", "seed", "split"):
+        if bad in env_overrides:
+            raise ValueError(f"{bad!r} is not an env override for collection")
+    return gap_list
+
+
+def _shard_tasks(
+    split: str, split_dir: Path, scene_list: list[str], settings: dict[str, Any], gap_list: list[int]
+) -> list[Task]:
+    """One rollout task per shard: house ``si``'s part ``part``, its stream
+    ``derive_seed(seed, (split code, si, part))`` (the engine's one rule)."""
+    pairs_per_scene, shard_size = settings["pairs_per_scene"], settings["shard_size"]
     parity = None if split == "val-unseen" else (0 if split == "train" else 1)
-    tasks: list[dict[str, Any]] = []
+    tasks: list[Task] = []
     for si, scene in enumerate(scene_list):
         for part, start in enumerate(range(0, pairs_per_scene, shard_size)):
-            key = {"scene_id": scene, "part": part, "settings": settings}
-            tasks.append(
-                {
-                    "scene_id": scene,
-                    "n_pairs": min(shard_size, pairs_per_scene - start),
-                    "pairs_per_episode": pairs_per_episode,
-                    "exploration": exploration,
-                    "seed": _task_seed(seed, split, si, part),
-                    "episode_parity": parity,
-                    "depth_encoding": depth_encoding,
-                    "rgb": bool(cfg.rgb),
-                    "path": str(split_dir / f"shard-{si:04d}-{part:02d}.npz"),
-                    "key": key,
-                    "gaps": tuple(gap_list),
-                }
-            )
+            payload = {
+                "scene_id": scene,
+                "n_pairs": min(shard_size, pairs_per_scene - start),
+                "pairs_per_episode": settings["pairs_per_episode"],
+                "exploration": settings["exploration"],
+                "episode_parity": parity,
+                "depth_encoding": settings["depth_encoding"],
+                "rgb": settings["rgb"],
+                "path": str(split_dir / f"shard-{si:04d}-{part:02d}.npz"),
+                "key": {"scene_id": scene, "part": part, "settings": settings},
+                "gaps": tuple(gap_list),
+            }
+            tasks.append(Task.derived(settings["seed"], (_SPLIT_CODE[split], si, part), payload))
+    return tasks
 
-    manifest: dict[str, Any] | None = None
-    if (split_dir / "manifest.json").is_file():
-        manifest = read_manifest(split_dir)
-        if manifest.get("collection") != settings:
-            raise ValueError(
-                f"{split_dir} was collected with other settings; use another out_dir or delete it "
-                f"(existing: {manifest.get('collection')}, requested: {settings})"
-            )
-    known = {s["file"]: s for s in (manifest or {}).get("shards", [])}
-    done_recs: list[tuple[dict[str, Any], dict[str, np.ndarray]]] = []
-    todo: list[dict[str, Any]] = []
-    for task in tasks:
-        path = Path(task["path"])
-        rec = _shard_ok(path, known.get(path.name), task["key"])
-        if rec is None:
-            todo.append(task)
-        else:
-            arrays = rec.pop("_arrays", None)
-            done_recs.append((rec, arrays))
 
-    def fresh_manifest(contract: dict[str, Any]) -> dict[str, Any]:
+class _SplitManifest:
+    """The manifest of a split being collected: the valid shards already there (from an
+    interrupted run), and every new shard as it arrives (the manifest is rewritten each time)."""
+
+    def __init__(self, split_dir: Path, split: str, preset: str, cfg: Any, settings: dict[str, Any],
+                 tasks: list[Task]) -> None:
+        self.split_dir, self.split, self.preset, self.cfg = split_dir, split, preset, cfg
+        self.settings = settings
+        old: dict[str, Any] | None = None
+        if (split_dir / "manifest.json").is_file():
+            old = read_manifest(split_dir)
+            if old.get("collection") != settings:
+                raise ValueError(
+                    f"{split_dir} was collected with other settings; use another out_dir or delete it "
+                    f"(existing: {old.get('collection')}, requested: {settings})"
+                )
+        self.known = {s["file"]: s for s in (old or {}).get("shards", [])}
+        self.done: list[tuple[dict[str, Any], dict[str, np.ndarray] | None]] = []
+        self.todo: list[Task] = []
+        for task in tasks:
+            path = Path(task.payload["path"])
+            rec = _shard_ok(path, self.known.get(path.name), task.payload["key"])
+            if rec is None:
+                self.todo.append(task)
+            else:
+                self.done.append((rec, rec.pop("_arrays", None)))
+        self.n_steps = 0
+        self.manifest: dict[str, Any] | None = None
+        if old is not None:
+            self.manifest = self._fresh(old["sensor_contract"])
+            write_manifest(split_dir, self.manifest)
+
+    def _fresh(self, contract: dict[str, Any]) -> dict[str, Any]:
+        cfg = self.cfg
         man = new_manifest(
-            split,
-            preset,
+            self.split,
+            self.preset,
             contract,
             {"forward_step": cfg.forward_step, "turn_angle": cfg.turn_angle},
-            depth_encoding=depth_encoding,
+            depth_encoding=self.settings["depth_encoding"],
             rgb=bool(cfg.rgb),
-            collection=settings,
+            collection=self.settings,
         )
-        for rec, arrays in done_recs:
+        for rec, arrays in self.done:
             if arrays is None:  # already in the old manifest with its counts
-                man["shards"].append(known[rec["file"]])
+                man["shards"].append(self.known[rec["file"]])
             else:
                 add_shard(man, rec, arrays)
-
         man["shards"].sort(key=lambda s: s["file"])
         _recount(man)
         return man
 
-    from tqdm.auto import tqdm
+    def add(self, result: dict[str, Any]) -> None:
+        """Enter a shard a worker wrote (and rewrite the manifest)."""
+        if self.manifest is None:
+            self.manifest = self._fresh(result["contract"])
+        add_shard(self.manifest, result["record"], result["arrays"])
+        write_manifest(self.split_dir, self.manifest)
+        self.n_steps += result["n_steps"]
 
-    total = sum(t["n_pairs"] for t in tasks)
-    done_pairs = total - sum(t["n_pairs"] for t in todo)
-    bar = tqdm(total=total, initial=done_pairs, disable=not progress, unit="pair", desc=f"egomotion {split}")
-    t0 = time.perf_counter()
-    n_steps = 0
-    if manifest is not None:
-        manifest = fresh_manifest(manifest["sensor_contract"])
-        write_manifest(split_dir, manifest)
+    def finish(self, n_tasks: int, elapsed: float) -> dict[str, Any]:
+        """Mark the manifest complete (or not), note this run's timing, write it; return it."""
+        manifest = self.manifest
+        if manifest is None:  # nothing to do and no manifest: cannot happen with >= 1 task
+            raise RuntimeError(f"no shards collected in {self.split_dir}")
+        manifest["complete"] = len(manifest["shards"]) == n_tasks
+        if self.todo:
+            manifest["timing"] = {
+                "seconds_last_run": elapsed,
+                "env_steps_last_run": self.n_steps,
+                "pairs_last_run": sum(t.payload["n_pairs"] for t in self.todo),
+            }
+        write_manifest(self.split_dir, manifest)
+        return manifest
 
-    def handle(result: dict[str, Any]) -> None:
-        nonlocal manifest, n_steps
-        if manifest is None:
-            manifest = fresh_manifest(result["contract"])
-        add_shard(manifest, result["record"], result["arrays"])
-        write_manifest(split_dir, manifest)
-        n_steps += result["n_steps"]
-        bar.update(result["record"]["n"])
 
-    overrides = dict(env_overrides)
-    if todo:
-        if n_workers <= 1:
-            _init_worker(preset, env_split, agent, overrides)
-            for task in todo:
-                handle(_run_task(task))
-        else:
-            # spawn (not fork): pybullet clients and torch threads do not survive a fork
-            with ProcessPoolExecutor(
-                max_workers=min(n_workers, len(todo)),
-                mp_context=mp.get_context("spawn"),
-                initializer=_init_worker,
-                initargs=(preset, env_split, agent, overrides),
-            ) as pool:
-                futures = [pool.submit(_run_task, task) for task in todo]
-                try:
-                    for fut in as_completed(futures):
-                        handle(fut.result())
-                except BaseException:
-                    for fut in futures:
-                        fut.cancel()
-                    raise
-    bar.close()
-    if manifest is None:  # nothing to do and no manifest: cannot happen with >= 1 task
-        raise RuntimeError(f"no shards collected in {split_dir}")
-    manifest["complete"] = len(manifest["shards"]) == len(tasks)
-    elapsed = time.perf_counter() - t0
-    if todo:
-        manifest.setdefault("timing", {})
-        manifest["timing"] = {
-            "seconds_last_run": elapsed,
-            "env_steps_last_run": n_steps,
-            "pairs_last_run": sum(t["n_pairs"] for t in todo),
-        }
-    write_manifest(split_dir, manifest)
-    if progress:
-        counts = manifest["action_counts"]
-        n = max(1, manifest["n_pairs"])
-        dist = ", ".join(
-            f"{a} {100.0 * counts.get(a, 0) / n:.1f}%"
-            for a in PAIR_KINDS
-            if a != "STOP" and (a in ("MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT") or counts.get(a, 0))
-        )
-        print(
-            f"{split}: {manifest['n_pairs']} pairs from {len(scene_list)} houses in "
-            f"{elapsed:.1f} s; actions: {dist}; collisions {100.0 * manifest['n_collisions'] / n:.1f}%"
-        )
-    return split_dir
+def _print_summary(split: str, manifest: dict[str, Any], n_scenes: int, elapsed: float) -> None:
+    counts = manifest["action_counts"]
+    n = max(1, manifest["n_pairs"])
+    dist = ", ".join(
+        f"{a} {100.0 * counts.get(a, 0) / n:.1f}%"
+        for a in PAIR_KINDS
+        if a != "STOP" and (a in ("MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT") or counts.get(a, 0))
+    )
+    print(
+        f"{split}: {manifest['n_pairs']} pairs from {n_scenes} houses in "
+        f"{elapsed:.1f} s; actions: {dist}; collisions {100.0 * manifest['n_collisions'] / n:.1f}%"
+    )
 
 
 def collect_splits(

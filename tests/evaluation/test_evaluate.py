@@ -139,8 +139,8 @@ def test_recurrent_runner_acts_as_predict() -> None:
     with episode starts handled (two episodes in a row)."""
     torch = pytest.importorskip("torch")
     import sb3_egonav
-    from sb3_egonav.evaluation.evaluate import _PredictRunner, _RecurrentRunner
     from sb3_egonav.policies import EgoNavLstmPolicy, FastRecurrentPPO
+    from sb3_egonav.rollout.agents import _PredictRunner, _RecurrentRunner
 
     torch.set_num_threads(1)
     env = sb3_egonav.make_env(split="tiny", **SMALL)

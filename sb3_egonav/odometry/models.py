@@ -18,7 +18,10 @@ embedding before the head, as in PointNav-VO) and use dropout before the head. I
 ``[0, 1]``), ``C = 8`` for an RGB-D pair ``[rgb_src/255, depth_src, rgb_tgt/255, depth_tgt]``.
 
 The flip helpers implement left-right mirror augmentation: mirroring both frames maps an
-egomotion ``(dx, dy, dz, dyaw)`` to ``(dx, -dy, dz, -dyaw)`` and swaps TURN_LEFT / TURN_RIGHT.
+egomotion ``(dx, dy, dz, dyaw)`` to ``(dx, -dy, dz, -dyaw)`` (:data:`FLIP_SIGN`) and swaps
+TURN_LEFT / TURN_RIGHT.
+
+The convolution stack and the residual block come from :mod:`sb3_egonav.networks`.
 """
 
 from __future__ import annotations
@@ -30,9 +33,12 @@ import torch
 from torch import nn
 
 from sb3_egonav.actions import NO_ACTION, TURN_LEFT, TURN_RIGHT
+from sb3_egonav.networks import PAPER_CNN_LAYERS, BasicBlock, group_count, paper_cnn
+from sb3_egonav.odometry.warp import N_WARP_CHANNELS, NominalWarp
 
 __all__ = [
     "CHANNELS",
+    "FLIP_SIGN",
     "PaperVO",
     "ResNetVO",
     "GeometricInputVO",
@@ -48,8 +54,8 @@ __all__ = [
 CHANNELS = {"depth": 2, "rgbd": 8}
 #: Number of action codes the embedding accepts (STOP, FORWARD, LEFT, RIGHT, NO_ACTION).
 N_ACTION_CODES = 5
-#: Sign applied to each egomotion component by a left-right mirror.
-_FLIP_SIGN = (1.0, -1.0, 1.0, -1.0)
+#: Sign applied to each egomotion component ``(dx, dy, dz, dyaw)`` by a left-right mirror.
+FLIP_SIGN = (1.0, -1.0, 1.0, -1.0)
 
 
 class _Head(nn.Module):
@@ -115,19 +121,11 @@ class PaperVO(nn.Module):
                 f"got {height}x{width}; use ResNetVO for smaller images"
             )
         self.height, self.width, self.in_channels = int(height), int(width), int(in_channels)
-        c1, c2, c3 = conv_channels
-        self.cnn = nn.Sequential(
-            nn.Conv2d(in_channels, c1, kernel_size=8, stride=4),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(c1, c2, kernel_size=4, stride=2),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(c2, c3, kernel_size=3, stride=1),
-            nn.ReLU(inplace=True),
-            nn.Flatten(),
-        )
-        with torch.no_grad():
-            flat = self.cnn(torch.zeros(1, in_channels, height, width)).shape[1]
-        self.fc = nn.Sequential(nn.Linear(flat, embed_dim), nn.ReLU(inplace=True))
+        if len(conv_channels) != len(PAPER_CNN_LAYERS):
+            raise ValueError(f"conv_channels must give {len(PAPER_CNN_LAYERS)} widths, got {conv_channels}")
+        layers = [(int(c), k, s) for c, (_, k, s) in zip(conv_channels, PAPER_CNN_LAYERS)]
+        # at least 36x36 pixels: no convolution is padded
+        self.cnn, self.fc = paper_cnn(in_channels, height, width, embed_dim, layers=layers, inplace=True)
         self.head = _Head(embed_dim, action_conditioning, action_embed_dim, dropout)
         self.action_conditioning = action_conditioning
 
@@ -135,37 +133,6 @@ class PaperVO(nn.Module):
         """Predict ``(B, 4)`` (normalized) egomotion from ``(B, C, H, W)`` pairs."""
         _check_input(x, self.in_channels, self.height, self.width)
         return self.head(self.fc(self.cnn(x)), actions)
-
-
-class _BasicBlock(nn.Module):
-    """ResNet BasicBlock with GroupNorm."""
-
-    def __init__(self, cin: int, cout: int, stride: int, groups: int) -> None:
-        super().__init__()
-        self.conv1 = nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False)
-        self.gn1 = nn.GroupNorm(_groups(cout, groups), cout)
-        self.conv2 = nn.Conv2d(cout, cout, 3, stride=1, padding=1, bias=False)
-        self.gn2 = nn.GroupNorm(_groups(cout, groups), cout)
-        self.relu = nn.ReLU(inplace=True)
-        self.down: nn.Module = nn.Identity()
-        if stride != 1 or cin != cout:
-            self.down = nn.Sequential(
-                nn.Conv2d(cin, cout, 1, stride=stride, bias=False),
-                nn.GroupNorm(_groups(cout, groups), cout),
-            )
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Residual block forward pass."""
-        out = self.relu(self.gn1(self.conv1(x)))
-        out = self.gn2(self.conv2(out))
-        return self.relu(out + self.down(x))
-
-
-def _groups(channels: int, groups: int) -> int:
-    g = min(groups, channels)
-    while channels % g:
-        g -= 1
-    return g
 
 
 class ResNetVO(nn.Module):
@@ -208,7 +175,7 @@ class ResNetVO(nn.Module):
         self.height, self.width, self.in_channels = int(height), int(width), int(in_channels)
         layers: list[nn.Module] = [
             nn.Conv2d(in_channels, base_width, 5, stride=2, padding=2, bias=False),
-            nn.GroupNorm(_groups(base_width, groups), base_width),
+            nn.GroupNorm(group_count(base_width, groups), base_width),
             nn.ReLU(inplace=True),
         ]
         cin = base_width
@@ -216,11 +183,11 @@ class ResNetVO(nn.Module):
             cout = base_width * (2**stage)
             for b in range(n):
                 stride = 2 if (b == 0 and stage > 0) else 1
-                layers.append(_BasicBlock(cin, cout, stride, groups))
+                layers.append(BasicBlock(cin, cout, stride, groups))
                 cin = cout
         layers += [
             nn.Conv2d(cin, compression_channels, 1, bias=False),
-            nn.GroupNorm(_groups(compression_channels, groups), compression_channels),
+            nn.GroupNorm(group_count(compression_channels, groups), compression_channels),
             nn.ReLU(inplace=True),
             nn.Flatten(),
         ]
@@ -429,8 +396,6 @@ def build_model(config: dict[str, Any]) -> nn.Module:
     iterations = cfg.pop("iterations", 1)
     in_channels = CHANNELS[channels]
     if geometry is not None:
-        from sb3_egonav.odometry.warp import N_WARP_CHANNELS, NominalWarp
-
         if not cfg.get("action_conditioning", False):
             raise ValueError("geometric inputs need action_conditioning=True (the warp uses the action)")
         in_channels += N_WARP_CHANNELS
@@ -459,7 +424,7 @@ def flip_actions(actions: torch.Tensor) -> torch.Tensor:
 
 def flip_egomotion(egomotion: torch.Tensor) -> torch.Tensor:
     """Egomotion ``(..., 4)`` of the mirrored motion: ``dy`` and ``dyaw`` negated."""
-    sign = torch.tensor(_FLIP_SIGN, dtype=egomotion.dtype, device=egomotion.device)
+    sign = torch.tensor(FLIP_SIGN, dtype=egomotion.dtype, device=egomotion.device)
     return egomotion * sign
 
 

@@ -43,7 +43,9 @@ from sb3_egonav.actions import (
     lookup_motion,
     nominal_motion_table,
 )
-from sb3_egonav.odometry.models import build_model, flip_actions
+from sb3_egonav.fileio import atomic_write_bytes
+from sb3_egonav.networks import freeze_trace
+from sb3_egonav.odometry.models import FLIP_SIGN, build_model, flip_actions
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -57,7 +59,6 @@ __all__ = [
 
 CHECKPOINT_FORMAT = "sb3_egonav.odometer"
 CHECKPOINT_VERSION = 1
-_FLIP_SIGN = np.array([1.0, -1.0, 1.0, -1.0], dtype=np.float32)
 #: Contract fields compared with the env's sensor contract, with their absolute tolerance.
 _FLOAT_FIELDS = {
     "hfov": ("hfov", "deg", 1e-3),
@@ -235,7 +236,7 @@ class Odometer(BaseOdometer):
         self._x1_dev = self._x1.to(self.device)
         self._a1_dev = self._a1.to(self.device)
         self._std_t = torch.as_tensor(self.std, device=self.device)
-        self._sign_t = torch.as_tensor(_FLIP_SIGN, device=self.device)
+        self._sign_t = torch.tensor(FLIP_SIGN, dtype=torch.float32, device=self.device)
         self.trace = bool(trace) and self.device.type == "cpu"
         self._traced: Any = None
         self._traced_key: tuple[int, ...] | None = None
@@ -306,8 +307,6 @@ class Odometer(BaseOdometer):
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Save the checkpoint atomically to ``path`` and return the path."""
-        from sb3_egonav.odometry.dataset import atomic_write_bytes
-
         path = Path(path)
         atomic_write_bytes(path, self.to_bytes())
         return path
@@ -501,24 +500,13 @@ class Odometer(BaseOdometer):
         return traced
 
     def _make_trace(self, module: torch.nn.Module, args: tuple[torch.Tensor, ...]) -> Any:
-        """A frozen trace of ``module`` for ``args``, checked against it; ``None`` (and eager
-        from now on, with a warning) if tracing fails or disagrees."""
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                traced = torch.jit.freeze(torch.jit.trace(module, args, check_trace=False))
-                # the first call of a frozen trace optimises it; compare the second with eager
-                traced(*args)
-                agree = torch.allclose(traced(*args), module(*args), rtol=1e-4, atol=1e-5)
-        except Exception as err:  # noqa: BLE001 - any tracing failure falls back to eager
-            warnings.warn(f"odometer: tracing failed ({err}); running the network eagerly", stacklevel=4)
+        """A frozen trace of ``module`` for ``args``, checked against it
+        (:func:`~sb3_egonav.networks.freeze_trace`); ``None`` (and eager from now on, with a
+        warning) if tracing fails or disagrees."""
+        traced = freeze_trace(module, args, "odometer", "network", "running the network eagerly",
+                              stacklevel=4)
+        if traced is None:
             self.trace = False
-            return None
-        if not agree:
-            warnings.warn("odometer: the traced network disagrees with the eager one; running eagerly",
-                          stacklevel=4)
-            self.trace = False
-            return None
         return traced
 
     def _run(self, x: torch.Tensor, actions: torch.Tensor, flip: bool, single: bool = False) -> torch.Tensor:

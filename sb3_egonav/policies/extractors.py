@@ -14,7 +14,7 @@
 Every other key (in particular ``privileged`` and ``pose_estimate``) is ignored, so privileged
 training targets can travel in the observation without ever reaching the policy.
 Any resolution works: convolution padding is chosen at construction so no feature map
-collapses to zero size.
+collapses to zero size. The paper CNN and the residual block come from :mod:`sb3_egonav.networks`.
 """
 
 from __future__ import annotations
@@ -28,14 +28,12 @@ from gymnasium import spaces
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
+from sb3_egonav.networks import PAPER_CNN_LAYERS, basic_block_layers, conv_out_size, paper_cnn
+
 __all__ = ["EgoNavExtractor", "SimpleCNN", "ResNetEncoder", "CNN_CHOICES"]
 
 #: Names accepted by the ``cnn`` argument of :class:`EgoNavExtractor`.
 CNN_CHOICES = ("simple", "resnet")
-
-
-def _conv_out(size: int, kernel: int, stride: int, padding: int) -> int:
-    return (size + 2 * padding - kernel) // stride + 1
 
 
 class SimpleCNN(nn.Module):
@@ -51,7 +49,7 @@ class SimpleCNN(nn.Module):
         out_dim: Size of the final fully connected layer.
     """
 
-    LAYERS: tuple[tuple[int, int, int], ...] = ((32, 8, 4), (64, 4, 2), (32, 3, 1))
+    LAYERS: tuple[tuple[int, int, int], ...] = PAPER_CNN_LAYERS
 
     def __init__(self, in_channels: int, height: int, width: int, out_dim: int = 512) -> None:
         super().__init__()
@@ -59,14 +57,7 @@ class SimpleCNN(nn.Module):
             raise ValueError(
                 f"SimpleCNN needs a positive input shape, got ({in_channels}, {height}, {width})"
             )
-        layers: list[nn.Module] = []
-        h, w, c = height, width, in_channels
-        for out_c, k, s in self.LAYERS:
-            pad = max(0, math.ceil((k - min(h, w)) / 2))
-            layers += [nn.Conv2d(c, out_c, kernel_size=k, stride=s, padding=pad), nn.ReLU()]
-            h, w, c = _conv_out(h, k, s, pad), _conv_out(w, k, s, pad), out_c
-        self.conv = nn.Sequential(*layers, nn.Flatten())
-        self.fc = nn.Sequential(nn.Linear(c * h * w, out_dim), nn.ReLU())
+        self.conv, self.fc = paper_cnn(in_channels, height, width, out_dim, layers=self.LAYERS)
         self.out_dim = out_dim
 
     def forward(self, x: th.Tensor) -> th.Tensor:
@@ -75,22 +66,18 @@ class SimpleCNN(nn.Module):
 
 
 class _BasicBlock(nn.Module):
-    """ResNet basic block with GroupNorm (batch statistics would depend on padding)."""
+    """The residual block of :mod:`sb3_egonav.networks` with this encoder's submodule names.
+
+    :class:`~sb3_egonav.networks.BasicBlock` computes the same; this one keeps the layers of
+    :func:`~sb3_egonav.networks.basic_block_layers` as ``body`` (``conv1, gn1, ReLU, conv2,
+    gn2``) and ``skip`` (``down``), the parameter names of this encoder's checkpoints.
+    """
 
     def __init__(self, in_c: int, out_c: int, stride: int, groups: int) -> None:
         super().__init__()
-        self.body = nn.Sequential(
-            nn.Conv2d(in_c, out_c, 3, stride=stride, padding=1, bias=False),
-            nn.GroupNorm(groups, out_c),
-            nn.ReLU(),
-            nn.Conv2d(out_c, out_c, 3, stride=1, padding=1, bias=False),
-            nn.GroupNorm(groups, out_c),
-        )
-        self.skip: nn.Module = nn.Identity()
-        if stride != 1 or in_c != out_c:
-            self.skip = nn.Sequential(
-                nn.Conv2d(in_c, out_c, 1, stride=stride, bias=False), nn.GroupNorm(groups, out_c)
-            )
+        conv1, gn1, conv2, gn2, down = basic_block_layers(in_c, out_c, stride, groups)
+        self.body = nn.Sequential(conv1, gn1, nn.ReLU(), conv2, gn2)
+        self.skip = down
         self.act = nn.ReLU()
 
     def forward(self, x: th.Tensor) -> th.Tensor:
@@ -131,12 +118,12 @@ class ResNetEncoder(nn.Module):
             nn.GroupNorm(groups, base_channels),
             nn.ReLU(),
         ]
-        h, w, c = _conv_out(height, 3, 2, 1), _conv_out(width, 3, 2, 1), base_channels
+        h, w, c = conv_out_size(height, 3, 2, 1), conv_out_size(width, 3, 2, 1), base_channels
         for i in range(n_stages):
             out_c = base_channels * 2**i
             layers.append(_BasicBlock(c, out_c, stride=2 if i > 0 else 1, groups=groups))
             if i > 0:
-                h, w = _conv_out(h, 3, 2, 1), _conv_out(w, 3, 2, 1)
+                h, w = conv_out_size(h, 3, 2, 1), conv_out_size(w, 3, 2, 1)
             c = out_c
         compress = 32
         layers += [nn.Conv2d(c, compress, 1), nn.GroupNorm(groups, compress), nn.ReLU()]

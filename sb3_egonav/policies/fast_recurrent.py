@@ -8,10 +8,12 @@ sequence starts an episode *after* ``t = 0``, zeroes the states of exactly those
 and runs the LSTM over each chunk in one call; on the buffer's minibatches that is a single call.
 
 The rollout buffer also pads every sequence to the longest one, so a minibatch can carry several
-times more (all-zero) observations than real ones. :class:`FastRecurrentPPO` passes the padding
-mask to the policy, which runs the feature extractor on the real steps only (padded steps get
-zero features; they come after the real steps of their sequence and are masked out of every loss,
-so the losses and gradients are unchanged).
+times more (all-zero) observations than real ones. :class:`FastRecurrentPPO` keeps sb3-contrib's
+``train`` and only swaps in a rollout buffer (:class:`MaskedRecurrentRolloutBuffer`,
+:class:`MaskedRecurrentDictRolloutBuffer`) whose minibatch states, :class:`PaddedRNNStates`, also
+carry the padding mask. The policy reads it in ``evaluate_actions`` and runs the feature
+extractor on the real steps only (padded steps get zero features; they come after the real steps
+of their sequence and are masked out of every loss, so the losses and gradients are unchanged).
 
 Select it with ``policy_kwargs=dict(fast_lstm=True)`` (the default of this package's policies)
 and :class:`FastRecurrentPPO` in place of ``RecurrentPPO``.
@@ -19,20 +21,24 @@ and :class:`FastRecurrentPPO` in place of ``RecurrentPPO``.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from sb3_contrib import RecurrentPPO
+from sb3_contrib.common.recurrent.buffers import RecurrentDictRolloutBuffer, RecurrentRolloutBuffer
 from sb3_contrib.common.recurrent.policies import (
     RecurrentActorCriticCnnPolicy,
     RecurrentActorCriticPolicy,
     RecurrentMultiInputActorCriticPolicy,
 )
-from sb3_contrib.common.recurrent.type_aliases import RNNStates
+from sb3_contrib.common.recurrent.type_aliases import (
+    RecurrentDictRolloutBufferSamples,
+    RecurrentRolloutBufferSamples,
+    RNNStates,
+)
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.utils import explained_variance
+from stable_baselines3.common.vec_env import VecNormalize
 from torch import nn
 
 from sb3_egonav.policies.traced import onednn_off
@@ -44,7 +50,60 @@ __all__ = [
     "FastCnnLstmPolicy",
     "FastMultiInputLstmPolicy",
     "FastRecurrentPPO",
+    "PaddedRNNStates",
+    "MaskedRecurrentRolloutBuffer",
+    "MaskedRecurrentDictRolloutBuffer",
 ]
+
+
+class PaddedRNNStates(RNNStates):
+    """``RNNStates`` of a padded training minibatch that also carry its padding mask.
+
+    To sb3-contrib it is a plain ``RNNStates`` (the two fields ``pi`` and ``vf``); the extra
+    attribute ``valid_mask`` (``(batch,)`` bool, False on padded steps) is what
+    :meth:`FastLstmMixin.evaluate_actions` reads when no mask is passed to it.
+    """
+
+    #: ``(batch,)`` bool mask of the real (not padded) steps, or None when unknown.
+    valid_mask: th.Tensor | None = None
+
+    def __new__(
+        cls, pi: tuple[th.Tensor, ...], vf: tuple[th.Tensor, ...], valid_mask: th.Tensor | None = None
+    ) -> PaddedRNNStates:
+        states = super().__new__(cls, pi, vf)
+        states.valid_mask = valid_mask
+        return states
+
+
+_Samples = TypeVar("_Samples", RecurrentRolloutBufferSamples, RecurrentDictRolloutBufferSamples)
+
+
+def _with_padding_mask(samples: _Samples) -> _Samples:
+    """The same samples, their ``lstm_states`` a :class:`PaddedRNNStates` holding the mask."""
+    states = samples.lstm_states
+    # the threshold sb3-contrib's RecurrentPPO.train applies to the buffer's float mask
+    mask = samples.mask > 1e-8
+    return samples._replace(lstm_states=PaddedRNNStates(states.pi, states.vf, mask))
+
+
+class MaskedRecurrentRolloutBuffer(RecurrentRolloutBuffer):
+    """sb3-contrib's ``RecurrentRolloutBuffer`` whose minibatch states carry the padding mask
+    (:class:`PaddedRNNStates`); the samples are otherwise unchanged."""
+
+    def _get_samples(  # type: ignore[override]
+        self, batch_inds: np.ndarray, env_change: np.ndarray, env: VecNormalize | None = None
+    ) -> RecurrentRolloutBufferSamples:
+        return _with_padding_mask(super()._get_samples(batch_inds, env_change, env))
+
+
+class MaskedRecurrentDictRolloutBuffer(RecurrentDictRolloutBuffer):
+    """sb3-contrib's ``RecurrentDictRolloutBuffer`` whose minibatch states carry the padding
+    mask (:class:`PaddedRNNStates`); the samples are otherwise unchanged."""
+
+    def _get_samples(  # type: ignore[override]
+        self, batch_inds: np.ndarray, env_change: np.ndarray, env: VecNormalize | None = None
+    ) -> RecurrentDictRolloutBufferSamples:
+        return _with_padding_mask(super()._get_samples(batch_inds, env_change, env))
 
 
 def fast_process_sequence(
@@ -90,12 +149,17 @@ class FastLstmMixin:
     """Mixin for a ``RecurrentActorCriticPolicy`` subclass: fast sequences and masked features.
 
     The class using it must set ``self.fast_lstm`` (bool). With ``fast_lstm=False`` everything
-    runs sb3-contrib's stock code. ``evaluate_actions`` accepts an optional ``valid_mask``
-    (``(batch,)`` bool, False on padding) and then runs the feature extractor on real steps only.
-    Subclasses may override :meth:`_extra_training_terms` to attach auxiliary losses.
+    runs sb3-contrib's stock code. ``evaluate_actions`` takes the padding mask (``(batch,)``
+    bool, False on padding) as ``valid_mask`` or from :class:`PaddedRNNStates` and then runs the
+    feature extractor on real steps only. Subclasses may override :meth:`_extra_training_terms`
+    to attach auxiliary losses; one that sets ``last_aux_loss`` has it logged as
+    ``train/aux_loss`` by :class:`FastRecurrentPPO`.
     """
 
     fast_lstm: bool = True
+    #: Set by :meth:`FastRecurrentPPO.train` for its duration: ``evaluate_actions`` appends the
+    #: policy's ``last_aux_loss`` (when it has one) here after every call.
+    _aux_loss_log: list[float] | None = None
 
     def _process_sequence(  # type: ignore[override]
         self,
@@ -155,13 +219,16 @@ class FastLstmMixin:
         Args:
             obs: Padded minibatch observations.
             actions: Actions taken.
-            lstm_states: States at the start of each sequence.
+            lstm_states: States at the start of each sequence (a :class:`PaddedRNNStates`
+                supplies the mask when ``valid_mask`` is None).
             episode_starts: Episode-start flags.
             valid_mask: Optional bool mask of real (not padded) steps.
 
         Returns:
             ``(values, log_prob, entropy)``.
         """
+        if valid_mask is None:
+            valid_mask = getattr(lstm_states, "valid_mask", None)
         features = self._masked_features(obs, valid_mask)
         if self.share_features_extractor:  # type: ignore[attr-defined]
             pi_features = vf_features = features
@@ -184,6 +251,10 @@ class FastLstmMixin:
         log_prob = distribution.log_prob(actions)
         values = self.value_net(latent_vf)  # type: ignore[attr-defined]
         values = self._extra_training_terms(obs, latent_lstm_pi, values, valid_mask)
+        if self._aux_loss_log is not None:
+            aux = getattr(self, "last_aux_loss", None)
+            if aux is not None:
+                self._aux_loss_log.append(float(aux))
         return values, log_prob, distribution.entropy()
 
 
@@ -221,13 +292,16 @@ class FastMultiInputLstmPolicy(FastLstmMixin, RecurrentMultiInputActorCriticPoli
 
 
 class FastRecurrentPPO(RecurrentPPO):
-    """``RecurrentPPO`` whose training passes the padding mask to the policy.
+    """``RecurrentPPO`` whose rollout buffer hands the padding mask to the policy.
 
-    Same algorithm, same losses and gradients as sb3-contrib's ``RecurrentPPO``; faster with a
-    policy using :class:`FastLstmMixin` (the stock policy names map to such policies here, and
-    this package's policies register their names on import of ``sb3_egonav.policies``). With a
-    policy lacking the mixin it behaves exactly like ``RecurrentPPO``. It also logs
-    ``train/aux_loss`` when the policy reports an auxiliary loss.
+    Same algorithm, same losses and gradients as sb3-contrib's ``RecurrentPPO``, whose ``train``
+    it runs unchanged; faster with a policy using :class:`FastLstmMixin` (the stock policy names
+    map to such policies here, and this package's policies register their names on import of
+    ``sb3_egonav.policies``). The only changes are hooks: the rollout buffer
+    (:class:`MaskedRecurrentRolloutBuffer` or :class:`MaskedRecurrentDictRolloutBuffer`, set in
+    :meth:`_setup_model`), the policy's ``evaluate_actions``, and ``train/aux_loss`` logged
+    after ``train`` when the policy reports an auxiliary loss. With a policy lacking the mixin
+    it trains exactly like ``RecurrentPPO``.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -251,104 +325,32 @@ class FastRecurrentPPO(RecurrentPPO):
         with onednn_off():
             return super().collect_rollouts(*args, **kwargs)
 
-    def train(self) -> None:
-        """Update the policy from the rollout buffer (sb3-contrib's loop, with the mask passed)."""
-        self.policy.set_training_mode(True)
-        self._update_learning_rate(self.policy.optimizer)
-        clip_range = self.clip_range(self._current_progress_remaining)  # type: ignore[operator]
-        clip_range_vf = None
-        if self.clip_range_vf is not None:
-            clip_range_vf = self.clip_range_vf(self._current_progress_remaining)  # type: ignore[operator]
-        takes_mask = isinstance(self.policy, FastLstmMixin)
-
-        entropy_losses: list[float] = []
-        pg_losses: list[float] = []
-        value_losses: list[float] = []
-        clip_fractions: list[float] = []
-        aux_losses: list[float] = []
-        approx_kl_divs: list[float] = []
-        continue_training = True
-        loss = th.zeros(())
-
-        for epoch in range(self.n_epochs):
-            approx_kl_divs = []
-            for rollout_data in self.rollout_buffer.get(self.batch_size):
-                actions = rollout_data.actions
-                if isinstance(self.action_space, spaces.Discrete):
-                    actions = rollout_data.actions.long().flatten()
-                mask = rollout_data.mask > 1e-8
-                extra = {"valid_mask": mask} if takes_mask else {}
-                values, log_prob, entropy = self.policy.evaluate_actions(
-                    rollout_data.observations,
-                    actions,
-                    rollout_data.lstm_states,
-                    rollout_data.episode_starts,
-                    **extra,
-                )
-                values = values.flatten()
-                aux = getattr(self.policy, "last_aux_loss", None)
-                if aux is not None:
-                    aux_losses.append(float(aux))
-                advantages = rollout_data.advantages
-                if self.normalize_advantage:
-                    advantages = (advantages - advantages[mask].mean()) / (
-                        advantages[mask].std() + 1e-8
-                    )
-                ratio = th.exp(log_prob - rollout_data.old_log_prob)
-                policy_loss_1 = advantages * ratio
-                policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
-                policy_loss = -th.mean(th.min(policy_loss_1, policy_loss_2)[mask])
-                pg_losses.append(policy_loss.item())
-                clip_fractions.append(
-                    th.mean((th.abs(ratio - 1) > clip_range).float()[mask]).item()
-                )
-                if clip_range_vf is None:
-                    values_pred = values
-                else:
-                    values_pred = rollout_data.old_values + th.clamp(
-                        values - rollout_data.old_values, -clip_range_vf, clip_range_vf
-                    )
-                value_loss = th.mean(((rollout_data.returns - values_pred) ** 2)[mask])
-                value_losses.append(value_loss.item())
-                if entropy is None:
-                    entropy_loss = -th.mean(-log_prob[mask])
-                else:
-                    entropy_loss = -th.mean(entropy[mask])
-                entropy_losses.append(entropy_loss.item())
-                loss = policy_loss + self.ent_coef * entropy_loss + self.vf_coef * value_loss
-
-                with th.no_grad():
-                    log_ratio = log_prob - rollout_data.old_log_prob
-                    approx_kl_div = th.mean(((th.exp(log_ratio) - 1) - log_ratio)[mask]).item()
-                    approx_kl_divs.append(approx_kl_div)
-                if self.target_kl is not None and approx_kl_div > 1.5 * self.target_kl:
-                    continue_training = False
-                    if self.verbose >= 1:
-                        print(f"Early stopping at step {epoch} due to reaching max kl: {approx_kl_div:.2f}")
-                    break
-
-                self.policy.optimizer.zero_grad()
-                loss.backward()
-                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
-                self.policy.optimizer.step()
-
-            self._n_updates += 1
-            if not continue_training:
-                break
-
-        explained_var = explained_variance(
-            self.rollout_buffer.values.flatten(), self.rollout_buffer.returns.flatten()
+    def _setup_model(self) -> None:
+        """sb3-contrib's setup, then its rollout buffer replaced by the mask-carrying subclass."""
+        super()._setup_model()
+        buf = self.rollout_buffer
+        cls: type[RecurrentRolloutBuffer | RecurrentDictRolloutBuffer] = (
+            MaskedRecurrentDictRolloutBuffer
+            if isinstance(buf, RecurrentDictRolloutBuffer)
+            else MaskedRecurrentRolloutBuffer
         )
-        self.logger.record("train/entropy_loss", np.mean(entropy_losses))
-        self.logger.record("train/policy_gradient_loss", np.mean(pg_losses))
-        self.logger.record("train/value_loss", np.mean(value_losses))
-        self.logger.record("train/approx_kl", np.mean(approx_kl_divs))
-        self.logger.record("train/clip_fraction", np.mean(clip_fractions))
-        self.logger.record("train/loss", loss.item())
-        self.logger.record("train/explained_variance", explained_var)
+        args = (buf.buffer_size, buf.observation_space, buf.action_space, buf.hidden_state_shape, buf.device)
+        kwargs = dict(gamma=buf.gamma, gae_lambda=buf.gae_lambda, n_envs=buf.n_envs)
+        del buf
+        self.rollout_buffer = None  # type: ignore[assignment]  # free it before allocating the new one
+        self.rollout_buffer = cls(*args, **kwargs)  # type: ignore[arg-type]
+
+    def train(self) -> None:
+        """sb3-contrib's ``RecurrentPPO.train``, then ``train/aux_loss`` logged: the mean over
+        the minibatches of the policy's ``last_aux_loss``, when it reports one."""
+        policy = self.policy
+        aux_losses: list[float] = []
+        if isinstance(policy, FastLstmMixin):
+            policy._aux_loss_log = aux_losses
+        try:
+            super().train()
+        finally:
+            if isinstance(policy, FastLstmMixin):
+                policy._aux_loss_log = None
         if aux_losses:
             self.logger.record("train/aux_loss", np.mean(aux_losses))
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/clip_range", clip_range)
-        if clip_range_vf is not None:
-            self.logger.record("train/clip_range_vf", clip_range_vf)

@@ -22,7 +22,6 @@ page states the figures). The flag is restored after every call, so the rest of 
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from typing import Any
@@ -30,6 +29,8 @@ from typing import Any
 import numpy as np
 import torch as th
 from torch import nn
+
+from sb3_egonav.networks import freeze_trace
 
 __all__ = ["TracedPolicyStep", "policy_input_keys", "onednn_off"]
 
@@ -145,22 +146,14 @@ class TracedPolicyStep:
             return traced(*args)
 
     def _make_trace(self, args: tuple[th.Tensor, ...], eager_logits: th.Tensor) -> None:
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                traced = th.jit.freeze(th.jit.trace(_Step(self.policy, self.keys).eval(), args,
-                                                    check_trace=False))
-                self._call(traced, args)  # the first call of a frozen trace optimises it
-                logits, h, c = self._call(traced, args)
-        except Exception as err:  # noqa: BLE001 - any tracing failure falls back to eager
-            warnings.warn(f"policy: tracing failed ({err}); acting eagerly", stacklevel=3)
-            self.trace = False
-            return
-        # get_distribution's logits are normalised (log-softmax); compare like with like
-        logits = logits - th.logsumexp(logits, dim=-1, keepdim=True)
-        if not th.allclose(logits, eager_logits, rtol=1e-4, atol=1e-5):
-            warnings.warn("policy: the traced step disagrees with the eager one; acting eagerly",
-                          stacklevel=3)
+        def agrees(out: tuple[th.Tensor, th.Tensor, th.Tensor]) -> bool:
+            # get_distribution's logits are normalised (log-softmax); compare like with like
+            logits = out[0] - th.logsumexp(out[0], dim=-1, keepdim=True)
+            return th.allclose(logits, eager_logits, rtol=1e-4, atol=1e-5)
+
+        traced = freeze_trace(_Step(self.policy, self.keys).eval(), args, "policy", "step", "acting eagerly",
+                              agrees=agrees, call=self._call, stacklevel=3)
+        if traced is None:
             self.trace = False
             return
         self._traced = traced

@@ -6,15 +6,22 @@ import numpy as np
 import pytest
 import torch as th
 from sb3_contrib import RecurrentPPO
-from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
+from sb3_contrib.common.recurrent.policies import (
+    RecurrentActorCriticPolicy,
+    RecurrentMultiInputActorCriticPolicy,
+)
 from stable_baselines3.common.env_util import make_vec_env
 
+from sb3_egonav.policies.aux_ppo import AuxLossRecurrentPPO
 from sb3_egonav.policies.fast_recurrent import (
     FastMultiInputLstmPolicy,
     FastRecurrentPPO,
+    MaskedRecurrentDictRolloutBuffer,
+    PaddedRNNStates,
     fast_process_sequence,
 )
 from sb3_egonav.policies.policies import EgoNavLstmPolicy
+from sb3_egonav.wrappers.privileged import PrivilegedTargets
 from tests.policies.fakes import FakePointNavEnv
 
 th.set_num_threads(1)
@@ -193,3 +200,79 @@ def test_rollouts_call_the_policy_once_per_vector_step() -> None:
     assert sum(truncations) > 0
     assert calls["predict_values"] == [1] * sum(truncations) + [n_envs]
     env.close()
+
+
+def _trained(algo, policy, env_fn=None, steps: int = 128, **policy_kwargs) -> RecurrentPPO:
+    """``algo`` trained for two rollouts of a tiny config (minibatches cut across sequences)."""
+    env = make_vec_env(env_fn or (lambda: FakePointNavEnv(16, 16, max_steps=9)), n_envs=2, seed=0)
+    model = algo(policy, env, n_steps=32, batch_size=24, n_epochs=2, seed=0, device="cpu", ent_coef=0.01,
+                 policy_kwargs=dict(lstm_hidden_size=16, **policy_kwargs))
+    model.rollouts_without_onednn = False  # the same rollout kernels as RecurrentPPO's
+    model.learn(steps)
+    return model
+
+
+def _train_logs(model: RecurrentPPO) -> dict[str, float]:
+    # learn() dumps the log before each train(), so the last train's values are still there
+    return {k: v for k, v in model.logger.name_to_value.items() if k.startswith("train/")}
+
+
+@pytest.mark.parametrize(
+    "policy, kwargs",
+    [(RecurrentMultiInputActorCriticPolicy, {}), (EgoNavLstmPolicy, {"fast_lstm": False})],
+)
+def test_training_is_stock_recurrent_ppo_bit_for_bit(policy, kwargs) -> None:
+    """Without the fast path FastRecurrentPPO is RecurrentPPO: same parameters, same logs."""
+    stock = _trained(RecurrentPPO, policy, **kwargs)
+    ours = _trained(FastRecurrentPPO, policy, **kwargs)
+    assert isinstance(ours.rollout_buffer, MaskedRecurrentDictRolloutBuffer)
+    a, b = stock.policy.state_dict(), ours.policy.state_dict()
+    assert a.keys() == b.keys()
+    for name in a:
+        assert th.equal(a[name], b[name]), name
+    assert ours._n_updates == stock._n_updates == 4
+    assert _train_logs(ours) == _train_logs(stock)
+
+
+def test_fast_training_matches_stock_recurrent_ppo() -> None:
+    """The fast path (one LSTM call per chunk, features of real steps only) trains like stock
+    RecurrentPPO up to float rounding, and it did use the padding mask."""
+    stock = _trained(RecurrentPPO, EgoNavLstmPolicy, fast_lstm=False)
+    seen: list[bool] = []
+    masked = EgoNavLstmPolicy._masked_features
+
+    def spy(self, obs, valid_mask):
+        if self.training:
+            seen.append(valid_mask is not None and not bool(valid_mask.all()))
+        return masked(self, obs, valid_mask)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(EgoNavLstmPolicy, "_masked_features", spy)
+        fast = _trained(FastRecurrentPPO, EgoNavLstmPolicy)
+    assert fast.policy.fast_lstm and any(seen)  # padded minibatches got their mask
+    a, b = stock.policy.state_dict(), fast.policy.state_dict()
+    for name in a:
+        th.testing.assert_close(b[name], a[name], atol=1e-6, rtol=1e-5, msg=name)
+    assert _train_logs(fast).keys() == _train_logs(stock).keys()
+
+
+def test_buffer_states_carry_the_padding_mask() -> None:
+    model = _trained(FastRecurrentPPO, EgoNavLstmPolicy, steps=64)
+    np.random.seed(0)
+    batches = list(model.rollout_buffer.get(24))
+    assert any(bool((d.mask < 0.5).any()) for d in batches)
+    for d in batches:
+        assert isinstance(d.lstm_states, PaddedRNNStates)
+        pi, vf = d.lstm_states  # still a two-field RNNStates to sb3-contrib
+        assert pi[0].shape[1] == vf[0].shape[1]
+        assert th.equal(d.lstm_states.valid_mask, d.mask > 1e-8)
+
+
+def test_aux_loss_is_logged_alongside_the_stock_logs() -> None:
+    env_fn = lambda: PrivilegedTargets(FakePointNavEnv(16, 16, max_steps=9), kind="goal")  # noqa: E731
+    model = _trained(AuxLossRecurrentPPO, "EgoNavLstmPolicy", env_fn=env_fn)
+    logs = _train_logs(model)
+    assert logs["train/aux_loss"] > 0
+    stock = _trained(RecurrentPPO, EgoNavLstmPolicy, fast_lstm=False)
+    assert logs.keys() - {"train/aux_loss"} == _train_logs(stock).keys()
+    assert model.policy._aux_loss_log is None  # only collected during train()

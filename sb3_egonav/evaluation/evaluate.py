@@ -30,7 +30,7 @@ import pickle
 import sys
 import tempfile
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import KW_ONLY, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -234,6 +234,8 @@ class _Job:
     labels: dict[str, str]
     record_shortest_path: bool
     device: str
+    backend: str = "local"
+    ray_address: str | None = None
 
 
 def _make_env(env_args: Mapping[str, Any]) -> Any:
@@ -287,7 +289,7 @@ def _play_episodes(
 ) -> None:
     """Play ``indices`` in this process (with ``env``) or in ``workers`` processes."""
     tasks = [Task.derived(job.seed, (i,)) for i in indices]
-    if workers == 1:
+    if workers == 1 and job.backend == "local":
         InProcessBackend().run(tasks, lambda: _EpisodePlayer(job, env, owns_env=False), keep)
         return
     with tempfile.TemporaryDirectory(prefix="sb3_egonav_eval_") as tmp:
@@ -299,7 +301,13 @@ def _play_episodes(
                 f"the agent or env arguments cannot be sent to worker processes ({exc}); "
                 "use n_workers=1, or pass a module-level factory function or class"
             ) from exc
-        LocalProcessBackend(workers).run(tasks, functools.partial(_start_player, job), keep)
+        if job.backend == "ray":
+            from sb3_egonav.rollout.ray_backend import RayBackend  # ray: an optional extra
+
+            backend: Any = RayBackend(workers, address=job.ray_address)
+        else:
+            backend = LocalProcessBackend(workers)
+        backend.run(tasks, functools.partial(_start_player, job), keep)
 
 
 # --------------------------------------------------------------------------- records file
@@ -459,32 +467,15 @@ class EvaluationResult:
         return self.aggregate[metric]["mean"]
 
 
-def evaluate(
-    agent: Any,
-    preset: str = "habitat2019",
-    split: str = "val",
-    localization: str = "gt",
-    odometer: Any = None,
-    n_episodes: int | None = None,
-    seed: int = 0,
-    n_workers: int = 1,
-    records_path: str | os.PathLike[str] | None = None,
-    progress: bool = True,
-    deterministic: bool = False,
-    agent_name: str | None = None,
-    env_kwargs: Mapping[str, Any] | None = None,
-    *,
-    record_shortest_path: bool = True,
-    n_boot: int = 1000,
-    device: str = "auto",
-    resume: bool = True,
-) -> EvaluationResult:
-    """Evaluate an agent on the first ``n_episodes`` episodes of a split.
+#: The backends of :func:`evaluate`.
+BACKENDS = ("local", "ray")
 
-    Args:
-        agent: ``"expert"``, ``"random"``, ``"classic"``, ``"pretrained:<policy>"``, a path to
-            an SB3 ``.zip``, an SB3 model or predict-object, an agent class, or a factory
-            ``agent_factory(env) -> agent`` (see the module docstring).
+
+@dataclass
+class EvaluationConfig:
+    """The settings of :func:`evaluate` (everything but the agent).
+
+    Attributes:
         preset: env preset (``habitat2019``, ``noisy``, ``challenge2020``, ``challenge2021``).
         split: episode split (``train``, ``val``, ``test``, ``tiny``).
         localization: ``gt``, ``none``, ``dead_reckoning`` or ``ego``.
@@ -492,19 +483,19 @@ def evaluate(
             or object).
         n_episodes: how many episodes, from the start of the split; ``None``: all of them.
         seed: evaluation seed (env construction, and per-episode reset seeds).
-        n_workers: worker processes (1: in this process). With workers, an in-memory model is
-            saved to a temporary ``.zip`` and reloaded in each worker; other objects must be
-            picklable.
+        n_workers: worker processes or actors (1: in this process). With workers, an in-memory
+            model is saved to a temporary ``.zip`` and reloaded in each worker; other objects
+            must be picklable.
         records_path: if given, each finished episode is appended to this JSON-lines file at
             once (flushed to disk), so an interrupted evaluation keeps it; at the end the file is
             rewritten (atomically) in episode order. Records of the same evaluation already in it
             are reused (see ``resume``).
         progress: show a tqdm progress bar.
         deterministic: argmax actions for predict-style agents (SB3 models). The default samples
-            from the policy, as habitat-baselines evaluates its agents: a cloned or trained
-            recurrent policy acting greedily can lock into turning left and right forever
-            (measured: 0.27 vs 0.45 success on the first 100 ``val`` episodes for the bundled GT
-            policy). Sampling is seeded per episode, so results are reproducible.
+            from the policy, as habitat-baselines evaluates its agents: a recurrent policy acting
+            greedily can lock into turning left and right forever (the docs' results page has
+            the measured difference). Sampling is seeded per episode, so results are
+            reproducible.
         agent_name: row label (default: derived from the agent).
         env_kwargs: extra :func:`sb3_egonav.make_env` overrides (e.g. ``width``, ``height``).
         record_shortest_path: store the geodesic shortest path in each record.
@@ -512,6 +503,60 @@ def evaluate(
         device: torch device for models loaded from a path.
         resume: reuse the episodes already in ``records_path`` (only those missing are played;
             the result is that of an uninterrupted run). ``False`` replaces the file.
+        backend: ``"local"`` (this process, or ``n_workers`` local processes) or ``"ray"``
+            (``n_workers`` Ray actors; the same records as the local backend). With ``"ray"`` on
+            a cluster, give the agent as a name or a path that every node can read.
+        ray_address: for ``"ray"``: the cluster to join (``"HOST:PORT"`` or ``"auto"``; default:
+            the Ray instance of this process, else a new local one).
+
+    Raises:
+        ValueError: bad ``n_episodes``/``n_workers``/``seed`` or an unknown backend.
+    """
+
+    preset: str = "habitat2019"
+    split: str = "val"
+    localization: str = "gt"
+    odometer: Any = None
+    n_episodes: int | None = None
+    seed: int = 0
+    n_workers: int = 1
+    records_path: str | os.PathLike[str] | None = None
+    progress: bool = True
+    deterministic: bool = False
+    agent_name: str | None = None
+    env_kwargs: Mapping[str, Any] | None = None
+    _: KW_ONLY
+    record_shortest_path: bool = True
+    n_boot: int = 1000
+    device: str = "auto"
+    resume: bool = True
+    backend: str = "local"
+    ray_address: str | None = None
+
+    def __post_init__(self) -> None:
+        if int(self.n_workers) < 1:
+            raise ValueError(f"n_workers must be >= 1, got {self.n_workers}")
+        if int(self.seed) < 0:
+            raise ValueError(f"seed must be >= 0, got {self.seed}")
+        if self.n_episodes is not None and int(self.n_episodes) < 1:
+            raise ValueError(f"n_episodes must be >= 1 or None, got {self.n_episodes}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"unknown backend {self.backend!r}; choose one of {BACKENDS}")
+        if self.ray_address is not None and self.backend != "ray":
+            raise ValueError(f"ray_address is only used with backend='ray', not {self.backend!r}")
+
+
+def evaluate(agent: Any, *args: Any, **kwargs: Any) -> EvaluationResult:
+    """Evaluate an agent on the first ``n_episodes`` episodes of a split.
+
+    Args:
+        agent: ``"expert"``, ``"random"``, ``"classic"``, ``"pretrained:<policy>"``, a path to
+            an SB3 ``.zip``, an SB3 model or predict-object, an agent class, or a factory
+            ``agent_factory(env) -> agent`` (see the module docstring).
+        *args: the fields of :class:`EvaluationConfig` in order, or one :class:`EvaluationConfig`.
+        **kwargs: fields of :class:`EvaluationConfig` (``preset``, ``split``,
+            ``localization``, ``odometer``, ``n_episodes``, ``seed``, ``n_workers``,
+            ``records_path``, ``backend``, ...).
 
     Returns:
         An :class:`EvaluationResult` (``extra["resumed"]``: episodes taken from the file).
@@ -523,15 +568,15 @@ def evaluate(
         EvaluationInterrupted: Ctrl-C (a ``KeyboardInterrupt``); the finished episodes are in
             ``records_path``.
     """
-    if int(n_workers) < 1:
-        raise ValueError(f"n_workers must be >= 1, got {n_workers}")
-    if int(seed) < 0:
-        raise ValueError(f"seed must be >= 0, got {seed}")
-    if n_episodes is not None and int(n_episodes) < 1:
-        raise ValueError(f"n_episodes must be >= 1 or None, got {n_episodes}")
+    if len(args) == 1 and not kwargs and isinstance(args[0], EvaluationConfig):
+        cfg = args[0]
+    else:
+        cfg = EvaluationConfig(*args, **kwargs)
+    preset, split, localization, odometer, seed = cfg.preset, cfg.split, cfg.localization, cfg.odometer, cfg.seed
+    agent_name, deterministic, device = cfg.agent_name, cfg.deterministic, cfg.device
     if agent_name is None:
         agent_name = default_agent_name(agent)
-    env_args: dict[str, Any] = dict(env_kwargs or {})
+    env_args: dict[str, Any] = dict(cfg.env_kwargs or {})
     if isinstance(agent, str) and agent == "classic":
         env_args.setdefault("expose_pose", True)  # the classic agent plans on the estimated pose
     agent = resolve_agent(agent)
@@ -545,15 +590,16 @@ def evaluate(
     )
     labels = {"agent_name": agent_name, "preset": preset, "split": split, "localization": localization}
     job = _Job(agent=agent, env_args=env_args, seed=int(seed), deterministic=deterministic,
-               labels=labels, record_shortest_path=record_shortest_path, device=device)
+               labels=labels, record_shortest_path=cfg.record_shortest_path, device=device,
+               backend=cfg.backend, ray_address=cfg.ray_address)
     store, n, resumed = _evaluate_episodes(
-        job, n_episodes, int(n_workers), _RecordsFile(records_path, labels, int(seed), settings, resume),
-        progress,
+        job, cfg.n_episodes, int(cfg.n_workers),
+        _RecordsFile(cfg.records_path, labels, int(seed), settings, cfg.resume), cfg.progress,
     )
     records = [store.kept[i] for i in range(n)]
     return EvaluationResult(
         records=records,
-        aggregate=_metrics.aggregate(records, n_boot=n_boot, seed=seed),
+        aggregate=_metrics.aggregate(records, n_boot=cfg.n_boot, seed=seed),
         agent_name=agent_name,
         preset=preset,
         split=split,

@@ -28,12 +28,13 @@ from sb3_contrib import RecurrentPPO
 from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
 from stable_baselines3.common.preprocessing import preprocess_obs
 
+from sb3_egonav._deprecated import moved_name
 from sb3_egonav.policies.fast_recurrent import fast_process_sequence
 from sb3_egonav.rollout.agents import reset_agent
 from sb3_egonav.rollout.loop import play_episode, step_limit
 from sb3_egonav.rollout.pool import LocalProcessBackend, Task, run_tasks
 
-__all__ = ["behaviour_cloning", "BCResult", "collect_expert_episodes", "collect_parallel"]
+__all__ = ["behaviour_cloning", "BCConfig", "BCResult", "collect_expert_episodes"]
 
 
 @dataclass
@@ -248,7 +249,7 @@ def _start_chunk_collector(
     return _ChunkCollector(env, expert, policy, beta, gamma, max_steps, learner_deterministic, owns_env=True)
 
 
-def collect_parallel(
+def _collect_parallel(
     env_fn: Callable[[], gym.Env],
     n_episodes: int,
     n_workers: int,
@@ -399,33 +400,11 @@ def _accuracy(policy: RecurrentActorCriticPolicy, data: list[_Episode], batch_ep
     return correct / max(total, 1)
 
 
-def behaviour_cloning(
-    model: RecurrentPPO,
-    env_fn: Callable[[], gym.Env],
-    n_episodes: int,
-    epochs: int = 20,
-    dagger_iters: int = 0,
-    beta: float = 0.5,
-    dagger_episodes: int | None = None,
-    batch_episodes: int = 4,
-    learning_rate: float = 1e-3,
-    value_coef: float = 0.5,
-    max_grad_norm: float = 0.5,
-    expert_fn: Callable[[gym.Env], Any] | None = None,
-    seed: int = 0,
-    verbose: int = 0,
-    n_workers: int = 1,
-    dagger_epochs: int | None = None,
-    dagger_max_steps: int | None = None,
-    checkpoint_path: str | os.PathLike | None = None,
-    dagger_deterministic: bool = False,
-) -> BCResult:
-    """Warm-start ``model.policy`` by behaviour cloning (plus optional DAgger rounds).
+@dataclass
+class BCConfig:
+    """The settings of :func:`behaviour_cloning` (everything but the model and the env factory).
 
-    Args:
-        model: A ``RecurrentPPO`` (or subclass) model; its policy is trained in place.
-        env_fn: Builds one single env (same observation space as the model's), e.g.
-            ``functools.partial(sb3_egonav.make_env, split="train", seed=0)``.
+    Attributes:
         n_episodes: Expert episodes of round 0.
         epochs: Passes over the dataset in round 0.
         dagger_iters: DAgger rounds after round 0.
@@ -449,6 +428,53 @@ def behaviour_cloning(
             (default: sampled). A greedy policy's own failure modes (e.g. turning left and
             right in place), which sampling hides, then get expert labels.
 
+    Raises:
+        ValueError: On a bad count.
+    """
+
+    n_episodes: int
+    epochs: int = 20
+    dagger_iters: int = 0
+    beta: float = 0.5
+    dagger_episodes: int | None = None
+    batch_episodes: int = 4
+    learning_rate: float = 1e-3
+    value_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    expert_fn: Callable[[gym.Env], Any] | None = None
+    seed: int = 0
+    verbose: int = 0
+    n_workers: int = 1
+    dagger_epochs: int | None = None
+    dagger_max_steps: int | None = None
+    checkpoint_path: str | os.PathLike | None = None
+    dagger_deterministic: bool = False
+
+    def __post_init__(self) -> None:
+        if (self.n_episodes < 1 or self.epochs < 1 or self.batch_episodes < 1 or self.dagger_iters < 0
+                or self.n_workers < 1):
+            raise ValueError(
+                "n_episodes, epochs, batch_episodes and n_workers must be >= 1 and dagger_iters >= 0, "
+                f"got {self.n_episodes}, {self.epochs}, {self.batch_episodes}, {self.n_workers}, "
+                f"{self.dagger_iters}"
+            )
+        if self.dagger_epochs is not None and self.dagger_epochs < 1:
+            raise ValueError(f"dagger_epochs must be >= 1, got {self.dagger_epochs}")
+        if self.dagger_max_steps is not None and self.dagger_max_steps < 1:
+            raise ValueError(f"dagger_max_steps must be >= 1, got {self.dagger_max_steps}")
+
+
+def behaviour_cloning(model: RecurrentPPO, env_fn: Callable[[], gym.Env], *args: Any, **kwargs: Any) -> BCResult:
+    """Warm-start ``model.policy`` by behaviour cloning (plus optional DAgger rounds).
+
+    Args:
+        model: A ``RecurrentPPO`` (or subclass) model; its policy is trained in place.
+        env_fn: Builds one single env (same observation space as the model's), e.g.
+            ``functools.partial(sb3_egonav.make_env, split="train", seed=0)``.
+        *args: the fields of :class:`BCConfig` in order, or one :class:`BCConfig`.
+        **kwargs: fields of :class:`BCConfig` (``n_episodes``, ``epochs``,
+            ``dagger_iters``, ``beta``, ``seed``, ``n_workers``, ...).
+
     Returns:
         A :class:`BCResult`.
 
@@ -456,15 +482,11 @@ def behaviour_cloning(
         ValueError: On a bad count, an env whose observation space differs from the model's,
             or a model that is not recurrent.
     """
-    if n_episodes < 1 or epochs < 1 or batch_episodes < 1 or dagger_iters < 0 or n_workers < 1:
-        raise ValueError(
-            "n_episodes, epochs, batch_episodes and n_workers must be >= 1 and dagger_iters >= 0, "
-            f"got {n_episodes}, {epochs}, {batch_episodes}, {n_workers}, {dagger_iters}"
-        )
-    if dagger_epochs is not None and dagger_epochs < 1:
-        raise ValueError(f"dagger_epochs must be >= 1, got {dagger_epochs}")
-    if dagger_max_steps is not None and dagger_max_steps < 1:
-        raise ValueError(f"dagger_max_steps must be >= 1, got {dagger_max_steps}")
+    c = args[0] if len(args) == 1 and not kwargs and isinstance(args[0], BCConfig) else BCConfig(*args, **kwargs)
+    n_episodes, epochs, dagger_iters, beta, seed = c.n_episodes, c.epochs, c.dagger_iters, c.beta, c.seed
+    batch_episodes, value_coef, max_grad_norm, expert_fn = c.batch_episodes, c.value_coef, c.max_grad_norm, c.expert_fn
+    n_workers, dagger_epochs, dagger_max_steps = c.n_workers, c.dagger_epochs, c.dagger_max_steps
+    checkpoint_path, dagger_deterministic, verbose = c.checkpoint_path, c.dagger_deterministic, c.verbose
     policy = model.policy
     if not isinstance(policy, RecurrentActorCriticPolicy):
         raise ValueError("behaviour_cloning needs a recurrent (RecurrentPPO) policy")
@@ -479,7 +501,7 @@ def behaviour_cloning(
         def collect(count: int, round_seed: int, learner: Any, mix: float) -> tuple[list[_Episode], list[float]]:
             cap = dagger_max_steps if learner is not None else None
             if n_workers > 1:
-                return collect_parallel(
+                return _collect_parallel(
                     env_fn, count, n_workers, expert_fn=expert_fn, policy=learner, beta=mix,
                     gamma=model.gamma, seed=round_seed, max_steps=cap,
                     learner_deterministic=dagger_deterministic,
@@ -491,7 +513,7 @@ def behaviour_cloning(
             )
 
         rng = np.random.default_rng(seed)
-        optimizer = th.optim.Adam(policy.parameters(), lr=learning_rate)
+        optimizer = th.optim.Adam(policy.parameters(), lr=c.learning_rate)
         data, succ = collect(n_episodes, seed, None, 0.0)
         expert_success = float(np.mean(succ)) if succ else float("nan")
         losses = _train(policy, data, epochs, batch_episodes, optimizer, value_coef, max_grad_norm, rng)
@@ -500,7 +522,7 @@ def behaviour_cloning(
         if verbose:
             print(f"BC round 0: {len(data)} episodes, expert success {expert_success:.3f}, "
                   f"loss {losses[-1]:.3f}", flush=True)
-        per_round = dagger_episodes or n_episodes
+        per_round = c.dagger_episodes or n_episodes
         mixed_success: list[float] = []
         for it in range(1, dagger_iters + 1):
             new, succ = collect(per_round, seed + 100_003 * it, policy, beta)
@@ -526,3 +548,9 @@ def behaviour_cloning(
         expert_success=expert_success,
         mixed_success=mixed_success,
     )
+
+
+def __getattr__(name: str) -> Any:
+    if name == "collect_parallel":  # an implementation detail of behaviour_cloning(n_workers=...)
+        return moved_name(__name__, name, __name__, "_collect_parallel")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

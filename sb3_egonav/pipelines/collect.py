@@ -34,6 +34,7 @@ import json
 import os
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -60,7 +61,7 @@ from sb3_egonav.rollout.loop import Step, play_episode
 from sb3_egonav.rollout.pool import Task, backend_for
 from sb3_egonav.scenes import scene_ids
 
-__all__ = ["collect_egomotion", "collect_splits", "ENV_SPLIT_OF"]
+__all__ = ["collect_egomotion", "CollectionConfig", "collect_splits", "ENV_SPLIT_OF"]
 
 #: Env (house) split each dataset split is collected on.
 ENV_SPLIT_OF = {"train": "train", "val-seen": "train", "val-unseen": "val"}
@@ -422,27 +423,11 @@ def _shard_ok(path: Path, rec: dict[str, Any] | None, key: dict[str, Any]) -> di
     }
 
 
-def collect_egomotion(
-    out_dir: str | os.PathLike[str],
-    preset: str = "habitat2019",
-    split: str = "train",
-    pairs_per_scene: int = 1000,
-    n_workers: int = 2,
-    exploration: float = 0.1,
-    agent: Any = None,
-    seed: int = 0,
-    pairs_per_episode: int = 8,
-    scenes: Sequence[str] | int | None = None,
-    env_split: str | None = None,
-    depth_encoding: str = "uint16_mm",
-    shard_size: int = 2000,
-    progress: bool = True,
-    gaps: Sequence[int] = (1,),
-    **env_overrides: Any,
-) -> Path:
-    """Collect (or resume collecting) one split of an egomotion dataset.
+@dataclass
+class CollectionConfig:
+    """The settings of :func:`collect_egomotion`.
 
-    Args:
+    Attributes:
         out_dir: Dataset root; the split goes to ``out_dir/<split>/``.
         preset: Env preset (noiseless ``habitat2019``, ``noisy``, challenge presets).
         split: ``"train"``, ``"val-seen"`` or ``"val-unseen"``.
@@ -465,7 +450,38 @@ def collect_egomotion(
             to weight it): ``1`` a consecutive pair, ``k > 1`` a pair ``(t, t+k)`` stored with
             action ``NO_ACTION`` and the composite egomotion (for keyframe odometers; needs a
             blind agent, ``None`` / ``"expert"`` / ``"random"``).
-        **env_overrides: Env configuration overrides (``width``, ``height``, ``rgb``, ...).
+        env_overrides: Env configuration overrides (``width``, ``height``, ``rgb``, ...).
+
+    Raises:
+        ValueError: Bad settings (checked by :func:`collect_egomotion` before anything is written).
+    """
+
+    out_dir: str | os.PathLike[str]
+    preset: str = "habitat2019"
+    split: str = "train"
+    pairs_per_scene: int = 1000
+    n_workers: int = 2
+    exploration: float = 0.1
+    agent: Any = None
+    seed: int = 0
+    pairs_per_episode: int = 8
+    scenes: Sequence[str] | int | None = None
+    env_split: str | None = None
+    depth_encoding: str = "uint16_mm"
+    shard_size: int = 2000
+    progress: bool = True
+    gaps: Sequence[int] = (1,)
+    env_overrides: dict[str, Any] = field(default_factory=dict)
+
+
+def collect_egomotion(*args: Any, **kwargs: Any) -> Path:
+    """Collect (or resume collecting) one split of an egomotion dataset.
+
+    Args:
+        *args: the fields of :class:`CollectionConfig` in order, or one :class:`CollectionConfig`.
+        **kwargs: fields of :class:`CollectionConfig` (``out_dir``, ``preset``,
+            ``split``, ``pairs_per_scene``, ``n_workers``, ``seed``, ...; any other keyword is an
+            env configuration override such as ``width``).
 
     Returns:
         The split directory.
@@ -473,6 +489,16 @@ def collect_egomotion(
     Raises:
         ValueError: Bad arguments, or an existing split collected with other settings.
     """
+    if len(args) == 1 and not kwargs and isinstance(args[0], CollectionConfig):
+        c = args[0]
+    else:
+        names = {f.name for f in fields(CollectionConfig)}
+        overrides = {**kwargs.pop("env_overrides", {}), **{k: kwargs.pop(k) for k in list(kwargs) if k not in names}}
+        c = CollectionConfig(*args, **kwargs, env_overrides=overrides)
+    out_dir, preset, split, pairs_per_scene, n_workers = c.out_dir, c.preset, c.split, c.pairs_per_scene, c.n_workers
+    exploration, agent, seed, pairs_per_episode, scenes = c.exploration, c.agent, c.seed, c.pairs_per_episode, c.scenes
+    env_split, depth_encoding, shard_size, progress, gaps = c.env_split, c.depth_encoding, c.shard_size, c.progress, c.gaps
+    env_overrides = dict(c.env_overrides)
     gap_list = _check_arguments(split, depth_encoding, pairs_per_scene, pairs_per_episode, shard_size,
                                 exploration, gaps, agent, env_overrides)
     env_split = env_split or ENV_SPLIT_OF[split]

@@ -88,7 +88,7 @@ def test_parallel_collection_matches_one_process() -> None:
 
     from sb3_egonav.agents import ShortestPathExpert
     from sb3_egonav.make import make_env
-    from sb3_egonav.pipelines.bc import collect_parallel
+    from sb3_egonav.pipelines.bc import _collect_parallel as collect_parallel
 
     env_fn = functools.partial(make_env, "habitat2019", "tiny", seed=0, **EK)
     par, par_succ = collect_parallel(env_fn, 3, n_workers=2, seed=5)

@@ -32,6 +32,7 @@ import json
 import os
 import zipfile
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +56,9 @@ __all__ = [
     "write_manifest",
     "new_manifest",
     "add_shard",
+    "recount",
+    "ShardPlan",
+    "ResumableSplit",
     "EgomotionDataset",
 ]
 
@@ -231,10 +235,11 @@ def add_shard(manifest: dict[str, Any], record: dict[str, Any], arrays: dict[str
     counts = np.bincount(np.asarray(arrays["action"], dtype=np.int64), minlength=len(PAIR_KINDS))
     rec["action_counts"] = {name: int(counts[i]) for i, name in enumerate(PAIR_KINDS)}
     rec["n_collisions"] = int(np.count_nonzero(arrays["collided"]))
-    _recount(manifest)
+    recount(manifest)
 
 
-def _recount(manifest: dict[str, Any]) -> None:
+def recount(manifest: dict[str, Any]) -> None:
+    """Recompute a manifest's totals (pairs, collisions, actions) from its shards."""
     manifest["n_pairs"] = int(sum(s["n"] for s in manifest["shards"]))
     manifest["n_collisions"] = int(sum(s.get("n_collisions", 0) for s in manifest["shards"]))
     manifest["action_counts"] = {
@@ -452,3 +457,119 @@ class EgomotionDataset:
             f"EgomotionDataset({str(self.split_dir)!r}, n={len(self)}, "
             f"{self.height}x{self.width}, channels={self.channels!r})"
         )
+
+
+def _shard_ok(path: Path, rec: dict[str, Any] | None, key: dict[str, Any]) -> dict[str, Any] | None:
+    """The manifest record of an existing valid shard for ``key``, else ``None``."""
+    if not path.is_file():
+        return None
+    if rec is not None and path.stat().st_size == rec["bytes"] and sha256_file(path) == rec["sha256"]:
+        return rec
+    try:  # written by a worker, but the manifest was not updated before the interruption
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            arrays = {k: z[k] for k in ("action", "collided", "scene_id")}
+        if meta != json.loads(json.dumps(key, sort_keys=True)):
+            return None
+    except Exception:
+        return None
+    return {
+        "file": path.name,
+        "n": int(len(arrays["action"])),
+        "bytes": path.stat().st_size,
+        "sha256": sha256_file(path),
+        "_arrays": arrays,
+    }
+
+
+@dataclass(frozen=True)
+class ShardPlan:
+    """A shard a writer means to write: its file, the settings key stored in it, its pair count."""
+
+    path: Path
+    key: dict[str, Any]
+    n_pairs: int
+
+
+class ResumableSplit:
+    """A split written shard by shard, resumable: the valid shards already there (from an
+    interrupted run) are kept, :attr:`missing` says which planned shards are still to write, and
+    the manifest is rewritten (atomically) as each new shard arrives.
+
+    Args:
+        split_dir: the split's folder.
+        split: its name.
+        preset: the env preset it is collected in.
+        motion: the nominal ``forward_step`` and ``turn_angle``.
+        settings: the collection settings; an existing manifest with other settings is refused.
+        shards: the planned shards, in order.
+        rgb: whether the shards hold RGB frames.
+
+    Raises:
+        ValueError: the folder holds a split collected with other settings.
+    """
+
+    def __init__(self, split_dir: Path, split: str, preset: str, motion: dict[str, float],
+                 settings: dict[str, Any], shards: Sequence[ShardPlan], rgb: bool) -> None:
+        self.split_dir, self.split, self.preset, self.motion, self.rgb = split_dir, split, preset, motion, rgb
+        self.settings, self.shards = settings, list(shards)
+        old: dict[str, Any] | None = None
+        if (split_dir / "manifest.json").is_file():
+            old = read_manifest(split_dir)
+            if old.get("collection") != settings:
+                raise ValueError(
+                    f"{split_dir} was collected with other settings; use another out_dir or delete it "
+                    f"(existing: {old.get('collection')}, requested: {settings})"
+                )
+        self.known = {s["file"]: s for s in (old or {}).get("shards", [])}
+        self.done: list[tuple[dict[str, Any], dict[str, np.ndarray] | None]] = []
+        self.missing: list[int] = []
+        for i, plan in enumerate(self.shards):
+            rec = _shard_ok(plan.path, self.known.get(plan.path.name), plan.key)
+            if rec is None:
+                self.missing.append(i)
+            else:
+                self.done.append((rec, rec.pop("_arrays", None)))
+        self.n_steps = 0
+        self.manifest: dict[str, Any] | None = None
+        if old is not None:
+            self.manifest = self._fresh(old["sensor_contract"])
+            write_manifest(split_dir, self.manifest)
+
+    def _fresh(self, contract: dict[str, Any]) -> dict[str, Any]:
+        man = new_manifest(self.split, self.preset, contract, dict(self.motion),
+                           depth_encoding=self.settings["depth_encoding"], rgb=bool(self.rgb),
+                           collection=self.settings)
+        for rec, arrays in self.done:
+            if arrays is None:  # already in the old manifest with its counts
+                man["shards"].append(self.known[rec["file"]])
+            else:
+                add_shard(man, rec, arrays)
+        man["shards"].sort(key=lambda s: s["file"])
+        recount(man)
+        return man
+
+    def add(self, record: dict[str, Any], arrays: dict[str, np.ndarray], contract: dict[str, Any],
+            n_steps: int = 0) -> None:
+        """Enter a shard just written (``record`` from :func:`write_shard`), and rewrite the
+        manifest; ``n_steps``: env steps it took (for the timing note)."""
+        if self.manifest is None:
+            self.manifest = self._fresh(contract)
+        add_shard(self.manifest, record, arrays)
+        write_manifest(self.split_dir, self.manifest)
+        self.n_steps += int(n_steps)
+
+    def finish(self, elapsed: float) -> dict[str, Any]:
+        """Mark the manifest complete (or not), note this run's timing, write it; return it."""
+        manifest = self.manifest
+        if manifest is None:  # nothing to do and no manifest: cannot happen with >= 1 task
+            raise RuntimeError(f"no shards collected in {self.split_dir}")
+        manifest["complete"] = len(manifest["shards"]) == len(self.shards)
+        if self.missing:
+            manifest["timing"] = {
+                "seconds_last_run": elapsed,
+                "env_steps_last_run": self.n_steps,
+                "pairs_last_run": sum(self.shards[i].n_pairs for i in self.missing),
+            }
+        write_manifest(self.split_dir, manifest)
+        return manifest

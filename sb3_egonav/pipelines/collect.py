@@ -48,13 +48,9 @@ from sb3_egonav.odometry.dataset import (
     DEPTH_ENCODINGS,
     PAIR_KINDS,
     SPLITS,
-    _recount,
-    add_shard,
+    ResumableSplit,
+    ShardPlan,
     encode_depth,
-    new_manifest,
-    read_manifest,
-    sha256_file,
-    write_manifest,
     write_shard,
 )
 from sb3_egonav.rollout.loop import Step, play_episode
@@ -115,75 +111,32 @@ class _RenderSwitch:
     """Turn the env's rendering off while unrolling, and render observations at chosen poses.
 
     Rendering is nearly all the cost of an env step, and a dataset only needs the two frames of
-    each sampled pair (about 1 in 7 steps), so collection renders only those.
-
-    Uses the env's public ``render_observations`` attribute and ``observation_at(pose)`` method
-    when it has them; otherwise drives ``PointNavEnv``'s camera directly (its ``_world``
-    attribute and ``_observe`` method). Without either, :meth:`for_env` returns ``None`` and
-    collection renders every step.
+    each sampled pair (about 1 in 7 steps), so collection renders only those, through the env's
+    ``render_observations`` attribute and ``observation_at(pose)`` method (``PointNavEnv``'s).
+    For an env without them :meth:`for_env` returns ``None`` and collection renders every step.
     """
 
-    def __init__(self, base: Any, public: bool) -> None:
+    def __init__(self, base: Any) -> None:
         self.base = base
-        self.public = public
-        self._real_world: Any = None
 
     @classmethod
     def for_env(cls, base: Any) -> _RenderSwitch | None:
         """A switch for the unwrapped env, or ``None`` if it offers no way to skip rendering."""
         if hasattr(base, "render_observations") and callable(getattr(base, "observation_at", None)):
-            return cls(base, public=True)
-        if hasattr(base, "_world") and callable(getattr(base, "_observe", None)) and hasattr(base, "pose"):
-            return cls(base, public=False)
+            return cls(base)
         return None
 
     def off(self) -> None:
         """Stop rendering (observations then carry stale images; only poses are used)."""
-        if self.public:
-            self.base.render_observations = False
-            return
-        real = self.base.world  # build it if needed
-        self._real_world = real
-        self.base._world = _BlankWorld(real)
+        self.base.render_observations = False
 
     def on(self) -> None:
         """Render every observation again."""
-        if self.public:
-            self.base.render_observations = True
-            return
-        if self._real_world is not None:
-            self.base._world = self._real_world
-            self._real_world = None
+        self.base.render_observations = True
 
     def observation_at(self, pose: np.ndarray) -> dict[str, Any]:
         """The observation (with sensor noise) the agent would get at ``pose``."""
-        if self.public:
-            return self.base.observation_at(pose)
-        saved = self.base.pose
-        self.base.pose = (float(pose[0]), float(pose[1]), float(pose[2]))
-        try:
-            return self.base._observe()
-        finally:
-            self.base.pose = saved
-
-
-class _BlankWorld:
-    """Stands in for the pybullet world while rendering is off: ``render`` returns blanks."""
-
-    def __init__(self, world: Any) -> None:
-        self._world = world
-        cam = world.camera if hasattr(world, "camera") else None
-        h = getattr(cam, "height", 1)
-        w = getattr(cam, "width", 1)
-        self._depth = np.zeros((h, w), dtype=np.float32)
-        self._rgb = np.zeros((h, w, 3), dtype=np.uint8) if getattr(world, "rgb", False) else None
-
-    def render(self, x: float, y: float, yaw: float) -> tuple[np.ndarray, np.ndarray | None]:
-        """Blank depth (and RGB)."""
-        return self._depth, self._rgb
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._world, name)
+        return self.base.observation_at(pose)
 
 
 class _Pairs:
@@ -400,29 +353,6 @@ def _start_collector(preset: str, env_split: str, agent: Any, overrides: dict[st
     return _Collector(preset, env_split, agent, overrides)
 
 
-def _shard_ok(path: Path, rec: dict[str, Any] | None, key: dict[str, Any]) -> dict[str, Any] | None:
-    """The manifest record of an existing valid shard for ``key``, else ``None``."""
-    if not path.is_file():
-        return None
-    if rec is not None and path.stat().st_size == rec["bytes"] and sha256_file(path) == rec["sha256"]:
-        return rec
-    try:  # written by a worker, but the manifest was not updated before the interruption
-        with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
-            arrays = {k: z[k] for k in ("action", "collided", "scene_id")}
-        if meta != json.loads(json.dumps(key, sort_keys=True)):
-            return None
-    except Exception:
-        return None
-    return {
-        "file": path.name,
-        "n": int(len(arrays["action"])),
-        "bytes": path.stat().st_size,
-        "sha256": sha256_file(path),
-        "_arrays": arrays,
-    }
-
-
 @dataclass
 class CollectionConfig:
     """The settings of :func:`collect_egomotion`.
@@ -529,24 +459,27 @@ def collect_egomotion(*args: Any, **kwargs: Any) -> Path:
         settings["gaps"] = gap_list
     settings = json.loads(json.dumps(settings))
     tasks = _shard_tasks(split, split_dir, scene_list, settings, gap_list)
-    man = _SplitManifest(split_dir, split, preset, cfg, settings, tasks)
+    man = ResumableSplit(split_dir, split, preset, {"forward_step": cfg.forward_step, "turn_angle": cfg.turn_angle},
+                         settings, [ShardPlan(Path(t.payload["path"]), t.payload["key"], t.payload["n_pairs"])
+                                    for t in tasks], bool(cfg.rgb))
+    todo = [tasks[i] for i in man.missing]
     from tqdm.auto import tqdm
 
     total = sum(t.payload["n_pairs"] for t in tasks)
-    done_pairs = total - sum(t.payload["n_pairs"] for t in man.todo)
+    done_pairs = total - sum(t.payload["n_pairs"] for t in todo)
     with tqdm(total=total, initial=done_pairs, disable=not progress, unit="pair",
               desc=f"egomotion {split}") as bar:
         t0 = time.perf_counter()
 
         def handle(task: Task, result: dict[str, Any]) -> None:
-            man.add(result)
+            man.add(result["record"], result["arrays"], result["contract"], result["n_steps"])
             bar.update(result["record"]["n"])
 
         factory = functools.partial(_start_collector, preset, env_split, agent, dict(env_overrides))
         # spawn (not fork) processes: pybullet clients and torch threads do not survive a fork
-        backend_for(n_workers).run(man.todo, factory, handle)
+        backend_for(n_workers).run(todo, factory, handle)
     elapsed = time.perf_counter() - t0
-    manifest = man.finish(len(tasks), elapsed)
+    manifest = man.finish(elapsed)
     if progress:
         _print_summary(split, manifest, len(scene_list), elapsed)
     return split_dir
@@ -600,82 +533,6 @@ def _shard_tasks(
             }
             tasks.append(Task.derived(settings["seed"], (_SPLIT_CODE[split], si, part), payload))
     return tasks
-
-
-class _SplitManifest:
-    """The manifest of a split being collected: the valid shards already there (from an
-    interrupted run), and every new shard as it arrives (the manifest is rewritten each time)."""
-
-    def __init__(self, split_dir: Path, split: str, preset: str, cfg: Any, settings: dict[str, Any],
-                 tasks: list[Task]) -> None:
-        self.split_dir, self.split, self.preset, self.cfg = split_dir, split, preset, cfg
-        self.settings = settings
-        old: dict[str, Any] | None = None
-        if (split_dir / "manifest.json").is_file():
-            old = read_manifest(split_dir)
-            if old.get("collection") != settings:
-                raise ValueError(
-                    f"{split_dir} was collected with other settings; use another out_dir or delete it "
-                    f"(existing: {old.get('collection')}, requested: {settings})"
-                )
-        self.known = {s["file"]: s for s in (old or {}).get("shards", [])}
-        self.done: list[tuple[dict[str, Any], dict[str, np.ndarray] | None]] = []
-        self.todo: list[Task] = []
-        for task in tasks:
-            path = Path(task.payload["path"])
-            rec = _shard_ok(path, self.known.get(path.name), task.payload["key"])
-            if rec is None:
-                self.todo.append(task)
-            else:
-                self.done.append((rec, rec.pop("_arrays", None)))
-        self.n_steps = 0
-        self.manifest: dict[str, Any] | None = None
-        if old is not None:
-            self.manifest = self._fresh(old["sensor_contract"])
-            write_manifest(split_dir, self.manifest)
-
-    def _fresh(self, contract: dict[str, Any]) -> dict[str, Any]:
-        cfg = self.cfg
-        man = new_manifest(
-            self.split,
-            self.preset,
-            contract,
-            {"forward_step": cfg.forward_step, "turn_angle": cfg.turn_angle},
-            depth_encoding=self.settings["depth_encoding"],
-            rgb=bool(cfg.rgb),
-            collection=self.settings,
-        )
-        for rec, arrays in self.done:
-            if arrays is None:  # already in the old manifest with its counts
-                man["shards"].append(self.known[rec["file"]])
-            else:
-                add_shard(man, rec, arrays)
-        man["shards"].sort(key=lambda s: s["file"])
-        _recount(man)
-        return man
-
-    def add(self, result: dict[str, Any]) -> None:
-        """Enter a shard a worker wrote (and rewrite the manifest)."""
-        if self.manifest is None:
-            self.manifest = self._fresh(result["contract"])
-        add_shard(self.manifest, result["record"], result["arrays"])
-        write_manifest(self.split_dir, self.manifest)
-        self.n_steps += result["n_steps"]
-
-    def finish(self, n_tasks: int, elapsed: float) -> dict[str, Any]:
-        """Mark the manifest complete (or not), note this run's timing, write it; return it."""
-        manifest = self.manifest
-        if manifest is None:  # nothing to do and no manifest: cannot happen with >= 1 task
-            raise RuntimeError(f"no shards collected in {self.split_dir}")
-        manifest["complete"] = len(manifest["shards"]) == n_tasks
-        if self.todo:
-            manifest["timing"] = {
-                "seconds_last_run": elapsed,
-                "env_steps_last_run": self.n_steps,
-                "pairs_last_run": sum(t.payload["n_pairs"] for t in self.todo),
-            }
-        write_manifest(self.split_dir, manifest)
-        return manifest
 
 
 def _print_summary(split: str, manifest: dict[str, Any], n_scenes: int, elapsed: float) -> None:

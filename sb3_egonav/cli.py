@@ -223,12 +223,13 @@ def _evaluate(args: argparse.Namespace) -> int:
                   localization=args.localization, odometer=args.odometer,
                   episodes=args.episodes or "all", seed=args.seed,
                   actions="argmax" if args.deterministic else "sampled", size=args.size or "preset",
-                  workers=args.workers, records=args.records)
+                  workers=args.workers, records=args.records, backend="ray" if args.ray else "local")
     res = evaluate(args.agent, preset=args.preset, split=args.split, localization=args.localization,
                    odometer=args.odometer, n_episodes=args.episodes, seed=args.seed,
                    n_workers=args.workers, records_path=args.records, env_kwargs=env_kwargs,
                    agent_name=args.name, deterministic=args.deterministic, progress=not args.quiet,
-                   resume=not args.no_resume)
+                   resume=not args.no_resume, backend="local" if args.ray is None else "ray",
+                   ray_address=None if args.ray in (None, "local") else args.ray)
     print(res.table())
     return 0
 
@@ -339,6 +340,9 @@ def _add_evaluate(sub: Any) -> argparse.ArgumentParser:
                    help="camera resolution, square (default: the preset's)")
     e.add_argument("--seed", type=_non_negative, default=0, help="evaluation seed")
     e.add_argument("--workers", type=_positive, default=DEFAULT_WORKERS, help="evaluation worker processes")
+    e.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="play the episodes on --workers Ray actors: of a new local Ray instance, or of "
+                   "the cluster at ADDRESS (HOST:PORT or auto); needs the ray extra")
     e.add_argument("--records", default=None,
                    help="JSON-lines file of per-episode records, written as each episode ends; an "
                    "existing file of the same evaluation is resumed (default: none kept)")
@@ -569,7 +573,11 @@ def _add_train_policy(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vec-env", default="subproc", choices=VEC_ENV_CHOICES,
                    help="subproc: a process per env; batched: --workers processes, n_envs/workers envs each")
     p.add_argument("--workers", type=_positive, default=None,
-                   help="with --vec-env batched: worker processes, dividing --n-envs (default: the cores)")
+                   help="with --vec-env batched or ray: worker processes or actors, dividing --n-envs "
+                   "(default: the cores)")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="the envs in Ray actors (--vec-env ray): of a new local Ray instance, or of the "
+                   "cluster at ADDRESS (HOST:PORT or auto); needs the ray extra")
     p.add_argument("--checkpoint-freq", type=_positive, default=100_000, help="checkpoint period in env steps")
     p.add_argument("--critic-warmup-steps", type=_non_negative, default=0,
                    help="PPO steps with the actor frozen (only the critic learns) at the start")
@@ -590,7 +598,8 @@ def _train_policy(args: argparse.Namespace) -> int:
         seed=args.seed, out_dir=args.out_dir, eval_freq=args.eval_freq, eval_episodes=args.eval_episodes,
         resume=not args.no_resume, progress=not args.no_progress, device=args.device,
         env_kwargs=env_kwargs, verbose=1, bc_kwargs=bc_kwargs, init_from=args.init_from,
-        vec_env_cls=args.vec_env, workers=args.workers, critic_warmup_steps=args.critic_warmup_steps,
+        vec_env_cls="ray" if args.ray else args.vec_env, workers=args.workers,
+        ray_address=None if args.ray in (None, "local") else args.ray, critic_warmup_steps=args.critic_warmup_steps,
         checkpoint_freq=args.checkpoint_freq, **ppo_kwargs,
     )
     print(path)

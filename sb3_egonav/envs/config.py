@@ -16,12 +16,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
-__all__ = ["EnvConfig", "Preset", "PRESET_TABLE", "PRESETS", "PRESET_DESCRIPTIONS", "resolve_config", "CONTROLLER_CHOICES"]
+__all__ = ["EnvConfig", "SensorContract", "Preset", "PRESET_TABLE", "PRESETS", "PRESET_DESCRIPTIONS", "resolve_config", "CONTROLLER_CHOICES"]
 
 CONTROLLER_CHOICES = ("none", "ilqr", "proportional", "movebase")
 
@@ -141,6 +141,93 @@ class Preset:
 
     def __str__(self) -> str:
         return self.description
+
+
+@dataclass(frozen=True, eq=False)
+class SensorContract(Mapping[str, Any]):
+    """What an env's sensors deliver: the camera, the depth range, RGB, and the noise and motion
+    they were recorded under. Odometer checkpoints and datasets are checked against it.
+
+    A read-only mapping too (``contract["hfov"]``, ``dict(contract)``), as checkpoints and
+    dataset manifests store it.
+
+    Attributes:
+        width, height: image size in pixels.
+        hfov: horizontal field of view, degrees.
+        camera_height: camera height above the floor, metres.
+        camera_tilt: camera pitch, degrees (negative looks down).
+        min_depth, max_depth: the depth range the observation is scaled from, metres.
+        rgb: whether observations carry RGB.
+        preset: the env preset.
+        depth_noise: depth noise multiplier.
+        actuation_noise: actuation noise model (``"none"``, ``"ilqr"``, ...).
+        noise_multiplier: its multiplier.
+        forward_step: nominal MOVE_FORWARD step, metres.
+        turn_angle: nominal turn, degrees.
+    """
+
+    width: int
+    height: int
+    hfov: float
+    camera_height: float
+    camera_tilt: float
+    min_depth: float
+    max_depth: float
+    rgb: bool = False
+    preset: str | None = None
+    depth_noise: float = 0.0
+    actuation_noise: str = "none"
+    noise_multiplier: float = 1.0
+    forward_step: float = 0.25
+    turn_angle: float = 10.0
+
+    #: The fields that describe the camera and its depth range (what reading depth needs).
+    CAMERA_FIELDS = ("width", "height", "hfov", "camera_height", "camera_tilt", "min_depth", "max_depth")
+
+    @classmethod
+    def from_config(cls, cfg: EnvConfig) -> SensorContract:
+        """The contract of an env configuration."""
+        return cls(
+            width=cfg.width, height=cfg.height, hfov=float(cfg.hfov), camera_height=float(cfg.camera_height),
+            camera_tilt=float(cfg.camera_tilt), min_depth=float(cfg.min_depth), max_depth=float(cfg.max_depth),
+            rgb=bool(cfg.rgb), preset=cfg.preset, depth_noise=float(cfg.depth_noise),
+            actuation_noise=cfg.actuation_noise, noise_multiplier=float(cfg.noise_multiplier),
+            forward_step=float(cfg.forward_step), turn_angle=float(cfg.turn_angle),
+        )
+
+    @classmethod
+    def camera_of(cls, contract: Any, who: str) -> dict[str, Any]:
+        """The :data:`CAMERA_FIELDS` of a contract (a :class:`SensorContract` or a mapping).
+
+        Raises:
+            ValueError: not a mapping, or fields missing (the message names them and ``who``).
+        """
+        if not isinstance(contract, Mapping):
+            raise ValueError(f"{who} needs the camera: pass sensor_contract=env.unwrapped.sensor_contract()")
+        missing = [k for k in cls.CAMERA_FIELDS if k not in contract]
+        if missing:
+            raise ValueError(f"{who} needs the camera: the sensor contract lacks {missing}; pass "
+                             "env.unwrapped.sensor_contract()")
+        return {k: contract[k] for k in cls.CAMERA_FIELDS}
+
+    def __getitem__(self, key: str) -> Any:
+        if key not in self._names():
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names())
+
+    def __len__(self) -> int:
+        return len(self._names())
+
+    @classmethod
+    def _names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+    def to_dict(self) -> dict[str, Any]:
+        """A plain dict (JSON values)."""
+        return dict(self)
 
 
 def _presets(*presets: Preset) -> MappingProxyType:

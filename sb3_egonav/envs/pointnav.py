@@ -13,7 +13,7 @@ from gymnasium import spaces
 
 from sb3_egonav import geometry
 from sb3_egonav.actions import MOVE_FORWARD, NO_ACTION, STOP, TURN_LEFT
-from sb3_egonav.envs.config import EnvConfig, resolve_config
+from sb3_egonav.envs.config import EnvConfig, SensorContract, resolve_config
 from sb3_egonav.envs.topdown import compose_frame
 from sb3_egonav.metrics import EpisodeMetricsTracker
 from sb3_egonav.scenes import get_scene
@@ -220,25 +220,9 @@ class PointNavEnv(gym.Env):
         """Geodesic distance from the agent to the goal."""
         return self._distance
 
-    def sensor_contract(self) -> dict[str, Any]:
+    def sensor_contract(self) -> SensorContract:
         """What the sensors deliver; odometer checkpoints are checked against this."""
-        cfg = self.config
-        return dict(
-            width=cfg.width,
-            height=cfg.height,
-            hfov=float(cfg.hfov),
-            camera_height=float(cfg.camera_height),
-            camera_tilt=float(cfg.camera_tilt),
-            min_depth=float(cfg.min_depth),
-            max_depth=float(cfg.max_depth),
-            rgb=bool(cfg.rgb),
-            preset=cfg.preset,
-            depth_noise=float(cfg.depth_noise),
-            actuation_noise=cfg.actuation_noise,
-            noise_multiplier=float(cfg.noise_multiplier),
-            forward_step=float(cfg.forward_step),
-            turn_angle=float(cfg.turn_angle),
-        )
+        return SensorContract.from_config(self.config)
 
     # ------------------------------------------------------------------ scene / episode
     def _load_scene(self, scene_id: str) -> None:

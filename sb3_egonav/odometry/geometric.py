@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from sb3_egonav.actions import STOP, lookup_motion, nominal_motion_table
+from sb3_egonav.envs.config import SensorContract
 from sb3_egonav.sim.camera import camera_rays, depth_to_points
 
 __all__ = ["GeometricOdometer", "require_small_gicp"]
@@ -86,10 +87,7 @@ class GeometricOdometer:
         require_small_gicp()
         if initial is not None and not callable(getattr(initial, "predict", None)):
             raise TypeError(f"initial must be an odometer with a predict() method, got {initial!r}")
-        missing = [k for k in ("width", "height", "camera_height", "camera_tilt", "min_depth", "max_depth")
-                   if k not in sensor_contract]  # fmt: skip
-        if missing:
-            raise ValueError(f"sensor_contract lacks {missing}; pass env.unwrapped.sensor_contract()")
+        SensorContract.camera_of(sensor_contract, "GeometricOdometer")
         if registration_type not in self._TYPES:
             raise ValueError(f"registration_type must be one of {self._TYPES}, got {registration_type!r}")
         if forward_step < 0 or turn_angle < 0:

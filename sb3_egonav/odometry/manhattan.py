@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 
 from sb3_egonav.actions import STOP
+from sb3_egonav.envs.config import SensorContract
 from sb3_egonav.geometry import compose, egomotion, wrap_angle
 from sb3_egonav.odometry.odometer import BaseOdometer
 from sb3_egonav.sim.camera import CameraSpec, camera_rays
@@ -185,12 +186,13 @@ class ManhattanOdometer(BaseOdometer):
         if not callable(getattr(odometer, "predict", None)):
             raise TypeError(f"odometer must have a predict() method, got {odometer!r}")
         contract = sensor_contract if sensor_contract is not None else getattr(odometer, "contract", None)
-        need = ("width", "height", "hfov", "camera_height", "camera_tilt", "min_depth", "max_depth")
-        if not isinstance(contract, Mapping) or any(k not in contract for k in need):
+        if not isinstance(contract, Mapping):
             raise ValueError(
                 "ManhattanOdometer needs the camera: pass sensor_contract=env.unwrapped."
-                f"sensor_contract() (it must hold {', '.join(need)}), or wrap a learned Odometer"
+                f"sensor_contract() (it must hold {', '.join(SensorContract.CAMERA_FIELDS)}), or wrap a "
+                "learned Odometer"
             )
+        camera = SensorContract.camera_of(contract, "ManhattanOdometer")
         if not 0.0 < float(gain) <= 1.0:
             raise ValueError(f"gain must be in (0, 1], got {gain}")
         if not 0.0 < float(gate) < 45.0:
@@ -207,7 +209,7 @@ class ManhattanOdometer(BaseOdometer):
             raise ValueError(f"init_fraction must be in (0, 1], got {init_fraction}")
 
         self.odometer = odometer
-        self.camera = {k: contract[k] for k in need}
+        self.camera = camera
         self.width, self.height = int(contract["width"]), int(contract["height"])
         intrinsics = CameraSpec(width=self.width, height=self.height, hfov=float(contract["hfov"])).intrinsics()
         self._rays = camera_rays(self.width, self.height, intrinsics, float(contract["camera_tilt"]))

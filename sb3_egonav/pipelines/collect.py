@@ -194,7 +194,7 @@ class _Collector:
         blind = agent is None or agent in ("expert", "random")
         self.render_switch = _RenderSwitch.for_env(self.base) if blind else None
         self.fast = self.render_switch is not None
-        self.contract = self.base.sensor_contract()
+        self.contract = dict(self.base.sensor_contract())  # stored in the manifest (JSON)
         self.by_scene: dict[str, list[Any]] = {}
         for ep in self.base.episodes:
             self.by_scene.setdefault(ep.scene_id, []).append(ep)

@@ -23,6 +23,7 @@ import torch
 import torch.nn.functional as F
 
 from sb3_egonav.actions import NO_ACTION
+from sb3_egonav.envs.config import SensorContract
 from sb3_egonav.odometry.dataset import EgomotionDataset, atomic_write_bytes
 from sb3_egonav.odometry.models import build_model, default_model_config, flip_batch
 from sb3_egonav.odometry.odometer import Odometer, _resolve_device, check_contract
@@ -414,8 +415,7 @@ def _save(run: _Run, epoch: int) -> None:
     """Write the odometer checkpoint, then the training state (both atomically)."""
     cfg, train = run.cfg, run.train
     sc = train.manifest["sensor_contract"]
-    contract = {k: sc[k] for k in ("width", "height", "hfov", "camera_height", "camera_tilt", "min_depth",
-                                   "max_depth")}
+    contract = SensorContract.camera_of(sc, f"dataset {cfg.dataset_dir}")
     contract.update(channels=cfg.channels, action_conditioning=run.action_conditioning)
     trained_on = {
         "preset": train.manifest.get("preset"),

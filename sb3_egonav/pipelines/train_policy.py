@@ -250,6 +250,8 @@ class TrainPolicyConfig:
         critic_warmup_steps: PPO env steps during which only the critic learns (the actor is
             frozen, see :class:`CriticWarmupCallback`); for fine-tuning a cloned or
             ``init_from`` policy.
+        ray_address: With ``vec_env_cls="ray"``: the Ray cluster to join (``"HOST:PORT"`` or
+            ``"auto"``; default: a local Ray instance).
         ppo_kwargs: Overrides of :func:`~sb3_egonav.policies.paper_ppo_kwargs` / other
             ``RecurrentPPO`` arguments.
 
@@ -286,6 +288,7 @@ class TrainPolicyConfig:
     verbose: int = 0
     init_from: str | Path | None = None
     critic_warmup_steps: int = 0
+    ray_address: str | None = None
     ppo_kwargs: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -363,8 +366,9 @@ def train_policy(*args: Any, **kwargs: Any) -> Path:
     out = cfg.run_dir
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(cfg.summary(), indent=2))
+    ray = {"ray_address": cfg.ray_address} if cfg.ray_address is not None else {}
     vec_env = make_vec_env(cfg.n_envs, cfg.preset, cfg.split, seed=cfg.seed, vec_env_cls=cfg.vec_env_cls,
-                           workers=cfg.workers, **cfg.env_args)
+                           workers=cfg.workers, **ray, **cfg.env_args)
     try:
         model, resumed = build_model(cfg, vec_env)
         if not resumed:

@@ -162,7 +162,7 @@ def test_missing_pose_estimate_is_a_clear_error():
         ({"on_blocked": "jump"}, ValueError, "on_blocked"),
         ({"cell_size": -0.1}, ValueError, "cell_size"),
         ({"random_action_prob": 2.0}, ValueError, "random_action_prob"),
-        ({"sensor_contract": {"width": 64}}, ValueError, "sensor_contract lacks"),
+        ({"sensor_contract": {"width": 64}}, ValueError, "sensor contract lacks"),
         ({"sensor_contract": [1, 2]}, TypeError, "mapping"),
         ({"intrinsics": (1.0, 2.0)}, ValueError, "intrinsics"),
     ],

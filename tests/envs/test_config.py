@@ -103,3 +103,20 @@ def test_controller_choices_listed():
     assert set(CONTROLLER_CHOICES) == {"none", "ilqr", "proportional", "movebase"}
     with pytest.raises(ValueError, match="choose one of"):
         EnvConfig(actuation_noise="ILQR-ish")
+
+
+def test_sensor_contract_is_typed_and_a_mapping() -> None:
+    from sb3_egonav.envs.config import SensorContract
+
+    c = SensorContract.from_config(resolve_config("challenge2021", width=32, height=18))
+    assert (c.width, c.height, c.hfov, c.camera_tilt) == (32, 18, 70.0, -20.0)
+    assert c["preset"] == "challenge2021" and dict(c) == c.to_dict() and len(c) == len(c.to_dict())
+    assert c == {**c.to_dict()} and "rgb" in c
+    import json
+
+    assert json.loads(json.dumps(c.to_dict()))["actuation_noise"] == "proportional"
+    assert SensorContract.camera_of(c, "x") == {k: c[k] for k in SensorContract.CAMERA_FIELDS}
+    with pytest.raises(ValueError, match=r"X needs the camera: the sensor contract lacks \['height'"):
+        SensorContract.camera_of({"width": 3}, "X")
+    with pytest.raises(KeyError):
+        c["nope"]

@@ -102,3 +102,21 @@ def test_bad_input_is_named(local_ray) -> None:
         assert time.time() - t0 < 10
     finally:
         connect(num_cpus=2)
+
+
+def test_ray_vec_env_trains_the_same_policy(tmp_path) -> None:
+    """train_policy on Ray actors: the same trajectories as the local vector env, so the same weights."""
+    import torch as th
+
+    from sb3_egonav.pipelines.train_policy import train_policy
+    from sb3_egonav.policies import FastRecurrentPPO
+
+    kw = dict(total_timesteps=64, eval_freq=0, checkpoint_freq=0, split="tiny", n_envs=2, progress=False,
+              env_kwargs=dict(width=16, height=16), policy_kwargs=dict(lstm_hidden_size=32), n_steps=32,
+              batch_size=32, n_epochs=1)
+    local = FastRecurrentPPO.load(train_policy("gt", out_dir=tmp_path / "local", vec_env_cls="dummy", **kw))
+    remote = FastRecurrentPPO.load(train_policy("gt", out_dir=tmp_path / "ray", vec_env_cls="ray", workers=2, **kw))
+    assert local.num_timesteps == remote.num_timesteps == 64
+    ref = local.policy.state_dict()
+    for k, v in remote.policy.state_dict().items():
+        assert th.equal(v, ref[k]), k

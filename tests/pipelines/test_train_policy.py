@@ -153,6 +153,10 @@ def test_train_policy_command_passes_the_vec_env_flags(monkeypatch) -> None:
     monkeypatch.setattr(train_mod, "train_policy", lambda **kw: seen.update(kw) or "final_model.zip")
     cli.main(["train-policy", "--n-envs", "8", "--vec-env", "batched", "--workers", "2", "--no-progress"])
     assert (seen["vec_env_cls"], seen["workers"], seen["n_envs"]) == ("batched", 2, 8)
+    cli.main(["train-policy", "--n-envs", "4", "--ray", "10.0.0.1:6379", "--workers", "2", "--no-progress"])
+    assert (seen["vec_env_cls"], seen["ray_address"], seen["workers"]) == ("ray", "10.0.0.1:6379", 2)
+    cli.main(["train-policy", "--ray", "--no-progress"])
+    assert (seen["vec_env_cls"], seen["ray_address"]) == ("ray", None)
 
 
 def test_config_validates_and_collects_ppo_arguments(tmp_path) -> None:

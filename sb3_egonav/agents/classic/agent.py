@@ -23,6 +23,7 @@ from sb3_egonav.actions import MOVE_FORWARD, NO_ACTION, STOP, TURN_RIGHT
 from sb3_egonav.agents.classic.controller import WaypointController
 from sb3_egonav.agents.classic.mapper import ObstacleMapper
 from sb3_egonav.agents.classic.planner import FMMPlanner, NoPathError
+from sb3_egonav.envs.config import SensorContract
 from sb3_egonav.geometry import agent_to_world, polar_to_cartesian
 
 __all__ = ["ClassicAgent", "ON_BLOCKED_CHOICES"]
@@ -31,7 +32,6 @@ __all__ = ["ClassicAgent", "ON_BLOCKED_CHOICES"]
 ON_BLOCKED_CHOICES = ("mark", "turn_right", "ignore")
 #: Directions (radians, relative to the heading) marked as obstacles after a blocked move.
 _BLOCKED_ARC = tuple(math.radians(a) for a in range(-60, 61, 15))
-_CONTRACT_KEYS = ("width", "height", "camera_height", "camera_tilt", "min_depth", "max_depth")
 
 
 @dataclass
@@ -110,9 +110,7 @@ class ClassicAgent:
     ) -> None:
         if not isinstance(sensor_contract, Mapping):
             raise TypeError(f"sensor_contract must be a mapping, got {type(sensor_contract).__name__}")
-        missing = [k for k in _CONTRACT_KEYS if k not in sensor_contract]
-        if missing:
-            raise ValueError(f"sensor_contract lacks {missing}; pass env.unwrapped.sensor_contract()")
+        SensorContract.camera_of(sensor_contract, "ClassicAgent")
         for name, value in (("success_distance", success_distance), ("turn_angle", turn_angle),
                             ("forward_step", forward_step)):  # fmt: skip
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):

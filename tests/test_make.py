@@ -99,7 +99,7 @@ def test_make_vec_env_errors():
     with pytest.raises(ValueError, match="n_envs"):
         sb3_egonav.make_vec_env(0, "habitat2019", "tiny")
     with pytest.raises(ValueError, match="vec_env_cls"):
-        sb3_egonav.make_vec_env(2, "habitat2019", "tiny", vec_env_cls="ray")
+        sb3_egonav.make_vec_env(2, "habitat2019", "tiny", vec_env_cls="mpi")
     with pytest.raises(ValueError, match="unknown env keyword"):
         sb3_egonav.make_vec_env(2, "habitat2019", "tiny", vec_env_cls="dummy", fov=90)
 

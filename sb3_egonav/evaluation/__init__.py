@@ -19,6 +19,7 @@ from typing import Any
 
 from sb3_egonav.evaluation.evaluate import (
     AGENT_HELP,
+    EvaluationConfig,
     EvaluationInterrupted,
     EvaluationResult,
     episode_seed,
@@ -52,6 +53,7 @@ _EXPORTS: dict[str, str] = {
 __all__ = [
     "AGENT_HELP",
     "EpisodeRecord",
+    "EvaluationConfig",
     "EvaluationInterrupted",
     "EvaluationResult",
     "episode_seed",

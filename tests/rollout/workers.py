@@ -72,3 +72,17 @@ class ExpertEpisodes:
 
     def close(self) -> None:
         self.env.close()
+
+
+class DiesOnce:
+    """A worker whose process dies (``os._exit``) the first time it plays task ``key`` — the
+    marker file says it did — and otherwise draws as :class:`Draws`."""
+
+    def __init__(self, key: Any, marker: str) -> None:
+        self.key, self.marker, self.draws = key, marker, Draws()
+
+    def __call__(self, task: Task) -> dict[str, Any]:
+        if task.key == self.key and not os.path.exists(self.marker):
+            open(self.marker, "w").close()
+            os._exit(1)
+        return self.draws(task)

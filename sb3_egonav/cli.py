@@ -41,7 +41,7 @@ from sb3_egonav.wrappers.localization import LOCALIZATION_KINDS
 __all__ = ["main", "COMMANDS", "UsageError", "DEFAULT_WORKERS"]
 
 COMMANDS = ("demo", "presets", "generate-episodes", "evaluate", "render", "collect-egomotion", "train-odometer",
-            "evaluate-odometer", "export-odometer", "train-policy", "export-policy", "reproduce")
+            "evaluate-odometer", "export-odometer", "train-policy", "export-policy", "reproduce", "zoo-train")
 
 #: Evaluation worker processes of every command that evaluates (one per core of a 2-core laptop).
 DEFAULT_WORKERS = 2
@@ -393,6 +393,7 @@ def _build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argumen
     }
     for name, (help_text, _, _) in _PIPELINE_COMMANDS.items():
         sub.add_parser(name, help=help_text, add_help=False)  # the full parser: _pipeline_parser
+    sub.add_parser("zoo-train", help="rl_zoo3.train with BatchedVecEnv vector envs", add_help=False)
     return p, parsers
 
 
@@ -642,6 +643,24 @@ def _reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _zoo_train(argv: Sequence[str]) -> int:
+    """``sb3-egonav zoo-train [--workers N] <rl_zoo3.train args>``: the zoo's arguments pass through."""
+    p = command_parser(prog="sb3-egonav zoo-train",
+                       description="Run rl_zoo3.train with every vector env of the run a BatchedVecEnv (several "
+                       "envs per worker process); every other argument goes to rl_zoo3.train.")
+    p.add_argument("--workers", type=_positive, default=None,
+                   help="worker processes per vector env (default: the most that divide its envs within the cores)")
+    args, rest = p.parse_known_args(argv)
+    from rl_zoo3.train import train
+
+    from sb3_egonav.envs.batched import install_zoo_hook
+
+    install_zoo_hook(args.workers)
+    sys.argv = ["rl_zoo3.train", *rest]
+    train()
+    return 0
+
+
 #: Command -> (one-line help, description or None, add_arguments).
 _PIPELINE_COMMANDS: dict[str, tuple[str, str | None, Any]] = {
     "collect-egomotion": ("collect an egomotion dataset (train / val-seen / val-unseen)", None,
@@ -697,6 +716,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     status 2 after printing the command's usage)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     parser, parsers = _build_parser()
+    if argv and argv[0] == "zoo-train":
+        return _zoo_train(argv[1:])
     if argv and argv[0] in _PIPELINE_COMMANDS:
         command, owner = argv[0], _pipeline_parser(argv[0])
         args, unknown = owner.parse_known_args(argv[1:])

@@ -18,8 +18,9 @@ vec_env_cls=BatchedVecEnv)`` and rl-baselines3-zoo (:func:`install_zoo_hook`) ca
 :func:`sb3_egonav.make_vec_env` builds it with ``vec_env_cls="batched"`` and seeds env ``i``
 exactly as its other backends do.
 
-Command line for the zoo: ``python -m sb3_egonav.envs.batched --workers 2 <rl_zoo3.train args>``
-runs ``rl_zoo3.train`` with every vector env of the run built as a :class:`BatchedVecEnv`.
+Command line for the zoo: ``sb3-egonav zoo-train --workers 2 <rl_zoo3.train args>`` runs
+``rl_zoo3.train`` with every vector env of the run built as a :class:`BatchedVecEnv`
+(:func:`install_zoo_hook`).
 """
 
 from __future__ import annotations
@@ -46,7 +47,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 from stable_baselines3.common.vec_env.util import dict_to_obs, obs_space_info
 
-__all__ = ["BatchedVecEnv", "default_workers", "usable_cores", "check_workers", "install_zoo_hook", "main"]
+__all__ = ["BatchedVecEnv", "default_workers", "usable_cores", "check_workers", "install_zoo_hook"]
 
 _CLOSE_TIMEOUT_S = 10.0
 
@@ -525,22 +526,5 @@ def install_zoo_hook(workers: int | None = None) -> None:
     ExperimentManager.default_vec_env_cls = ZooBatchedVecEnv
 
 
-def main(argv: Sequence[str] | None = None) -> None:
-    """``python -m sb3_egonav.envs.batched [--workers N] <rl_zoo3.train arguments>``."""
-    import argparse
-
-    p = argparse.ArgumentParser(
-        description="rl_zoo3.train with BatchedVecEnv vector envs (the other arguments go to rl_zoo3.train)")
-    p.add_argument("--workers", type=int, default=None, help="worker processes per vector env (default: cores)")
-    args, rest = p.parse_known_args(argv)
-    install_zoo_hook(args.workers)
-    from rl_zoo3.train import train
-
-    sys.argv = [sys.argv[0], *rest]
-    train()
-
-
-if __name__ == "__main__":  # run the package's copy, so workers unpickle its classes
-    from sb3_egonav.envs.batched import main as _main
-
-    _main()
+if __name__ == "__main__":
+    raise SystemExit("the zoo launcher is the command line's: sb3-egonav zoo-train --workers N <rl_zoo3.train args>")

@@ -252,7 +252,7 @@ def test_sb3_make_vec_env_and_the_zoo_hook() -> None:
 
 
 def test_zoo_trains_with_batched_vec_envs(tmp_path, monkeypatch) -> None:
-    """``python -m sb3_egonav.envs.batched <rl_zoo3.train args>`` (run here in-process)."""
+    """``sb3-egonav zoo-train --workers 2 <rl_zoo3.train args>`` (run here in-process)."""
     import sys
     from pathlib import Path
 
@@ -271,7 +271,9 @@ def test_zoo_trains_with_batched_vec_envs(tmp_path, monkeypatch) -> None:
 
     monkeypatch.setattr(batched.BatchedVecEnv, "__init__", spy)
     conf = Path(__file__).resolve().parents[2] / "zoo_configs" / "ppo_lstm_gt.yml"
-    batched.main(["--workers", "2", "--algo", "ppo_lstm", "--env", "sb3_egonav/PointNav-v0",
+    from sb3_egonav.cli import main
+
+    main(["zoo-train", "--workers", "2", "--algo", "ppo_lstm", "--env", "sb3_egonav/PointNav-v0",
                   "--gym-packages", "sb3_egonav", "-f", str(tmp_path), "--conf-file", str(conf),
                   "--env-kwargs", "split:'tiny'", "width:16", "height:16", "localization:'gt'",
                   "-n", "128", "--eval-freq", "-1", "--num-threads", "1", "--seed", "0",

@@ -3,7 +3,7 @@
 Protocol (the paper's "Egomotion Dataset" section): unroll trajectories on each house of the
 split (by default the shortest-path expert, taking a uniformly random motion action with
 probability ``exploration`` (default 0.1), so the action mix resembles a navigating agent's;
-the paper reports 58% forward, 21% left, 21% right, the expert here gives about 50/25/25), sample consecutive state pairs ``(t, t+1)`` uniformly from each
+the collection prints the mix it got), sample consecutive state pairs ``(t, t+1)`` uniformly from each
 trajectory (``pairs_per_episode`` of them, by reservoir sampling), and balance the count across
 houses (``pairs_per_scene`` each). STOP is never a sampled pair: when the agent would STOP,
 the trajectory ends and a new episode starts.

@@ -29,8 +29,7 @@ def is_sb3_model(obj: Any) -> bool:
 
 class _ActingOnlyOptimizer:
     """Stands in for the optimizer of a model loaded only to act. Building a torch optimizer
-    imports ``torch._dynamo`` (1.9 s a process on a 2-core machine, more when busy), and acting
-    never uses it; a saved optimizer state is kept as it is."""
+    imports ``torch._dynamo`` (seconds in every worker process), and acting never uses it; a saved optimizer state is kept as it is."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         self.state: Any = {}

@@ -493,7 +493,7 @@ class EvaluationConfig:
         progress: show a tqdm progress bar.
         deterministic: argmax actions for predict-style agents (SB3 models). The default samples
             from the policy, as habitat-baselines evaluates its agents: a recurrent policy acting
-            greedily can lock into turning left and right forever (the docs' results page has
+            greedily can lock into turning left and right forever (the docs' evaluation page has
             the measured difference). Sampling is seeded per episode, so results are
             reproducible.
         agent_name: row label (default: derived from the agent).

@@ -133,3 +133,16 @@ def tiny_env_factory():
     yield factory
     for env in made:
         env.close()
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """A local Ray instance (servers on 127.0.0.1 only) for one test module, shut down after it;
+    the module is skipped where the optional ray extra is not installed."""
+    from sb3_egonav.envs.ray_vec_env import connect, ray_available
+
+    if not ray_available():
+        pytest.skip('the Ray backend is an optional extra: pip install -e ".[ray]"')
+    ray = connect(num_cpus=2)
+    yield ray
+    ray.shutdown()

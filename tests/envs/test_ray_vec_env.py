@@ -17,12 +17,9 @@ pytestmark = pytest.mark.skipif(not ray_available(), reason='the Ray backend is 
 
 
 @pytest.fixture(scope="module", autouse=True)
-def local_ray():
-    from sb3_egonav.envs.ray_vec_env import connect
-
-    ray = connect(num_cpus=2)
-    yield ray
-    ray.shutdown()
+def _with_ray(local_ray):
+    """Every test of this module runs with the local Ray instance."""
+    return local_ray
 
 
 def test_the_local_instance_listens_on_loopback_only(local_ray) -> None:

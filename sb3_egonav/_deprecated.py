@@ -42,8 +42,8 @@ def moved_module(old: str, new: str) -> Callable[[str], Any]:
                          "(sb3-egonav --help lists the commands)")
 
     def __getattr__(name: str) -> Any:
-        if name.startswith("__"):
-            raise AttributeError(name)
+        if name.startswith("__") or not hasattr(importlib.import_module(new), name):
+            raise AttributeError(f"module {old!r} has no attribute {name!r}")
         return _forward(f"{old}.{name}", new, name)
 
     return __getattr__

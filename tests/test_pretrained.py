@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 import sb3_egonav
+from sb3_egonav import load_pretrained
 from sb3_egonav.actions import STOP
 from sb3_egonav.agents import ShortestPathExpert
 from sb3_egonav.pretrained import (
     available,
-    load_pretrained,
     model_info,
     pretrained_path,
     resolve_spec,

@@ -100,5 +100,5 @@ def resolve_spec(spec: str | Path, kind: str | None = None) -> Path:
 def __getattr__(name: str) -> Any:
     if name == "load_pretrained":  # loading sits with its users; the registry only names files
 
-        return moved_name(__name__, name, "sb3_egonav.evaluation.evaluate")
+        return moved_name(__name__, name, "sb3_egonav.rollout.models")
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

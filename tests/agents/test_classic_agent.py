@@ -225,11 +225,11 @@ def test_geometric_odometer_falls_back_without_geometry():
 def test_geometric_odometer_names_the_extra_when_missing(monkeypatch):
     import sys
 
-    from sb3_egonav.agents.classic import geometric_odometry
+    from sb3_egonav.odometry import geometric
 
     monkeypatch.setitem(sys.modules, "small_gicp", None)
     with pytest.raises(ImportError, match=r"sb3_egonav\[classic\]"):
-        geometric_odometry.GeometricOdometer(CONTRACT, _intrinsics())
+        geometric.GeometricOdometer(CONTRACT, _intrinsics())
 
 
 # --------------------------------------------------------------------------- with the env

@@ -420,9 +420,13 @@ def _add_collect_egomotion(p: argparse.ArgumentParser) -> None:
     p.add_argument("--splits", nargs="+", default=list(SPLITS), choices=list(SPLITS), help="splits to collect")
     p.add_argument("--pairs-per-scene", type=_positive, default=1000, help="train pairs per house")
     p.add_argument("--val-pairs-per-scene", type=_positive, default=None,
-                   help="val pairs per house (default: a tenth of --pairs-per-scene)")
+                   help="val pairs per house (default: a fifth of --pairs-per-scene)")
     p.add_argument("--pairs-per-episode", type=_positive, default=8, help="pairs kept per episode")
-    p.add_argument("--workers", type=_positive, default=DEFAULT_WORKERS, help="worker processes")
+    p.add_argument("--workers", type=_positive, default=DEFAULT_WORKERS, help="worker processes (or Ray actors)")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="collect the shards on --workers Ray actors: of a new local Ray instance, or of the "
+                   "cluster at ADDRESS (HOST:PORT or auto; OUT_DIR on a filesystem every node sees); "
+                   "needs the ray extra")
     p.add_argument("--exploration", type=float, default=0.1,
                    help="probability of a random motion action instead of the expert's")
     p.add_argument("--seed", type=_non_negative, default=0, help="base seed")
@@ -445,7 +449,8 @@ def _collect_egomotion(args: argparse.Namespace) -> int:
                    val_pairs_per_scene=args.val_pairs_per_scene, splits=args.splits,
                    pairs_per_episode=args.pairs_per_episode, n_workers=args.workers,
                    exploration=args.exploration, seed=args.seed, depth_encoding=args.depth_encoding,
-                   train_gaps=args.gaps, **overrides)
+                   train_gaps=args.gaps, backend="local" if args.ray is None else "ray",
+                   ray_address=None if args.ray in (None, "local") else args.ray, **overrides)
     return 0
 
 
@@ -629,7 +634,12 @@ def _add_reproduce(p: argparse.ArgumentParser) -> None:
                    help="quick: about an hour on 2 CPU cores; full: days on 2 cores; smoke: minutes, "
                    "checks the pipeline only")
     p.add_argument("--eval-episodes", type=_positive, default=None, help="val episodes per row (default: the size's)")
-    p.add_argument("--workers", type=_positive, default=DEFAULT_WORKERS, help="evaluation worker processes")
+    p.add_argument("--workers", type=_positive, default=DEFAULT_WORKERS,
+                   help="evaluation worker processes (or Ray actors)")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="evaluate the rows and collect the egomotion data on --workers Ray actors: of a new "
+                   "local Ray instance, or of the cluster at ADDRESS (HOST:PORT or auto; OUT_DIR then an "
+                   "absolute path on a filesystem every node sees); needs the ray extra")
     p.add_argument("--tables", nargs="+", choices=sorted(TABLES), default=["noiseless", "noisy"],
                    help="which tables to make")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -639,7 +649,9 @@ def _add_reproduce(p: argparse.ArgumentParser) -> None:
 def _reproduce(args: argparse.Namespace) -> int:
     from sb3_egonav.pipelines.reproduce import reproduce
 
-    reproduce(args.out_dir, args.size, args.eval_episodes, args.workers, args.tables, not args.no_progress)
+    reproduce(args.out_dir, args.size, args.eval_episodes, args.workers, args.tables, not args.no_progress,
+              backend="local" if args.ray is None else "ray",
+              ray_address=None if args.ray in (None, "local") else args.ray)
     return 0
 
 

@@ -20,11 +20,18 @@ even-indexed episodes of each house, val-seen the odd ones, and independent rand
 ``shard_size`` pairs), written atomically by the worker; the manifest is rewritten after each
 shard, so an interrupted collection resumes where it stopped.
 
+Backends: the shards are collected in this process, in ``n_workers`` local processes, or with
+``backend="ray"`` in ``n_workers`` Ray actors (on one machine or a cluster: ``ray_address``); the
+shards are the same whatever the backend. The workers write the shards and this process writes
+the manifest, so on a cluster ``out_dir`` must be on a filesystem every node sees at the same
+path. An actor that dies has its shard collected again by a fresh one; no shard is lost or
+entered twice.
+
 Each shard is a task of the rollout engine (:mod:`sb3_egonav.rollout`): its random stream is
 ``derive_seed(seed, (split code, house index, part))``, so the shards do not depend on the number
 of workers, and its trajectories are played by the engine's episode loop. Command line::
 
-    sb3-egonav collect-egomotion OUT_DIR --preset noisy --pairs-per-scene 1000
+    sb3-egonav collect-egomotion OUT_DIR --preset noisy --pairs-per-scene 1000 [--ray [ADDRESS]]
 """
 
 from __future__ import annotations
@@ -54,11 +61,13 @@ from sb3_egonav.odometry.dataset import (
     write_shard,
 )
 from sb3_egonav.rollout.loop import Step, play_episode
-from sb3_egonav.rollout.pool import Task, backend_for
+from sb3_egonav.rollout.pool import Backend, Task, backend_for
 from sb3_egonav.scenes import scene_ids
 
 __all__ = ["collect_egomotion", "CollectionConfig", "collect_splits", "ENV_SPLIT_OF"]
 
+#: The backends of :func:`collect_egomotion`.
+BACKENDS = ("local", "ray")
 #: Env (house) split each dataset split is collected on.
 ENV_SPLIT_OF = {"train": "train", "val-seen": "train", "val-unseen": "val"}
 _SPLIT_CODE = {"train": 1, "val-seen": 2, "val-unseen": 3}
@@ -362,7 +371,7 @@ class CollectionConfig:
         preset: Env preset (noiseless ``habitat2019``, ``noisy``, challenge presets).
         split: ``"train"``, ``"val-seen"`` or ``"val-unseen"``.
         pairs_per_scene: Pairs per house.
-        n_workers: Worker processes (``0`` or ``1``: collect in this process).
+        n_workers: Worker processes (``0`` or ``1``: collect in this process), or Ray actors.
         exploration: Probability of a uniformly random motion action instead of the agent's.
         agent: ``None`` / ``"expert"`` (shortest-path expert), ``"random"``, an SB3 model (its
             ``predict`` is called on the env observation) or a callable ``obs -> action``;
@@ -381,9 +390,16 @@ class CollectionConfig:
             action ``NO_ACTION`` and the composite egomotion (for keyframe odometers; needs a
             blind agent, ``None`` / ``"expert"`` / ``"random"``).
         env_overrides: Env configuration overrides (``width``, ``height``, ``rgb``, ...).
+        backend: ``"local"`` (this process, or ``n_workers`` local processes) or ``"ray"``
+            (``n_workers`` Ray actors, at least one; the same shards). On a cluster ``out_dir``
+            must be on a filesystem every node sees at the same path, and ``agent`` a name or
+            an object every node can rebuild.
+        ray_address: for ``"ray"``: the cluster to join (``"HOST:PORT"`` or ``"auto"``; default:
+            the Ray instance of this process, else a new local one).
 
     Raises:
-        ValueError: Bad settings (checked by :func:`collect_egomotion` before anything is written).
+        ValueError: Bad settings (an unknown backend, ``ray_address`` without ``"ray"``; the
+            others are checked by :func:`collect_egomotion` before anything is written).
     """
 
     out_dir: str | os.PathLike[str]
@@ -402,6 +418,24 @@ class CollectionConfig:
     progress: bool = True
     gaps: Sequence[int] = (1,)
     env_overrides: dict[str, Any] = field(default_factory=dict)
+    backend: str = "local"
+    ray_address: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"unknown backend {self.backend!r}; choose one of {BACKENDS}")
+        if self.ray_address is not None and self.backend != "ray":
+            raise ValueError(f"ray_address is only used with backend='ray', not {self.backend!r}")
+
+
+def _backend(c: CollectionConfig) -> Backend:
+    """The rollout backend of a collection."""
+    if c.backend == "ray":
+        from sb3_egonav.rollout.ray_backend import RayBackend  # ray: an optional extra
+
+        return RayBackend(max(1, int(c.n_workers)), address=c.ray_address)
+    # spawn (not fork) processes: pybullet clients and torch threads do not survive a fork
+    return backend_for(c.n_workers)
 
 
 def collect_egomotion(*args: Any, **kwargs: Any) -> Path:
@@ -410,7 +444,7 @@ def collect_egomotion(*args: Any, **kwargs: Any) -> Path:
     Args:
         *args: the fields of :class:`CollectionConfig` in order, or one :class:`CollectionConfig`.
         **kwargs: fields of :class:`CollectionConfig` (``out_dir``, ``preset``,
-            ``split``, ``pairs_per_scene``, ``n_workers``, ``seed``, ...; any other keyword is an
+            ``split``, ``pairs_per_scene``, ``n_workers``, ``seed``, ``backend``, ...; any other keyword is an
             env configuration override such as ``width``).
 
     Returns:
@@ -425,7 +459,7 @@ def collect_egomotion(*args: Any, **kwargs: Any) -> Path:
         names = {f.name for f in fields(CollectionConfig)}
         overrides = {**kwargs.pop("env_overrides", {}), **{k: kwargs.pop(k) for k in list(kwargs) if k not in names}}
         c = CollectionConfig(*args, **kwargs, env_overrides=overrides)
-    out_dir, preset, split, pairs_per_scene, n_workers = c.out_dir, c.preset, c.split, c.pairs_per_scene, c.n_workers
+    out_dir, preset, split, pairs_per_scene = c.out_dir, c.preset, c.split, c.pairs_per_scene
     exploration, agent, seed, pairs_per_episode, scenes = c.exploration, c.agent, c.seed, c.pairs_per_episode, c.scenes
     env_split, depth_encoding, shard_size, progress, gaps = c.env_split, c.depth_encoding, c.shard_size, c.progress, c.gaps
     env_overrides = dict(c.env_overrides)
@@ -458,7 +492,8 @@ def collect_egomotion(*args: Any, **kwargs: Any) -> Path:
     if gap_list != [1]:  # absent for consecutive pairs, so older datasets still resume
         settings["gaps"] = gap_list
     settings = json.loads(json.dumps(settings))
-    tasks = _shard_tasks(split, split_dir, scene_list, settings, gap_list)
+    # absolute shard paths: a Ray actor's working directory may be another one
+    tasks = _shard_tasks(split, split_dir.absolute(), scene_list, settings, gap_list)
     man = ResumableSplit(split_dir, split, preset, {"forward_step": cfg.forward_step, "turn_angle": cfg.turn_angle},
                          settings, [ShardPlan(Path(t.payload["path"]), t.payload["key"], t.payload["n_pairs"])
                                     for t in tasks], bool(cfg.rgb))
@@ -476,8 +511,7 @@ def collect_egomotion(*args: Any, **kwargs: Any) -> Path:
             bar.update(result["record"]["n"])
 
         factory = functools.partial(_start_collector, preset, env_split, agent, dict(env_overrides))
-        # spawn (not fork) processes: pybullet clients and torch threads do not survive a fork
-        backend_for(n_workers).run(todo, factory, handle)
+        _backend(c).run(todo, factory, handle)
     elapsed = time.perf_counter() - t0
     manifest = man.finish(elapsed)
     if progress:
@@ -568,8 +602,9 @@ def collect_splits(
         splits: Which splits to collect.
         train_gaps: ``gaps`` of the train split (the val splits keep consecutive pairs, so
             their per-step errors compare with any other odometer's).
-        **kwargs: Further :func:`collect_egomotion` arguments (shared by all splits; pass
-            ``scenes`` / ``env_split`` only when collecting a single split).
+        **kwargs: Further :func:`collect_egomotion` arguments (shared by all splits, e.g.
+            ``n_workers``, ``backend="ray"``, ``ray_address``; pass ``scenes`` / ``env_split``
+            only when collecting a single split).
 
     Returns:
         ``out_dir`` as a :class:`~pathlib.Path`.

@@ -26,6 +26,12 @@ learned agents share one recipe, sized by ``--size``):
 * beyond the paper, in both tables: the ego-localization policy with its odometer's estimate
   refined by registering the two depth frames (GICP, odometer ``"<checkpoint>+gicp"``).
 
+With ``backend="ray"`` (``reproduce --ray [ADDRESS]``) the evaluation rows and the egomotion
+collection run on ``n_workers`` Ray actors, on this machine or a cluster (the same tables); the
+training stages run in this process, as with the local backend. On a cluster ``out_dir`` must be
+an absolute path on a filesystem every node sees: the actors write the egomotion shards there
+and read the policies and odometers from it. Resuming works the same with either backend.
+
 ``quick`` finishes in about an hour on 2 CPU cores; ``full`` is the recipe at a size where the
 numbers settle (several days on 2 cores, a few hours on a GPU machine).
 """
@@ -40,7 +46,7 @@ from pathlib import Path
 from typing import Any
 
 from sb3_egonav.agents.classic import ClassicAgent
-from sb3_egonav.evaluation.evaluate import evaluate
+from sb3_egonav.evaluation.evaluate import BACKENDS, evaluate
 from sb3_egonav.evaluation.records import format_table, read_records
 from sb3_egonav.pipelines.collect import collect_splits
 from sb3_egonav.tasks.splits import get_navgrid
@@ -140,7 +146,9 @@ def _log(msg: str) -> None:
     print(f"[reproduce {time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
-def _odometer(out: Path, setting: str, size: ReproduceSize, progress: bool) -> Path:
+def _odometer(out: Path, setting: str, size: ReproduceSize, progress: bool, workers: dict[str, Any]) -> Path:
+    """The odometer of ``setting``, its dataset collected first (``workers``: the collection's
+    ``n_workers`` and backend)."""
     from sb3_egonav.pipelines.train_odometer import train_odometer
 
     ckpt = out / "odometers" / f"{setting}.pt"
@@ -150,8 +158,8 @@ def _odometer(out: Path, setting: str, size: ReproduceSize, progress: bool) -> P
     _log(f"egomotion dataset ({setting}) -> {data}")
     extra = {} if size.vo_scenes is None else {"scenes": size.vo_scenes}
     collect_splits(data, preset=_ODOMETER_PRESET[setting], pairs_per_scene=size.pairs_per_scene,
-                   val_pairs_per_scene=size.val_pairs_per_scene, n_workers=2, seed=0,
-                   width=size.resolution, height=size.resolution, progress=progress, **extra)
+                   val_pairs_per_scene=size.val_pairs_per_scene, seed=0, width=size.resolution,
+                   height=size.resolution, progress=progress, **workers, **extra)
     _log(f"training the {setting} odometer -> {ckpt}")
     ckpt.parent.mkdir(parents=True, exist_ok=True)
     train_odometer(data, ckpt, model="paper", epochs=size.vo_epochs, seed=0, progress=progress,
@@ -209,6 +217,8 @@ def reproduce(
     n_workers: int = 2,
     tables: Sequence[str] = ("noiseless", "noisy"),
     progress: bool = True,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> dict[str, str]:
     """Run (or resume) the whole reproduction and return the Markdown tables.
 
@@ -216,9 +226,16 @@ def reproduce(
         out_dir: working folder; existing artifacts in it are reused.
         size: ``"quick"`` or ``"full"`` (see :data:`SIZES`).
         eval_episodes: override the number of ``val`` episodes per row.
-        n_workers: evaluation processes.
+        n_workers: evaluation processes (or Ray actors; with ``"ray"`` also the collection's).
         tables: which tables to make.
         progress: progress bars.
+        backend: ``"local"`` (local processes) or ``"ray"``: the evaluation rows and the
+            egomotion collection on ``n_workers`` Ray actors (see the module docstring).
+        ray_address: for ``"ray"``: the cluster to join (``"HOST:PORT"`` or ``"auto"``; default:
+            the Ray instance of this process, else a new local one).
+
+    Raises:
+        ValueError: an unknown size, table or backend, or ``ray_address`` without ``"ray"``.
     """
 
     if size not in SIZES:
@@ -226,6 +243,13 @@ def reproduce(
     unknown = set(tables) - set(_ROWS)
     if unknown:
         raise ValueError(f"unknown table(s) {sorted(unknown)}; choose from {sorted(_ROWS)}")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
+    if ray_address is not None and backend != "ray":
+        raise ValueError(f"ray_address is only used with backend='ray', not {backend!r}")
+    # the collection: 2 local processes, as always, or the Ray actors of the evaluation
+    workers: dict[str, Any] = {"n_workers": 2} if backend == "local" else {
+        "n_workers": int(n_workers), "backend": "ray", "ray_address": ray_address}
     sz = SIZES[size]
     n_eval = sz.eval_episodes if eval_episodes is None else int(eval_episodes)
     out = Path(out_dir)
@@ -243,7 +267,7 @@ def reproduce(
             timings_path.write_text(json.dumps(timings, indent=2))
         return result
 
-    odometers = {s: timed(f"odometer {s}", _odometer, out, s, sz, progress) for s in ("noiseless", "noisy")}
+    odometers = {s: timed(f"odometer {s}", _odometer, out, s, sz, progress, workers) for s in ("noiseless", "noisy")}
     needed = {row[1] for t in tables for row in _ROWS[t]} - {"classic"}
     policies = {
         spec[0]: timed(f"policy {spec[0]}", _policy, out, spec, sz, odometers, progress)
@@ -272,7 +296,7 @@ def reproduce(
                 localization=loc, odometer=odometer,
                 n_episodes=n_eval, seed=0, n_workers=n_workers, agent_name=label,
                 progress=progress, env_kwargs={"width": sz.resolution, "height": sz.resolution, **extra},
-                records_path=cache / f"{slug}.jsonl",
+                records_path=cache / f"{slug}.jsonl", backend=backend, ray_address=ray_address,
             )
             agg_path.write_text(json.dumps(res.aggregate))
             rows[label] = res.aggregate

@@ -11,8 +11,9 @@ their episodes through this package:
   per-step hook from which each client takes what it needs.
 * :mod:`~sb3_egonav.rollout.pool`: tasks, workers and the :class:`Backend` seam
   (``run(tasks, make_worker, on_result)``): :class:`InProcessBackend` and
-  :class:`LocalProcessBackend` (spawned processes, a task queue, a stop event for Ctrl-C).
-  Batched vector envs and Ray plug in at the same seam later.
+  :class:`LocalProcessBackend` (spawned processes, a task queue, a stop event for Ctrl-C);
+  ``sb3_egonav.rollout.ray_backend.RayBackend`` (Ray actors, on one machine or a
+  cluster) plugs in at the same seam.
 
 Seeding rule. The result of a task never depends on the worker that runs it, on the number of
 workers or on the order of the tasks: a task's seed is derived from the run's seed and the

@@ -19,9 +19,9 @@ calling process as soon as it arrives, in the order they finish: clients key the
   ``max_tasks_per_worker``, a worker process ends after that many tasks and a fresh one takes
   its place (every task then starts in a fresh process, as behaviour cloning's chunks need).
 
-Backends to come plug in at the same seam, ``run(tasks, make_worker, on_result)``: a Ray backend
-(one actor per worker, made by the same factory), and a batched backend stepping several tasks'
-envs together in one process. Neither is built yet.
+Other backends plug in at the same seam, ``run(tasks, make_worker, on_result)``: the Ray backend
+(``sb3_egonav.rollout.ray_backend``, one actor per worker, made by the same factory); a
+batched backend stepping several tasks' envs together in one process is not built.
 """
 
 from __future__ import annotations

@@ -9,8 +9,11 @@ task (:mod:`sb3_egonav.rollout`), the results are those of the local backends.
 Faults: an actor that dies (its node lost, its process killed) has its unfinished task run again
 by a fresh actor, up to ``max_retries`` times per task; a finished task is never run twice and
 never counted twice. A task that raises is a :class:`~sb3_egonav.rollout.pool.TaskError` with the
-actor's traceback. On Ctrl-C the pending tasks are cancelled and the actors ended; the results
-already handed on stay with the caller.
+actor's traceback, and so is a worker factory that raises (no retry: it would raise again). A
+worker that cannot import what it needs (a node without this package, or with another version)
+is a ``RuntimeError`` naming the node (its host name and Ray node id, or its IP address when the
+actor could not even load its class). On Ctrl-C the pending tasks are cancelled and the actors
+ended; the results already handed on stay with the caller.
 
 Ray is an optional dependency (``pip install "sb3_egonav[ray]"``).
 """
@@ -18,6 +21,7 @@ Ray is an optional dependency (``pip install "sb3_egonav[ray]"``).
 from __future__ import annotations
 
 import collections
+import re
 import socket
 from collections.abc import Sequence
 from typing import Any
@@ -30,11 +34,22 @@ from sb3_egonav.rollout.pool import ResultHandler, Task, TaskError, WorkerFactor
 __all__ = ["RayBackend"]
 
 
+def _node_name() -> str:
+    """This Ray worker's node: its host name and Ray node id."""
+    import ray
+
+    return f"{socket.gethostname()} (Ray node id {ray.get_runtime_context().get_node_id()})"
+
+
 class _Actor:
     """The body of one Ray actor: a worker built by the run's factory."""
 
     def __init__(self, factory: bytes) -> None:
-        self.worker = cloudpickle.loads(factory)()
+        try:
+            self.worker = cloudpickle.loads(factory)()
+        except ImportError as exc:  # the driver names the node in its error
+            kind = ModuleNotFoundError if isinstance(exc, ModuleNotFoundError) else ImportError
+            raise kind(f"{exc} [on node {_node_name()}]") from exc
 
     def play(self, task: Task) -> Any:
         return self.worker(task)
@@ -71,12 +86,44 @@ class RayBackend:
         self.restarts = 0  # actors replaced after dying, in the last run
 
     def run(self, tasks: Sequence[Task], make_worker: WorkerFactory, on_result: ResultHandler) -> None:
-        """See :class:`~sb3_egonav.rollout.pool.Backend`."""
+        """See :class:`~sb3_egonav.rollout.pool.Backend`.
+
+        Raises:
+            TaskError: a task, or a worker's construction, raised (the actor's traceback).
+            RuntimeError: a worker could not import what it needs (the message names the node),
+                or a task lost its actor more than ``max_retries`` times.
+        """
         tasks = list(tasks)
         if not tasks:
             return
         ray = connect(self.address)
         _RayRun(ray, self, tasks, cloudpickle.dumps(make_worker), on_result).run()
+
+
+_IMPORT_ERROR = re.compile(r"^((?:ModuleNotFoundError|ImportError): .*)$", re.MULTILINE)
+_ON_NODE = re.compile(r" \[on node (.*)\]$")
+_IP = re.compile(r"\bip=([^,)\s]+)")
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def _start_error(exc: Exception) -> Exception:
+    """The error for an actor whose creation failed: a ``RuntimeError`` naming the node when
+    the worker could not import something, else a :class:`TaskError` with the actor's traceback."""
+    text = _ANSI.sub("", str(exc))
+    found = _IMPORT_ERROR.findall(text)
+    if not found:
+        return TaskError(None, text)
+    message = found[-1]
+    on_node = _ON_NODE.search(message)
+    if on_node:
+        node, message = on_node.group(1), message[: on_node.start()]
+    else:  # the actor's class itself could not be loaded: Ray names the node's address
+        ip = _IP.search(text)
+        node = f"at {ip.group(1)}" if ip else "(unknown)"
+    return RuntimeError(
+        f"a Ray worker could not start on node {node}: {message.strip()}; every node needs "
+        "sb3_egonav (the same version as here) and its dependencies installed"
+    )
 
 
 class _RayRun:
@@ -125,6 +172,8 @@ class _RayRun:
                 except ray.exceptions.RayTaskError as exc:
                     raise TaskError(self.tasks[i].key, str(exc)) from None
                 except ray.exceptions.RayActorError as exc:
+                    if getattr(exc, "actor_init_failed", False):  # it would fail again: no retry
+                        raise _start_error(exc) from None
                     actor = self._lost(actor, i, exc)
                 else:
                     self.on_result(self.tasks[i], result)

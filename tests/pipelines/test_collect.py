@@ -142,3 +142,25 @@ def test_multi_step_pair_errors(tmp_path: Path) -> None:
         collect_egomotion(tmp_path, gaps=[], **KW)
     with pytest.raises(ValueError, match="blind agent"):
         collect_egomotion(tmp_path, gaps=[1, 2], agent=lambda obs: 1, **KW)
+
+
+@pytest.mark.parametrize(("flags", "backend", "address"), [
+    ([], "local", None), (["--ray"], "ray", None), (["--ray", "10.0.0.1:6379"], "ray", "10.0.0.1:6379"),
+])
+def test_the_command_line_s_ray_flag(tmp_path: Path, monkeypatch, flags, backend, address) -> None:
+    from sb3_egonav import cli
+
+    seen: list[dict] = []
+    monkeypatch.setattr(cli, "collect_splits", lambda *a, **kw: seen.append(kw))
+    assert cli.main(["collect-egomotion", str(tmp_path), "--workers", "3", *flags]) == 0
+    assert seen[0]["backend"] == backend and seen[0]["ray_address"] == address and seen[0]["n_workers"] == 3
+
+
+def test_the_collection_s_backend_is_checked(tmp_path: Path) -> None:
+    from sb3_egonav.pipelines.collect import CollectionConfig
+
+    with pytest.raises(ValueError, match="unknown backend 'mpi'"):
+        CollectionConfig(tmp_path, backend="mpi")
+    with pytest.raises(ValueError, match="only used with backend='ray'"):
+        collect_egomotion(tmp_path, ray_address="auto", **KW)
+    assert not (tmp_path / "train").exists()

@@ -86,3 +86,13 @@ class DiesOnce:
             open(self.marker, "w").close()
             os._exit(1)
         return self.draws(task)
+
+
+class CannotImport:
+    """A worker whose construction fails as on a machine without the package."""
+
+    def __init__(self) -> None:
+        raise ModuleNotFoundError("No module named 'sb3_egonav'", name="sb3_egonav")
+
+    def __call__(self, task: Task) -> None:  # pragma: no cover - never built
+        return None

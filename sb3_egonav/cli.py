@@ -35,6 +35,7 @@ from sb3_egonav.odometry.dataset import DEPTH_ENCODINGS, SPLITS
 from sb3_egonav.odometry.export import export_odometer
 from sb3_egonav.pipelines.collect import collect_splits
 from sb3_egonav.pretrained import available, model_info, pretrained_path
+from sb3_egonav.scenes import MeshScenes, scene_set
 from sb3_egonav.sim.world import import_pybullet
 from sb3_egonav.wrappers.localization import LOCALIZATION_KINDS
 
@@ -114,13 +115,14 @@ def _demo(args: argparse.Namespace) -> int:
     if agent.endswith(".zip") and args.size != 64:
         raise UsageError(f"the bundled policy sees 64x64 depth; --size {args.size} cannot be used with it "
                          "(use --size 64, or --agent classic / expert)")
-    env_kwargs: dict[str, Any] = dict(width=args.size, height=args.size)
+    scene_kwargs = _scene_kwargs(args)
+    env_kwargs: dict[str, Any] = dict(width=args.size, height=args.size, **scene_kwargs)
     if agent == "classic":  # the classic agent reads the estimated pose
         env_kwargs["expose_pose"] = True
     records = out / "records.jsonl"
     _print_config("demo", agent=name, split=args.split, preset=args.preset, localization=localization,
                   odometer=odometer, episodes=args.episodes, seed=args.seed, size=args.size,
-                  workers=args.workers, records=records)
+                  workers=args.workers, records=records, **_scene_labels(args))
     out.mkdir(parents=True, exist_ok=True)
     res = evaluate(
         agent,
@@ -143,21 +145,22 @@ def _demo(args: argparse.Namespace) -> int:
           "mean [95% CI]:\n")
     print(res.table())
     from sb3_egonav.evaluation.plots import plot_trajectory
-    from sb3_egonav.tasks.splits import get_navgrid
+    from sb3_egonav.tasks.navcache import scene_and_grid
 
     rec = res.records[0]
-    cfg = resolve_config(args.preset)
-    grid = get_navgrid(rec.scene_id, cfg.agent_radius, cfg.agent_height, cfg.nav_resolution)
-    fig = plot_trajectory(rec, grid, out / "trajectory.png")
-    print(f"\nrecords: {records}\ntrajectory figure (episode {rec.episode_id}): {fig}")
-    if not args.no_video:
-        env = make_env(args.preset, args.split, localization=localization, odometer=odometer,
-                       render_mode="rgb_array", **env_kwargs)
-        try:
+    env = make_env(args.preset, args.split, localization=localization, odometer=odometer,
+                   render_mode="rgb_array", **env_kwargs)
+    try:
+        base, cfg = env.unwrapped, resolve_config(args.preset)
+        _ = base.episodes  # resolves the scenes of user episodes
+        grid = scene_and_grid(rec.scene_id, base.scenes, cfg.agent_radius, cfg.agent_height, cfg.nav_resolution)[1]
+        fig = plot_trajectory(rec, grid, out / "trajectory.png")
+        print(f"\nrecords: {records}\ntrajectory figure (episode {rec.episode_id}): {fig}")
+        if not args.no_video:
             path = replay_record_video(env, rec, out / "episode.mp4")
-        finally:
-            env.close()
-        print(f"video (the same episode, {len(rec.actions)} steps): {path}")
+            print(f"video (the same episode, {len(rec.actions)} steps): {path}")
+    finally:
+        env.close()
     return 0
 
 
@@ -200,6 +203,12 @@ def _presets(args: argparse.Namespace) -> int:
 def _generate_episodes(args: argparse.Namespace) -> int:
     from sb3_egonav.tasks.splits import EPISODE_SEEDS, generate_split_episodes, save_split_episodes
 
+    if args.scenes or args.scene_dir:
+        return _generate_scene_episodes(args)
+    if args.split is None:
+        raise UsageError("give a SPLIT, or --scenes PATH... (your own meshes)")
+    if args.habitat:
+        raise UsageError("--habitat writes the episodes of --scenes (the built-in houses have no scene files)")
     cfg = resolve_config(args.preset)
     seed = EPISODE_SEEDS[args.split] if args.seed is None else args.seed
     eps = generate_split_episodes(args.split, round(cfg.agent_radius, 2), round(cfg.agent_height, 2),
@@ -209,13 +218,81 @@ def _generate_episodes(args: argparse.Namespace) -> int:
     return 0
 
 
+def _generate_scene_episodes(args: argparse.Namespace) -> int:
+    """``generate-episodes OUT --scenes PATH...``: episodes sampled in your own meshes."""
+    from sb3_egonav.tasks import (
+        EpisodeSampling,
+        sample_scene_episodes,
+        save_episodes,
+        save_habitat_episodes,
+    )
+
+    if args.split is not None:
+        raise UsageError("give a SPLIT or --scenes, not both")
+    if not args.scenes:
+        raise UsageError("--scene-dir resolves the scene ids of an episode file; sample episodes with --scenes")
+    cfg = resolve_config(args.preset)
+    sampling = EpisodeSampling(per_scene=args.episodes or EpisodeSampling.per_scene,
+                               seed=0 if args.seed is None else args.seed)
+    scenes = scene_set(_scene_kwargs(args)["scenes"])
+    eps = sample_scene_episodes(scenes, cfg.agent_radius, cfg.agent_height, cfg.nav_resolution, sampling)
+    if args.habitat:
+        path = save_habitat_episodes(args.out, eps, scenes)
+    else:
+        path = save_episodes(args.out, list(eps), scenes=list(scenes.ids), agent_radius=cfg.agent_radius,
+                             agent_height=cfg.agent_height, seed=sampling.seed)
+    print(f"wrote {len(eps)} episodes of {len(scenes)} scenes to {path}"
+          f"{' (Habitat format)' if args.habitat else ''}")
+    return 0
+
+
+def _scene_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """The ``scenes`` / ``episodes`` env keywords of ``--scenes``, ``--episodes-file``,
+    ``--habitat-episodes`` and ``--scene-dir``."""
+    from sb3_egonav.tasks import EpisodeSampling
+
+    habitat = getattr(args, "habitat_episodes", None)
+    file = getattr(args, "episodes_file", None)
+    if habitat and file:
+        raise UsageError("give --episodes-file or --habitat-episodes, not both")
+    if habitat:
+        from sb3_egonav.tasks.habitat import is_habitat_episode_file
+
+        if not Path(habitat).is_file():
+            raise UsageError(f"--habitat-episodes: file not found: {habitat}")
+        if not is_habitat_episode_file(habitat):
+            raise UsageError(f"--habitat-episodes: {habitat} is not a Habitat PointNav file (use --episodes-file)")
+        file = habitat
+    paths = list(args.scenes or []) + ([args.scene_dir] if args.scene_dir else [])
+    out: dict[str, Any] = {}
+    if paths:
+        out["scenes"] = MeshScenes(tuple(paths), scale=args.scene_scale,
+                                   z_up={"auto": None, "z": True, "y": False}[args.scene_up])
+    elif args.scene_scale != 1.0 or args.scene_up != "auto":
+        raise UsageError("--scene-scale and --scene-up go with --scenes or --scene-dir")
+    if file:
+        out["episodes"] = file
+    elif args.scenes and getattr(args, "episodes_per_scene", None):
+        out["episodes"] = EpisodeSampling(per_scene=args.episodes_per_scene)
+    elif args.scene_dir and not args.scenes:
+        raise UsageError("--scene-dir resolves the scene ids of --episodes-file / --habitat-episodes")
+    return out
+
+
+def _scene_labels(args: argparse.Namespace) -> dict[str, Any]:
+    """The scene flags for the configuration line (only those given)."""
+    labels = {"scenes": " ".join(args.scenes or []) or None, "scene_dir": args.scene_dir,
+              "episodes_file": getattr(args, "episodes_file", None) or getattr(args, "habitat_episodes", None)}
+    return {k: v for k, v in labels.items() if v}
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     try:
         resolved = resolve_agent(args.agent)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     _check_localization(args.localization, args.odometer)
-    env_kwargs: dict[str, Any] = {}
+    env_kwargs: dict[str, Any] = _scene_kwargs(args)
     if args.size:
         env_kwargs.update(width=args.size, height=args.size)
     agent_label = args.agent if resolved == args.agent or args.agent == "classic" else f"{args.agent} ({resolved})"
@@ -223,7 +300,8 @@ def _evaluate(args: argparse.Namespace) -> int:
                   localization=args.localization, odometer=args.odometer,
                   episodes=args.episodes or "all", seed=args.seed,
                   actions="argmax" if args.deterministic else "sampled", size=args.size or "preset",
-                  workers=args.workers, records=args.records, backend="ray" if args.ray else "local")
+                  workers=args.workers, records=args.records, backend="ray" if args.ray else "local",
+                  **_scene_labels(args))
     res = evaluate(args.agent, preset=args.preset, split=args.split, localization=args.localization,
                    odometer=args.odometer, n_episodes=args.episodes, seed=args.seed,
                    n_workers=args.workers, records_path=args.records, env_kwargs=env_kwargs,
@@ -240,7 +318,7 @@ def _render(args: argparse.Namespace) -> int:
     from sb3_egonav.agents import ShortestPathExpert
 
     env = make_env(args.preset, args.split, render_mode="rgb_array", rgb=True, width=args.size,
-                   height=args.size)
+                   height=args.size, **_scene_kwargs(args))
     try:
         obs, info = env.reset(seed=episode_seed(args.seed, args.episode),
                               options={"episode_index": args.episode})
@@ -260,7 +338,8 @@ def _render(args: argparse.Namespace) -> int:
         Image.fromarray(frame).save(args.out)
     finally:
         env.close()
-    print(f"wrote {args.out} (episode {args.episode} of {args.split}, after {steps} expert steps)")
+    where = info["scene_id"] if args.scenes or args.scene_dir or args.episodes_file else args.split
+    print(f"wrote {args.out} (episode {args.episode} of {where}, after {steps} expert steps)")
     return 0
 
 
@@ -269,6 +348,29 @@ def _sub(sub: Any, name: str, help_text: str, description: str | None = None) ->
     """A subcommand parser with the command line's conventions."""
     return sub.add_parser(name, help=help_text, description=description or help_text,
                           formatter_class=HelpFormatter, allow_abbrev=False, epilog=EXIT_STATUS_HELP)
+
+
+def _add_scene_flags(p: argparse.ArgumentParser, habitat: bool = True, sampled: bool = True) -> None:
+    """The flags of your own scenes and episode files."""
+    p.add_argument("--scenes", nargs="+", default=None, metavar="PATH",
+                   help="your own scenes instead of the split's houses: mesh files (.obj, .glb, .gltf, .ply, "
+                   ".urdf) or folders of them; episodes are sampled in them (once, then cached) unless an "
+                   "episode file is given")
+    if sampled:
+        p.add_argument("--episodes-per-scene", type=_positive, default=None,
+                       help="with --scenes: episodes sampled in each scene (default: 50)")
+    p.add_argument("--episodes-file", default=None, metavar="FILE",
+                   help="episodes from this file (written by generate-episodes) instead of the split's")
+    if habitat:
+        p.add_argument("--habitat-episodes", default=None, metavar="FILE",
+                       help="episodes from a Habitat PointNav dataset file (.json.gz); its scene ids are "
+                       "relative to --scene-dir")
+    p.add_argument("--scene-dir", default=None, metavar="DIR",
+                   help="the folder the scene ids of an episode file are relative to (Habitat's SCENES_DIR)")
+    p.add_argument("--scene-scale", type=float, default=1.0, help="scale of the mesh files to metres")
+    p.add_argument("--scene-up", choices=("auto", "z", "y"), default="auto",
+                   help="the up axis of the mesh files (auto: y for .glb / .gltf, z for the others; Habitat "
+                   "episodes read every file y-up)")
 
 
 def _add_demo(sub: Any) -> argparse.ArgumentParser:
@@ -296,6 +398,7 @@ def _add_demo(sub: Any) -> argparse.ArgumentParser:
     d.add_argument("--no-resume", action="store_true",
                    help="start over, replacing the records in --out, instead of resuming from them")
     d.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_scene_flags(d)
     d.set_defaults(func=_demo)
     return d
 
@@ -310,12 +413,20 @@ def _add_presets(sub: Any) -> argparse.ArgumentParser:
 
 def _add_generate_episodes(sub: Any) -> argparse.ArgumentParser:
     """The ``generate-episodes`` command."""
-    g = _sub(sub, "generate-episodes", "generate a split's episode file (gzipped JSON)")
-    g.add_argument("split", choices=_SPLITS, help="which split's houses")
+    g = _sub(sub, "generate-episodes", "generate a split's episode file, or one of your own scenes (gzipped JSON)",
+             "Write the episodes of a built-in split (SPLIT OUT), or sample episodes in your own meshes "
+             "(OUT --scenes PATH...): deterministic from --seed, scene ids relative to their folders.")
+    g.add_argument("split", nargs="?", choices=_SPLITS, default=None,
+                   help="which split's houses (leave out with --scenes)")
     g.add_argument("out", help="output .json.gz path")
     g.add_argument("--preset", choices=tuple(PRESETS), default="habitat2019", help="preset whose agent size is used")
-    g.add_argument("--episodes", type=_positive, default=None, help="number of episodes (default: the split's)")
-    g.add_argument("--seed", type=_non_negative, default=None, help="episode seed (default: the split's)")
+    g.add_argument("--episodes", type=_positive, default=None,
+                   help="number of episodes (default: the split's; with --scenes: per scene, default 50)")
+    g.add_argument("--seed", type=_non_negative, default=None,
+                   help="episode seed (default: the split's; with --scenes: 0)")
+    g.add_argument("--habitat", action="store_true",
+                   help="with --scenes: write Habitat's PointNav format (positions in its y-up frame)")
+    _add_scene_flags(g, habitat=False, sampled=False)
     g.set_defaults(func=_generate_episodes)
     return g
 
@@ -352,6 +463,7 @@ def _add_evaluate(sub: Any) -> argparse.ArgumentParser:
     e.add_argument("--deterministic", action="store_true",
                    help="argmax actions for a policy (default: sampled, seeded per episode, as habitat)")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_scene_flags(e)
     e.set_defaults(func=_evaluate)
     return e
 
@@ -371,6 +483,7 @@ def _add_render(sub: Any) -> argparse.ArgumentParser:
     r.add_argument("--seed", type=_non_negative, default=0,
                    help="evaluation seed (the episode is reset as evaluate resets it)")
     r.add_argument("--out", default="frame.png", help="output PNG")
+    _add_scene_flags(r)
     r.set_defaults(func=_render)
     return r
 

@@ -8,6 +8,12 @@
 * The point-goal observation is the goal in the *current* agent frame, polar
   ``(distance, angle)``, the angle counter-clockwise from forward in ``(-pi, pi]``.
   Integrating an egomotion estimate updates the goal as ``g_t = inv(T_t->t-1) @ g_t-1``.
+* Habitat's frame (its PointNav episode files): x right, y up, z backward, so a world point
+  ``(x, y, z)`` is ``(x, z, -y)`` there (a proper rotation: a turn about our +z is the same
+  turn about Habitat's +y). Habitat's agent looks along its own -z; with the identity rotation
+  it faces Habitat's -z, our +y (yaw pi / 2). A yaw is therefore Habitat's rotation by
+  ``theta = yaw - pi / 2`` about +y, the quaternion ``[x, y, z, w] = [0, sin(theta / 2), 0,
+  cos(theta / 2)]``; facing our +x (yaw 0) is ``[0, -sin(pi / 4), 0, cos(pi / 4)]``.
 
 Everything here is plain numpy / math, so it is cheap to call from ``env.step``.
 """
@@ -31,6 +37,10 @@ __all__ = [
     "agent_to_world",
     "cartesian_to_polar",
     "polar_to_cartesian",
+    "world_to_habitat",
+    "habitat_to_world",
+    "yaw_to_habitat_rotation",
+    "habitat_rotation_to_yaw",
 ]
 
 
@@ -148,3 +158,53 @@ def cartesian_to_polar(x: float, y: float) -> tuple[float, float]:
 def polar_to_cartesian(distance: float, angle: float) -> tuple[float, float]:
     """Inverse of :func:`cartesian_to_polar`."""
     return distance * math.cos(angle), distance * math.sin(angle)
+
+
+def world_to_habitat(point: Sequence[float]) -> tuple[float, float, float]:
+    """A world point ``(x, y, z)`` (z up) in Habitat's frame (y up, z backward): ``(x, z, -y)``."""
+    x, y, z = (float(v) for v in point)
+    return (x, z, -y)
+
+
+def habitat_to_world(point: Sequence[float]) -> tuple[float, float, float]:
+    """Inverse of :func:`world_to_habitat`: Habitat's ``(x, y, z)`` is the world's ``(x, -z, y)``."""
+    x, y, z = (float(v) for v in point)
+    return (x, -z, y)
+
+
+def yaw_to_habitat_rotation(yaw: float) -> tuple[float, float, float, float]:
+    """Habitat's agent rotation ``[x, y, z, w]`` for a world yaw (about Habitat's +y).
+
+    Example:
+        Facing the world's +x, which is Habitat's +x: Habitat's -z forward turned by -90 degrees
+        about +y.
+
+        >>> q = yaw_to_habitat_rotation(0.0)
+        >>> [round(v, 4) for v in q]
+        [0.0, -0.7071, 0.0, 0.7071]
+    """
+    theta = wrap_angle(float(yaw) - math.pi / 2)
+    return (0.0, math.sin(theta / 2), 0.0, math.cos(theta / 2))
+
+
+def habitat_rotation_to_yaw(rotation: Sequence[float]) -> float:
+    """World yaw of Habitat's agent rotation ``[x, y, z, w]``: the heading of its forward axis.
+
+    Any unit quaternion is accepted; a tilted one gives the yaw of its forward axis projected on
+    the floor.
+
+    Raises:
+        ValueError: not four finite numbers, a zero quaternion, or a forward axis pointing
+            straight up or down.
+    """
+    q = np.asarray(rotation, dtype=np.float64).reshape(-1)
+    if q.shape != (4,) or not np.isfinite(q).all() or not np.linalg.norm(q) > 0:
+        raise ValueError(f"a rotation must be a quaternion [x, y, z, w], got {list(rotation)!r}")
+    qx, qy, qz, qw = q / np.linalg.norm(q)
+    # Habitat's forward, R(q) @ (0, 0, -1): minus the third column of the rotation matrix
+    fx = -2.0 * (qx * qz + qw * qy)
+    fz = -(1.0 - 2.0 * (qx * qx + qy * qy))
+    wx, wy = fx, -fz  # world (x, y) of the forward axis
+    if math.hypot(wx, wy) < 1e-9:
+        raise ValueError(f"rotation {list(rotation)!r} looks straight up or down: no yaw")
+    return wrap_angle(math.atan2(wy, wx))

@@ -51,9 +51,17 @@ def make_env(
         render_mode: ``None`` or ``"rgb_array"``.
         expose_pose: add the estimated pose (start frame) as observation ``pose_estimate``.
         privileged: ``"goal"`` or ``"ego"`` adds the aux-loss target observation ``privileged``.
-        episodes: an episode file or list of episodes replacing the split's.
+        episodes: replaces the split's episodes: an episode file (this package's format or
+            Habitat's PointNav format), a list of episodes, or an
+            :class:`~sb3_egonav.tasks.EpisodeSampling` (how episodes are sampled in ``scenes``).
         episodes_per_scene: random resets stay in one scene for this many episodes.
-        **overrides: any :class:`~sb3_egonav.envs.config.EnvConfig` field.
+        **overrides: any :class:`~sb3_egonav.envs.config.EnvConfig` field, and ``scenes``: your
+            own scenes: a mesh file, a folder of mesh files, a
+            :class:`~sb3_egonav.scenes.SceneSpec`, a :class:`~sb3_egonav.scenes.MeshScenes`
+            (files with a ``scale`` / ``z_up``), or a list of these. Without ``episodes``, episodes
+            are sampled in them on first use (deterministic, cached on disk); with an episode
+            file, its scene ids resolve among them and under their folders (for a Habitat file,
+            pass its ``SCENES_DIR`` folder). See :doc:`/scenes`.
 
     Raises:
         ValueError: unknown preset, split, localization or keyword (the message lists the choices).
@@ -161,7 +169,7 @@ def make_vec_env(
 
 
 _MAKE_ENV_KEYS = {"localization", "odometer", "render_mode", "expose_pose", "privileged", "episodes",
-                  "episodes_per_scene"}
+                  "episodes_per_scene", "scenes"}
 
 
 def _check_picklable(odometer: Any) -> None:

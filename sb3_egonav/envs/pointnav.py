@@ -16,14 +16,16 @@ from sb3_egonav.actions import MOVE_FORWARD, NO_ACTION, STOP, TURN_LEFT
 from sb3_egonav.envs.config import EnvConfig, SensorContract, resolve_config
 from sb3_egonav.envs.topdown import compose_frame
 from sb3_egonav.metrics import EpisodeMetricsTracker
-from sb3_egonav.scenes import get_scene
+from sb3_egonav.scenes import get_scene, scene_set
 from sb3_egonav.sim.actuation_noise import make_actuation_noise
 from sb3_egonav.sim.camera import CameraSpec
 from sb3_egonav.sim.motion import move
 from sb3_egonav.sim.sensor_noise import GaussianRGBNoise, RedwoodDepthNoise
 from sb3_egonav.sim.world import BulletWorld
-from sb3_egonav.tasks.episodes import GEODESIC_VERSION, Episode, load_episodes
+from sb3_egonav.tasks.episodes import GEODESIC_VERSION, Episode
+from sb3_egonav.tasks.navcache import scene_and_grid
 from sb3_egonav.tasks.reward import pointnav_reward
+from sb3_egonav.tasks.scene_episodes import resolve_episodes
 from sb3_egonav.tasks.splits import get_navgrid, split_episodes
 
 __all__ = ["PointNavEnv", "SPLIT_CHOICES"]
@@ -77,8 +79,15 @@ class PointNavEnv(gym.Env):
         preset: one of ``sb3_egonav.presets`` (``habitat2019``, ``noisy``, ``challenge2020``,
             ``challenge2021``).
         split: episode split, one of ``train``, ``val``, ``test``, ``tiny``.
-        episodes: optional path of an episode file or a list of :class:`Episode` replacing the
-            split's episodes (their scene ids must resolve with ``sb3_egonav.scenes.get_scene``).
+        episodes: replaces the split's episodes: an episode file (this package's format, or
+            Habitat's PointNav format), a list of :class:`Episode`, or an
+            :class:`~sb3_egonav.tasks.EpisodeSampling` for ``scenes``.
+        scenes: user scenes (a mesh file, a folder of them, a
+            :class:`~sb3_egonav.scenes.SceneSpec`, a :class:`~sb3_egonav.scenes.MeshScenes`, or a
+            list): without ``episodes`` their episodes are sampled on first use (deterministic,
+            cached); with an episode file its scene ids resolve among them and under their
+            folders (Habitat's ``SCENES_DIR``). Without ``scenes``, the scene ids of an episode
+            file resolve as built-in ids or beside the file.
         render_mode: ``None`` or ``"rgb_array"`` (egocentric view beside a top-down map).
         episodes_per_scene: random resets stay in one scene for this many episodes (scene
             switches rebuild the world and cost far more than a reset).
@@ -100,6 +109,7 @@ class PointNavEnv(gym.Env):
         episodes: str | Sequence[Episode] | None = None,
         render_mode: str | None = None,
         episodes_per_scene: int = 8,
+        scenes: Any = None,
         **overrides: Any,
     ) -> None:
         super().__init__()
@@ -126,6 +136,8 @@ class PointNavEnv(gym.Env):
         self._depth_lo = float(cfg.min_depth)
         self._depth_scale = 1.0 / float(cfg.max_depth - cfg.min_depth)
         self._episodes_arg = episodes
+        #: the user scenes (``None``: built-in ids only)
+        self.scenes = None if scenes is None else scene_set(scenes)
         self._episodes: tuple[Episode, ...] | None = None
         self._episode_index: dict[str, int] = {}
 
@@ -184,19 +196,12 @@ class PointNavEnv(gym.Env):
     def episodes(self) -> tuple[Episode, ...]:
         """The episodes this env draws from."""
         if self._episodes is None:
-            arg = self._episodes_arg
-            if arg is None:
-                eps = split_episodes(
-                    self.split, round(self.config.agent_radius, 2), round(self.config.agent_height, 2)
-                )
-            elif isinstance(arg, (str, bytes)) or hasattr(arg, "__fspath__"):
-                eps = tuple(load_episodes(arg)[0])
+            arg, cfg = self._episodes_arg, self.config
+            if arg is None and self.scenes is None:
+                eps = split_episodes(self.split, round(cfg.agent_radius, 2), round(cfg.agent_height, 2))
             else:
-                eps = tuple(arg)
-                if not all(isinstance(e, Episode) for e in eps):
-                    raise TypeError("episodes must be a path or a sequence of Episode objects")
-            if not eps:
-                raise ValueError("the episode set is empty")
+                eps, self.scenes = resolve_episodes(arg, self.scenes, cfg.agent_radius, cfg.agent_height,
+                                                    cfg.nav_resolution)
             self._episodes = eps
             self._episode_index = {e.episode_id: i for i, e in enumerate(eps)}
         return self._episodes
@@ -229,9 +234,13 @@ class PointNavEnv(gym.Env):
         if self.scene is not None and self.scene.scene_id == scene_id:
             return
 
-        spec = get_scene(scene_id)
         cfg = self.config
-        self.navgrid = get_navgrid(scene_id, cfg.agent_radius, cfg.agent_height, cfg.nav_resolution)
+        if self.scenes is None:
+            spec = get_scene(scene_id)
+            self.navgrid = get_navgrid(scene_id, cfg.agent_radius, cfg.agent_height, cfg.nav_resolution)
+        else:
+            spec, self.navgrid = scene_and_grid(scene_id, self.scenes, cfg.agent_radius, cfg.agent_height,
+                                                cfg.nav_resolution)
         self.world.load_scene(spec)
         self.scene = spec
 

@@ -3,6 +3,7 @@
 Nothing here imports pybullet; :mod:`sb3_egonav.sim` builds worlds from these descriptions.
 """
 
+from sb3_egonav.scenes.collection import MeshScenes, SceneSet, scene_set
 from sb3_egonav.scenes.mesh import MeshData, load_mesh, mesh_navigability, scene_from_mesh
 from sb3_egonav.scenes.procedural import generate_house
 from sb3_egonav.scenes.spec import Box, SceneSpec
@@ -20,4 +21,7 @@ __all__ = [
     "load_mesh",
     "scene_from_mesh",
     "mesh_navigability",
+    "MeshScenes",
+    "SceneSet",
+    "scene_set",
 ]

@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import os
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -508,6 +509,26 @@ def _barycentric(k: int) -> np.ndarray:
     return np.stack([a, b, 1.0 - a - b], axis=1)
 
 
+def _subdivisions(tri: np.ndarray, resolution: float) -> np.ndarray:
+    """Steps per edge of each triangle's sample grid (points at most ``resolution / 2`` apart)."""
+    if len(tri) == 0:
+        return np.zeros(0, dtype=np.int64)
+    edges = np.stack(
+        [
+            np.linalg.norm(tri[:, 1] - tri[:, 0], axis=1),
+            np.linalg.norm(tri[:, 2] - tri[:, 1], axis=1),
+            np.linalg.norm(tri[:, 0] - tri[:, 2], axis=1),
+        ],
+        axis=1,
+    )
+    return _bucket(np.ceil(edges.max(axis=1) / (resolution / 2.0)).astype(np.int64))
+
+
+def _n_points(k: np.ndarray) -> int:
+    """Number of sample points of triangles with ``k`` steps per edge."""
+    return int(((k + 1) * (k + 2) // 2).sum())
+
+
 def _splat(
     grid: np.ndarray,
     tri: np.ndarray,
@@ -517,21 +538,16 @@ def _splat(
     z_hi: float,
     strict: bool,
     both_sides: bool,
+    progress: Callable[[int], None] | None = None,
 ) -> None:
-    """Mark the cells hit by points sampled on triangles (spacing <= resolution / 2) in a z band."""
+    """Mark the cells hit by points sampled on triangles (spacing <= resolution / 2) in a z band.
+
+    ``progress(n)`` is called after each chunk of ``n`` sample points.
+    """
     if len(tri) == 0:
         return
     ny, nx = grid.shape
-    spacing = resolution / 2.0
-    edges = np.stack(
-        [
-            np.linalg.norm(tri[:, 1] - tri[:, 0], axis=1),
-            np.linalg.norm(tri[:, 2] - tri[:, 1], axis=1),
-            np.linalg.norm(tri[:, 0] - tri[:, 2], axis=1),
-        ],
-        axis=1,
-    )
-    k = _bucket(np.ceil(edges.max(axis=1) / spacing).astype(np.int64))
+    k = _subdivisions(tri, resolution)
     flat = grid.reshape(-1)
     for kv in np.unique(k):
         bary = _barycentric(int(kv))
@@ -539,7 +555,7 @@ def _splat(
         chunk = max(1, _MAX_POINTS_PER_CHUNK // len(bary))
         for start in range(0, len(sel), chunk):
             t = tri[sel[start : start + chunk]]
-            pts = np.einsum("pk,tkd->tpd", bary, t).reshape(-1, 3)
+            pts = np.einsum("pk,tkd->tpd", bary, t, optimize=True).reshape(-1, 3)  # BLAS
             z = pts[:, 2]
             band = (z > z_lo) & (z < z_hi) if strict else (z >= z_lo) & (z <= z_hi)
             gx = (pts[band, 0] - origin[0]) / resolution
@@ -550,6 +566,8 @@ def _splat(
                 iy = np.floor(gy + eps).astype(np.int64)
                 ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
                 flat[iy[ok] * nx + ix[ok]] = True
+            if progress is not None:
+                progress(len(pts))
 
 
 def mesh_navigability(
@@ -558,6 +576,7 @@ def mesh_navigability(
     resolution: float,
     agent_height: float,
     max_step: float = 0.1,
+    progress: Callable[[int, int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Floor and obstacle grids of a mesh.
 
@@ -580,6 +599,7 @@ def mesh_navigability(
         resolution: cell size in metres.
         agent_height: geometry at or above this height does not block the agent.
         max_step: the highest step the agent climbs; lower geometry is floor, not obstacle.
+        progress: called as ``progress(done, total)`` with the points sampled so far.
 
     Returns:
         ``(floor, obstacle)``, boolean arrays of shape ``(ny, nx)``.
@@ -615,26 +635,20 @@ def mesh_navigability(
     obst_faces = inside & (hi[:, 2] > max_step) & (lo[:, 2] < agent_height)
     del a, b, c, lo, hi, share
     origin = (xmin, ymin)
-    _splat(
-        floor,
-        v[f[floor_faces]],
-        origin,
-        resolution,
-        -max_step,
-        max_step,
-        strict=False,
-        both_sides=False,
-    )
-    _splat(
-        obstacle,
-        v[f[obst_faces]],
-        origin,
-        resolution,
-        max_step,
-        agent_height,
-        strict=True,
-        both_sides=True,
-    )
+    floor_tri, obst_tri = v[f[floor_faces]], v[f[obst_faces]]
+    total = _n_points(_subdivisions(floor_tri, resolution)) + _n_points(_subdivisions(obst_tri, resolution))
+    done = [0]
+
+    def step(n: int) -> None:
+        done[0] += n
+        if progress is not None:
+            progress(done[0], total)
+
+    _splat(floor, floor_tri, origin, resolution, -max_step, max_step,
+           strict=False, both_sides=False, progress=step)
+    del floor_tri
+    _splat(obstacle, obst_tri, origin, resolution, max_step, agent_height,
+           strict=True, both_sides=True, progress=step)
     if not floor.any():
         raise ValueError(
             f"no floor found in bounds {bounds}: no horizontal surface at |z| <= {max_step} m"

@@ -13,7 +13,7 @@ Array convention: ``array[iy, ix]``; cell ``(iy, ix)`` covers
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,9 +56,11 @@ def _fill_polygon(mask: np.ndarray, corners: Sequence[tuple[float, float]], orig
 
 
 def rasterize_scene(
-    spec: SceneSpec, resolution: float, agent_height: float, max_step: float = 0.1
+    spec: SceneSpec, resolution: float, agent_height: float, max_step: float = 0.1,
+    progress: Callable[[int, int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
-    """Floor and obstacle grids of a scene.
+    """Floor and obstacle grids of a scene (``progress``: see
+    :func:`~sb3_egonav.scenes.mesh.mesh_navigability`).
 
     Obstacles are rasterized conservatively (every cell that an obstacle footprint touches is
     marked), so the clearance computed from the grid never overestimates the true clearance.
@@ -82,7 +84,8 @@ def rasterize_scene(
         _fill_polygon(obstacle, box.footprint(), origin, resolution, pad)
     if spec.mesh_path is not None:
         mesh = load_mesh(spec.mesh_path, scale=spec.mesh_scale, z_up=spec.mesh_z_up)
-        mfloor, mobst = mesh_navigability(mesh, spec.bounds, resolution, agent_height, max_step)
+        mfloor, mobst = mesh_navigability(mesh, spec.bounds, resolution, agent_height, max_step,
+                                         progress)
         mfloor = mfloor[:ny, :nx]
         mobst = mobst[:ny, :nx]
         floor[: mfloor.shape[0], : mfloor.shape[1]] |= mfloor
@@ -326,9 +329,28 @@ class NavGrid:
         agent_radius: float,
         agent_height: float,
         resolution: float = 0.05,
+        progress: Callable[[int, int], None] | None = None,
     ) -> NavGrid:
-        """Build the grid of a scene for an agent of the given radius and height."""
-        floor, obstacle, origin = rasterize_scene(spec, resolution, agent_height)
+        """Build the grid of a scene for an agent of the given radius and height (``progress``:
+        see :func:`~sb3_egonav.scenes.mesh.mesh_navigability`)."""
+        floor, obstacle, origin = rasterize_scene(spec, resolution, agent_height, progress=progress)
+        return cls.from_rasters(spec, floor, obstacle, origin, resolution, agent_radius)
+
+    @classmethod
+    def from_rasters(
+        cls,
+        spec: SceneSpec,
+        floor: np.ndarray,
+        obstacle: np.ndarray,
+        origin: tuple[float, float],
+        resolution: float,
+        agent_radius: float,
+    ) -> NavGrid:
+        """The grid of a scene's floor and obstacle rasters (those of :func:`rasterize_scene`).
+
+        Raises:
+            ValueError: no floor, or no cell the agent fits in (the message names the scene).
+        """
         if not floor.any():
             raise ValueError(f"scene {spec.scene_id!r} has no floor inside its bounds")
         grid = cls(floor, obstacle, origin, resolution, agent_radius)

@@ -365,13 +365,76 @@ def _floor_height(v: np.ndarray, f: np.ndarray, source: str) -> float:
     return float(zs[order][np.searchsorted(cum, 0.5 * cum[-1])])  # area-weighted median
 
 
+def _facing_areas(v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """Total area of the faces facing each axis (normal within about 25 degrees of it)."""
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    area = np.linalg.norm(n, axis=1)
+    ok = area > 0
+    facing = np.abs(n[ok]) >= _HORIZONTAL_COS * area[ok, None]
+    return 0.5 * (facing * area[ok, None]).sum(axis=0)
+
+
+def _check_faces(v: np.ndarray, f: np.ndarray, p: Path) -> None:
+    """Refuse a mesh without usable triangles (bad indices, or every face of zero area)."""
+    if len(f) == 0:
+        raise ValueError(f"mesh file {p} has no faces")
+    if f.min() < 0 or f.max() >= len(v):
+        raise ValueError(f"mesh file {p}: faces index vertices that do not exist (the file is corrupt)")
+    if not np.isfinite(v).all():
+        raise ValueError(f"mesh file {p} has non-finite vertex coordinates")
+    if not (np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1) > 0).any():
+        raise ValueError(f"mesh file {p} is degenerate: all its {len(f)} faces have zero area")
+
+
+def _axis_and_units_notes(v: np.ndarray, f: np.ndarray, p: Path, z_up: bool, assumed: bool,
+                          scale: float) -> list[str]:
+    """Warnings on a mesh as read (world frame, z up): an up axis that looks wrong, odd sizes."""
+    notes = []
+    areas, extent = _facing_areas(v, f), np.ptp(v, axis=0)
+    # in the world frame the other candidate up axis is y (a file read Z-up that is Y-up, or the reverse)
+    if assumed and areas[1] > 2.0 * areas[2] and extent[2] > extent[1]:
+        told = "Z-up (the default for OBJ, PLY and URDF files)" if z_up else "Y-up (the glTF convention)"
+        other, flag = ("Y-up", "z_up=False, on the command line --scene-up y") if z_up else (
+            "Z-up", "z_up=True, on the command line --scene-up z")
+        notes.append(
+            f"mesh file {p} is read {told}, but it looks {other}: its horizontal faces would cover "
+            f"{areas[2]:.0f} m² against {areas[1]:.0f} m² facing the other axis, and it would reach "
+            f"{float(v[:, 2].max()):.0f} m above its floor; if it is {other}, pass {flag}")
+    width = float(max(extent[0], extent[1]))
+    if width > 100.0 or width < 1.0 or extent[2] > 50.0:
+        hint = "if its units are not metres, pass scale= (0.01 for centimetres, 0.001 for millimetres)" \
+            if width > 100.0 or extent[2] > 50.0 else "if its units are not metres, pass scale= (e.g. 1000 for km)"
+        notes.append(
+            f"mesh file {p} is {extent[0]:.1f} m x {extent[1]:.1f} m and {extent[2]:.1f} m tall at scale "
+            f"{scale:g}, unusual for an indoor scene; {hint}")
+    return notes
+
+
+def _warn_once(notes: list[str]) -> None:
+    """Warn in the process that loads a scene first (not again in each worker process)."""
+    import multiprocessing
+    import warnings
+
+    if multiprocessing.parent_process() is None:
+        for note in notes:
+            warnings.warn(note, UserWarning, stacklevel=4)
+
+
+@lru_cache(maxsize=16)
+def _notes(path: str, mtime: int, size: int, scale: float, z_up: bool, assumed: bool) -> tuple[str, ...]:
+    """The warnings on a mesh as read (computed once per file and reading)."""
+    mesh = _load_cached(path, mtime, size, scale, z_up)
+    notes = _axis_and_units_notes(mesh.vertices, mesh.faces, Path(path), z_up, assumed, scale)
+    _warn_once(notes)
+    return tuple(notes)
+
+
 @lru_cache(maxsize=4)
 def _load_cached(path: str, _mtime: int, _size: int, scale: float, z_up: bool) -> MeshData:
     p = Path(path)
     parts = _urdf_parts(p) if p.suffix.lower() == ".urdf" else _trimesh_parts(p)
     v, f, vc, fc = _merge(parts)
-    if len(f) == 0:
-        raise ValueError(f"mesh file {p} has no faces")
+    _check_faces(v, f, p)
     if not z_up:  # Y-up -> Z-up: (x, y, z) -> (x, -z, y)
         v = np.stack([v[:, 0], -v[:, 2], v[:, 1]], axis=1)
     v = v * scale
@@ -441,14 +504,26 @@ def load_mesh(path: str | os.PathLike, scale: float = 1.0, z_up: bool | None = N
     Raises:
         FileNotFoundError: if the file (or a mesh a URDF references) does not exist.
         ValueError: for an unsupported extension, an unreadable file, a mesh without faces,
-            or a mesh without a horizontal floor surface.
+            a degenerate one (every face of zero area, or faces indexing missing vertices), or a
+            mesh without a horizontal floor surface.
         TypeError: for a non-numeric ``scale`` or a non-boolean ``z_up``.
+
+    Warns:
+        UserWarning: once per file, when the up axis was not given and the file looks like it
+            has the other one (faces facing y cover twice the area of those facing z, and the
+            height would exceed the depth), or when its size is unusual for an indoor scene
+            (wider than 100 m or narrower than 1 m, taller than 50 m): both name the file, the
+            figures and the argument to pass. A mesh need not be watertight (scans never are):
+            only its surfaces are used.
     """
     p = _check_path(path)
     s = _check_scale(scale)
     up = _resolve_z_up(p, z_up)
     st = p.stat()
-    return _load_cached(str(p.resolve()), st.st_mtime_ns, st.st_size, s, up)
+    key = (str(p.resolve()), st.st_mtime_ns, st.st_size, s, up)
+    mesh = _load_cached(*key)
+    _notes(*key, z_up is None)
+    return mesh
 
 
 def scene_from_mesh(
@@ -470,7 +545,7 @@ def scene_from_mesh(
     """
     p = _check_path(path)
     up = _resolve_z_up(p, z_up)
-    mesh = load_mesh(p, scale=scale, z_up=up)
+    mesh = load_mesh(p, scale=scale, z_up=z_up)
     lo, hi = mesh.bounds
     if not (hi[0] > lo[0] and hi[1] > lo[1]):
         raise ValueError(f"mesh file {p} has no extent in x or y (bounds {lo} .. {hi})")

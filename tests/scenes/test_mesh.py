@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -316,3 +317,43 @@ def test_bad_arguments(files):
         mesh_navigability(m, (10.0, 10.0, 12.0, 12.0), RES, 1.5)
     with pytest.raises(ValueError, match="shape"):
         MeshData(vertices=np.zeros((3, 2)), faces=np.zeros((1, 3), dtype=np.int64))
+
+
+# --------------------------------------------------------------------------- meshes as they come
+
+
+def test_a_y_up_obj_read_z_up_is_pointed_out():
+    pybullet_data = pytest.importorskip("pybullet_data")
+    import os
+
+    path = os.path.join(pybullet_data.getDataPath(), "samurai_monastry.obj")  # Y-up, metres
+    with pytest.warns(UserWarning, match=r"read Z-up .* looks Y-up: .* reach 116 m above its floor; .*z_up=False"):
+        spec = scene_from_mesh(path)
+    assert spec.wall_height == pytest.approx(116.1, abs=0.1)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        right = scene_from_mesh(path, z_up=False)
+    assert right.wall_height == pytest.approx(28.6, abs=0.1)
+    assert not [w for w in caught if "looks" in str(w.message)]  # told the axis: no axis warning
+    sizes = [str(w.message) for w in caught if "unusual for an indoor scene" in str(w.message)]
+    assert sizes and "124.5 m x 121.0 m" in sizes[0] and "scale=" in sizes[0]  # 125 m wide says so
+
+
+def test_units_sanity(tmp_path):
+    room_mesh().export(tmp_path / "room_cm.obj")
+    with pytest.warns(UserWarning, match=r"400\.0 m x 300\.0 m .* at scale 100.*0\.01 for centimetres"):
+        load_mesh(tmp_path / "room_cm.obj", scale=100.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a 4 m room in metres is fine
+        load_mesh(tmp_path / "room_cm.obj")
+
+
+def test_degenerate_meshes_are_refused(tmp_path):
+    flat = trimesh.Trimesh(vertices=[[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]], faces=[[0, 1, 2], [1, 2, 3]],
+                           process=False)
+    flat.export(tmp_path / "line.obj")
+    with pytest.raises(ValueError, match=r"line\.obj is degenerate: all its 2 faces have zero area"):
+        load_mesh(tmp_path / "line.obj")
+    (tmp_path / "broken.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n")
+    with pytest.raises(ValueError, match=r"broken\.obj"):
+        load_mesh(tmp_path / "broken.obj")

@@ -624,25 +624,32 @@ def _splat(
     ny, nx = grid.shape
     k = _subdivisions(tri, resolution)
     flat = grid.reshape(-1)
+    # triangle corners in cell units: a point's cell coordinates are then one matrix product
+    cells = np.empty_like(tri)
+    cells[..., 0] = (tri[..., 0] - origin[0]) / resolution
+    cells[..., 1] = (tri[..., 1] - origin[1]) / resolution
+    cells[..., 2] = tri[..., 2]
     for kv in np.unique(k):
-        bary = _barycentric(int(kv))
+        bary_t = np.ascontiguousarray(_barycentric(int(kv)).T)  # (3, P)
         sel = np.flatnonzero(k == kv)
-        chunk = max(1, _MAX_POINTS_PER_CHUNK // len(bary))
+        chunk = max(1, _MAX_POINTS_PER_CHUNK // bary_t.shape[1])
         for start in range(0, len(sel), chunk):
-            t = tri[sel[start : start + chunk]]
-            pts = np.einsum("pk,tkd->tpd", bary, t, optimize=True).reshape(-1, 3)  # BLAS
-            z = pts[:, 2]
+            t = cells[sel[start : start + chunk]]
+            z = t[:, :, 2] @ bary_t  # (T, P), BLAS
             band = (z > z_lo) & (z < z_hi) if strict else (z >= z_lo) & (z <= z_hi)
-            gx = (pts[band, 0] - origin[0]) / resolution
-            gy = (pts[band, 1] - origin[1]) / resolution
+            whole = bool(band.all())
+            gx, gy = t[:, :, 0] @ bary_t, t[:, :, 1] @ bary_t
+            gx, gy = (gx.ravel(), gy.ravel()) if whole else (gx[band], gy[band])
             for eps in (-_EDGE_EPS, _EDGE_EPS) if both_sides else (0.0,):
                 # a point on a cell edge marks both cells when ``both_sides`` (conservative)
-                ix = np.floor(gx + eps).astype(np.int64)
-                iy = np.floor(gy + eps).astype(np.int64)
-                ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
-                flat[iy[ok] * nx + ix[ok]] = True
+                ix = np.floor(gx + eps if eps else gx).astype(np.int64)
+                iy = np.floor(gy + eps if eps else gy).astype(np.int64)
+                if ix.size and (ix.min() < 0 or ix.max() >= nx or iy.min() < 0 or iy.max() >= ny):
+                    ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+                    ix, iy = ix[ok], iy[ok]
+                flat[iy * nx + ix] = True
             if progress is not None:
-                progress(len(pts))
+                progress(z.size)
 
 
 def mesh_navigability(

@@ -624,6 +624,7 @@ def _splat(
     ny, nx = grid.shape
     k = _subdivisions(tri, resolution)
     flat = grid.reshape(-1)
+    itype = np.int32 if grid.size < 2**31 - 1 else np.int64  # half the memory traffic of int64
     # triangle corners in cell units: a point's cell coordinates are then one matrix product
     cells = np.empty_like(tri)
     cells[..., 0] = (tri[..., 0] - origin[0]) / resolution
@@ -642,8 +643,8 @@ def _splat(
             gx, gy = (gx.ravel(), gy.ravel()) if whole else (gx[band], gy[band])
             for eps in (-_EDGE_EPS, _EDGE_EPS) if both_sides else (0.0,):
                 # a point on a cell edge marks both cells when ``both_sides`` (conservative)
-                ix = np.floor(gx + eps if eps else gx).astype(np.int64)
-                iy = np.floor(gy + eps if eps else gy).astype(np.int64)
+                ix = np.floor(gx + eps if eps else gx).astype(itype)
+                iy = np.floor(gy + eps if eps else gy).astype(itype)
                 if ix.size and (ix.min() < 0 or ix.max() >= nx or iy.min() < 0 or iy.max() >= ny):
                     ok = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
                     ix, iy = ix[ok], iy[ok]

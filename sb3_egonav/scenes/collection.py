@@ -98,7 +98,7 @@ class SceneSet:
 
     @property
     def ids(self) -> tuple[str, ...]:
-        """The ids of the scenes given (not those only resolvable through :attr:`folders`)."""
+        """The ids of the scenes given (not those only resolvable through ``folders``)."""
         return tuple(self._entries)
 
     def __len__(self) -> int:
@@ -120,7 +120,7 @@ class SceneSet:
                 or is_builtin_scene_id(scene_id) or Path(scene_id).is_file())
 
     def resolve(self, scene_id: str) -> Path | None:
-        """The mesh file of a scene id under :attr:`folders` (``None`` when none has it)."""
+        """The mesh file of a scene id under ``folders`` (``None`` when none has it)."""
         rel = scene_id[len(HABITAT_SCENE_PREFIX):] if scene_id.startswith(HABITAT_SCENE_PREFIX) else scene_id
         for folder in self.folders:
             cand = folder / rel

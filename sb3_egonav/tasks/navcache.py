@@ -182,7 +182,7 @@ def navgrid_of(
         agent_radius, agent_height: the agent's disc.
         resolution: the grid's cell size, metres.
         progress: a progress bar while a mesh's grid is built: ``None`` for meshes of more than
-            :data:`PROGRESS_FACES` triangles, or always / never.
+            20 000 triangles, or always (``True``) / never (``False``).
 
     Raises:
         ValueError: a mesh without floor, or without a cell the agent fits in (the message

@@ -265,7 +265,9 @@ def _scene_kwargs(args: argparse.Namespace) -> dict[str, Any]:
         file = habitat
     paths = list(args.scenes or []) + ([args.scene_dir] if args.scene_dir else [])
     out: dict[str, Any] = {}
-    if paths:
+    if paths and args.scene_scale == 1.0 and args.scene_up == "auto":
+        out["scenes"] = paths  # plain paths: the records file's settings name them
+    elif paths:
         out["scenes"] = MeshScenes(tuple(paths), scale=args.scene_scale,
                                    z_up={"auto": None, "z": True, "y": False}[args.scene_up])
     elif args.scene_scale != 1.0 or args.scene_up != "auto":

@@ -142,3 +142,15 @@ def test_vec_envs_and_evaluate_take_scenes(folder, fresh_cache):
     assert res.mean("success") == 1.0
     assert all(math.isfinite(r.metrics["spl"]) for r in res.records)
     assert np.isfinite(res.mean("spl"))
+
+
+def test_gymnasium_ids_take_scenes(folder, fresh_cache):
+    """The zoo's ``env_kwargs`` reach ``make_env`` through ``gymnasium.make``."""
+    import gymnasium as gym
+
+    env = gym.make("sb3_egonav/PointNav-v0", scenes=str(folder / "flat.glb"),
+                   episodes=EpisodeSampling(per_scene=2), **KW)
+    try:
+        assert env.reset(seed=0)[1]["scene_id"] == "flat.glb"
+    finally:
+        env.close()

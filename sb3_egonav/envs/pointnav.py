@@ -141,7 +141,6 @@ class PointNavEnv(gym.Env):
         self._episodes: tuple[Episode, ...] | None = None
         self._episode_index: dict[str, int] = {}
 
-
         self._actuation = make_actuation_noise(cfg.actuation_noise, cfg.noise_multiplier)
         if self._actuation is not None and cfg.noise_multiplier == 0.0:
             self._actuation = None

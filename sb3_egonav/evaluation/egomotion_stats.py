@@ -78,7 +78,6 @@ def collect_egomotion_stats(
         raise ValueError("action_probs must not all be zero")
     probs = probs / probs.sum()
 
-
     overrides.setdefault("width", 16)
     overrides.setdefault("height", 16)
     env = make_env(preset=preset, split=split, seed=seed, **overrides)

@@ -151,7 +151,6 @@ def labelled_frame(
     """
     from PIL import Image, ImageDraw
 
-
     base = env.unwrapped
     depth_rgb, lo, hi = _colour_depth(_depth_metres(env, obs))
     views = [(depth_rgb, f"depth {lo:.2f}-{hi:.2f} m")]

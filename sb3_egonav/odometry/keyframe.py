@@ -29,7 +29,7 @@ import numpy as np
 
 from sb3_egonav.actions import NO_ACTION, STOP, lookup_motion, nominal_motion_table
 from sb3_egonav.geometry import compose, egomotion
-from sb3_egonav.odometry.odometer import BaseOdometer
+from sb3_egonav.odometry.base import BaseOdometer
 
 __all__ = ["KeyframeOdometer"]
 

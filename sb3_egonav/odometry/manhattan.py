@@ -51,7 +51,7 @@ import numpy as np
 from sb3_egonav.actions import STOP
 from sb3_egonav.envs.config import SensorContract
 from sb3_egonav.geometry import compose, egomotion, wrap_angle
-from sb3_egonav.odometry.odometer import BaseOdometer
+from sb3_egonav.odometry.base import BaseOdometer
 from sb3_egonav.sim.camera import CameraSpec, camera_rays
 
 __all__ = ["ManhattanOdometer", "wall_directions", "fold90"]

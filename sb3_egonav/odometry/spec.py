@@ -24,7 +24,10 @@ import os
 from collections.abc import Callable
 from typing import Any
 
+from sb3_egonav.odometry.base import DeadReckoningOdometer, OracleOdometer
 from sb3_egonav.odometry.geometric import GeometricOdometer
+from sb3_egonav.odometry.keyframe import KeyframeOdometer
+from sb3_egonav.odometry.manhattan import ManhattanOdometer
 from sb3_egonav.pretrained import resolve_spec
 
 __all__ = ["resolve_odometer", "nominal_motion", "SUFFIXES", "NAMES"]
@@ -46,26 +49,18 @@ def _gicp(inner: Any | None, env: Any | None, spec: str) -> Any:
 
 
 def _keyframe(inner: Any, env: Any | None, spec: str) -> Any:
-    from sb3_egonav.odometry.keyframe import KeyframeOdometer
-
     return KeyframeOdometer(inner)
 
 
 def _manhattan(inner: Any, env: Any | None, spec: str) -> Any:
-    from sb3_egonav.odometry.manhattan import ManhattanOdometer
-
     return ManhattanOdometer.from_env(env, inner) if env is not None else ManhattanOdometer(inner)
 
 
 def _oracle(env: Any | None) -> Any:
-    from sb3_egonav.odometry.odometer import OracleOdometer
-
     return OracleOdometer()
 
 
 def _dead_reckoning(env: Any | None) -> Any:
-    from sb3_egonav.odometry.odometer import DeadReckoningOdometer
-
     forward, turn = nominal_motion(env) if env is not None else (0.25, 10.0)
     return DeadReckoningOdometer(forward, turn)
 

@@ -138,7 +138,6 @@ class TracedPolicyStep:
         except KeyError as err:
             raise KeyError(f"the policy reads observation key {err.args[0]!r}, missing here") from None
 
-
     @staticmethod
     def _call(traced: Any, args: tuple[th.Tensor, ...]) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """Run the traced step with oneDNN off (its batch-1 LSTM is slow), then restore it."""

@@ -60,7 +60,6 @@ def scenes_fingerprint(split: str) -> str:
     """A short hash of the geometry of a split's scenes: episode files are only valid for it."""
     import hashlib
 
-
     h = hashlib.sha1()
     for spec in split_scenes(split):
         h.update(repr((spec.scene_id, spec.bounds, spec.floor_regions, spec.boxes)).encode())

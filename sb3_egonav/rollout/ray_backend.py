@@ -159,6 +159,11 @@ class _RayRun:
         self.backend.restarts += 1
         return self._new_actor()
 
+    def _close_workers(self, timeout_s: float = 30.0) -> None:
+        """After a complete run, let every worker close (its envs), as the local backends do."""
+        refs = [actor.close.remote() for actor in self.actors]
+        self.ray.wait(refs, num_returns=len(refs), timeout=timeout_s)
+
     def run(self) -> None:
         ray = self.ray
         try:
@@ -178,6 +183,7 @@ class _RayRun:
                 else:
                     self.on_result(self.tasks[i], result)
                 self._submit(actor)
+            self._close_workers()
         except KeyboardInterrupt:
             for ref in self.pending:
                 ray.cancel(ref, force=True)

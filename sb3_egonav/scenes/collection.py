@@ -5,6 +5,11 @@ its own: its name), e.g. ``"samurai.urdf"`` or ``"flats/a.glb"``, so episode fil
 without absolute paths, as Habitat's datasets name them relative to their ``SCENES_DIR``. Scene
 ids that are not in the set resolve against the set's folders (a leading
 ``data/scene_datasets/``, Habitat's default prefix, is dropped), then as built-in ids.
+
+A mesh of several floors (storeys) is one scene per floor: the ground floor's id is the file's,
+an upper floor's the file's with ``#floor<k>`` appended (``"house.glb#floor1"``). Stairs and
+ramps between floors are not navigable: an episode stays on one floor, as Habitat's PointNav
+episodes do.
 """
 
 from __future__ import annotations
@@ -20,11 +25,25 @@ from sb3_egonav.scenes.mesh import MESH_SUFFIXES, scene_from_mesh
 from sb3_egonav.scenes.spec import SceneSpec
 from sb3_egonav.scenes.splits import get_scene
 
-__all__ = ["MeshScenes", "SceneSet", "scene_set", "is_builtin_scene_id", "HABITAT_SCENE_PREFIX", "ScenesArg"]
+__all__ = ["MeshScenes", "SceneSet", "scene_set", "is_builtin_scene_id", "HABITAT_SCENE_PREFIX", "ScenesArg",
+           "floor_scene_id", "split_floor_id"]
 
 #: The prefix of scene ids in Habitat's datasets, stripped before resolving against a folder.
 HABITAT_SCENE_PREFIX = "data/scene_datasets/"
 _BUILTIN_ID = re.compile(r"^((train|val|test|tiny)_\d+|(tiny_)?house_\d+)$")
+_FLOOR_ID = re.compile(r"^(.+)#floor(\d+)$")
+
+
+def floor_scene_id(scene_id: str, floor: int) -> str:
+    """The id of a floor of a scene: the scene's own id for the ground floor (0), else
+    ``<id>#floor<k>``."""
+    return scene_id if floor == 0 else f"{scene_id}#floor{int(floor)}"
+
+
+def split_floor_id(scene_id: str) -> tuple[str, int]:
+    """The scene id and the floor of a floor's id (``"a.glb#floor1"`` -> ``("a.glb", 1)``)."""
+    m = _FLOOR_ID.match(scene_id)
+    return (m.group(1), int(m.group(2))) if m else (scene_id, 0)
 
 
 def is_builtin_scene_id(scene_id: str) -> bool:
@@ -41,6 +60,10 @@ class MeshScenes:
         scale: uniform scale to metres of every file.
         z_up: whether the files are Z-up (``None``: GLB/GLTF Y-up, the others Z-up; see
             :func:`~sb3_egonav.scenes.mesh.load_mesh`).
+        stairs: whether stairs and ramps between floors are navigable. Only ``False`` is
+            supported: each floor of a building is navigated on its own grid and an episode
+            stays on its floor (as in Habitat's PointNav datasets); ``True`` raises a
+            ``ValueError``.
 
     Example:
         >>> MeshScenes("meshes/flat.obj", scale=0.01).paths
@@ -50,8 +73,15 @@ class MeshScenes:
     paths: tuple[str, ...]
     scale: float = 1.0
     z_up: bool | None = None
+    stairs: bool = False
 
     def __post_init__(self) -> None:
+        if self.stairs:
+            raise ValueError(
+                "MeshScenes(stairs=True): stairs and ramps between floors are not navigable here; each "
+                "floor of a building is its own scene (its id '<file>#floor<k>') and an episode stays on "
+                "one floor, as Habitat's PointNav episodes do"
+            )
         raw = self.paths
         items = [raw] if isinstance(raw, (str, os.PathLike)) else list(raw)
         if not items:
@@ -115,12 +145,15 @@ class SceneSet:
         return SceneSet(self._entries, self.folders, self.scale, z_up)
 
     def has(self, scene_id: str) -> bool:
-        """Whether an id names a scene: an entry, a file under a folder, a built-in id or a file."""
+        """Whether an id names a scene: an entry, a file under a folder, a built-in id or a file
+        (or a floor of one of these: ``<id>#floor<k>``)."""
+        scene_id = split_floor_id(scene_id)[0]
         return (scene_id in self._entries or self.resolve(scene_id) is not None
                 or is_builtin_scene_id(scene_id) or Path(scene_id).is_file())
 
     def resolve(self, scene_id: str) -> Path | None:
         """The mesh file of a scene id under ``folders`` (``None`` when none has it)."""
+        scene_id = split_floor_id(scene_id)[0]
         rel = scene_id[len(HABITAT_SCENE_PREFIX):] if scene_id.startswith(HABITAT_SCENE_PREFIX) else scene_id
         for folder in self.folders:
             cand = folder / rel
@@ -136,6 +169,11 @@ class SceneSet:
         """
         spec = self._specs.get(scene_id)
         if spec is not None:
+            return spec
+        base, floor = split_floor_id(scene_id)
+        if floor:
+            spec = self._floor_spec(scene_id, self.spec(base), floor)
+            self._specs[scene_id] = spec
             return spec
         entry = self._entries.get(scene_id)
         if isinstance(entry, SceneSpec):
@@ -157,10 +195,25 @@ class SceneSet:
         return spec
 
     @staticmethod
+    def _floor_spec(scene_id: str, base: SceneSpec, floor: int) -> SceneSpec:
+        if base.mesh_path is None:
+            raise ValueError(f"scene {scene_id!r}: scene {base.scene_id!r} is not a mesh, it has one floor")
+        return scene_from_mesh(base.mesh_path, scene_id=scene_id, scale=base.mesh_scale, z_up=base.mesh_z_up,
+                               floor=floor)
+
+    def floor_ids(self, scene_id: str) -> tuple[str, ...]:
+        """The ids of a scene's floors, the ground floor (the scene's own id) first."""
+        n = len(self.spec(scene_id).metadata.get("floors", (0.0,)))
+        return tuple(floor_scene_id(scene_id, k) for k in range(n))
+
+    @staticmethod
     def episode_prefix(scene_id: str) -> str:
-        """The prefix of the episode ids of a scene: its id without a mesh file suffix."""
-        p = PurePosixPath(scene_id)
-        return p.with_suffix("").as_posix() if p.suffix.lower() in MESH_SUFFIXES else scene_id
+        """The prefix of the episode ids of a scene: its id without a mesh file suffix (an upper
+        floor's: ``<prefix>_floor<k>``)."""
+        base, floor = split_floor_id(scene_id)
+        p = PurePosixPath(base)
+        prefix = p.with_suffix("").as_posix() if p.suffix.lower() in MESH_SUFFIXES else base
+        return f"{prefix}_floor{floor}" if floor else prefix
 
     def __repr__(self) -> str:
         return f"SceneSet({list(self._entries)!r}, folders={[str(f) for f in self.folders]!r})"

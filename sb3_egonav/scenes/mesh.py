@@ -13,6 +13,12 @@ Conventions:
 * The floor is the lowest *large* roughly horizontal surface: the lowest 5 cm height bin of
   horizontal faces whose area is at least a quarter of the largest bin's area. The mesh is
   shifted in z so that this floor is at z = 0 (stray geometry below it is kept).
+* Upper floors (a building of several storeys) are the upward-facing horizontal surfaces at
+  least 1.8 m above the floor below them whose 5 cm bin holds at least a quarter of the largest
+  bin's area, with walls above them (side faces within 1.5 m above the floor, their area at
+  least a tenth of the floor's). They are looked for in meshes whose faces are consistently
+  oriented (the ground floor's faces face up), as scans and modelled buildings are; otherwise
+  the mesh has one floor. ``load_mesh(..., floor=k)`` shifts floor ``k`` to z = 0 instead.
 * URDF: every ``<visual>`` (or, for a link without visuals, ``<collision>``) element of every
   link is placed with its ``<origin>`` and the fixed (zero-position) joint origins above it.
   ``<mesh filename=... scale=...>`` files are resolved against the URDF's folder
@@ -46,6 +52,9 @@ _FLOOR_BIN = 0.05
 _FLOOR_SHARE = 0.25
 _MAX_POINTS_PER_CHUNK = 2_000_000
 _EDGE_EPS = 1e-6  # in cells
+_MIN_STOREY = 1.8  # m between the floors of two storeys
+_STOREY_WALLS = 0.1  # side-face area within 1.5 m above an upper floor, per floor area
+_ORIENTED_SHARE = 0.75  # of the ground floor's area facing up: the faces are consistently oriented
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,6 +69,9 @@ class MeshData:
             ``vertex_colors`` when a file mixes per-face and per-vertex colours).
         floor_offset: the height (in the file's scaled, Z-up frame) that was moved to z = 0.
         source: the file the mesh was read from.
+        floors: the heights of the mesh's floors (storeys) in this frame, lowest first; the
+            floor at z = 0 is ``floors[floor]``.
+        floor: the index of the floor at z = 0 (0: the ground floor).
     """
 
     vertices: np.ndarray
@@ -68,6 +80,8 @@ class MeshData:
     face_colors: np.ndarray | None = None
     floor_offset: float = 0.0
     source: str = ""
+    floors: tuple[float, ...] = (0.0,)
+    floor: int = 0
 
     def __post_init__(self) -> None:
         v, f = self.vertices, self.faces
@@ -365,6 +379,50 @@ def _floor_height(v: np.ndarray, f: np.ndarray, source: str) -> float:
     return float(zs[order][np.searchsorted(cum, 0.5 * cum[-1])])  # area-weighted median
 
 
+def _storey_floor(z: np.ndarray, w: np.ndarray, xy: np.ndarray, side: tuple[np.ndarray, ...],
+                  sel: np.ndarray) -> float | None:
+    """The height of the upward faces ``sel`` if walls stand on them (else ``None``)."""
+    zs, ws = z[sel], w[sel]
+    order = np.argsort(zs)
+    cum = np.cumsum(ws[order])
+    h = float(zs[order][np.searchsorted(cum, 0.5 * cum[-1])])  # area-weighted median
+    lo, hi = xy[sel].min(axis=0), xy[sel].max(axis=0)
+    s_lo, s_hi, s_w = side  # (n, 3) corners' minimum and maximum, areas of the side faces
+    near = ((s_lo[:, 2] < h + 1.5) & (s_hi[:, 2] > h + 0.1)
+            & (s_hi[:, :2] >= lo).all(axis=1) & (s_lo[:, :2] <= hi).all(axis=1))
+    return h if s_w[near].sum() >= _STOREY_WALLS * ws.sum() else None
+
+
+def _upper_floors(v: np.ndarray, f: np.ndarray) -> tuple[float, ...]:
+    """Heights of the floors of the upper storeys of a mesh whose ground floor is at z = 0."""
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    share, norm = _cross_z_share(a, b, c)
+    z = (a[:, 2] + b[:, 2] + c[:, 2]) / 3.0
+    w = 0.5 * norm
+    horiz = (norm > 0) & (np.abs(share) >= _HORIZONTAL_COS)
+    up = horiz & (share > 0)
+    ground = horiz & (np.abs(z) <= 1.5 * _FLOOR_BIN)
+    if not w[up & ground].sum() >= _ORIENTED_SHARE * w[ground].sum():
+        return ()  # faces not consistently oriented: floors and ceilings cannot be told apart
+    side = (norm > 0) & (np.abs(share) < _HORIZONTAL_COS)
+    lo = np.minimum(np.minimum(a[side], b[side]), c[side])
+    hi = np.maximum(np.maximum(a[side], b[side]), c[side])
+    zu, wu = z[up], w[up]
+    xyu = (a[up, :2] + b[up, :2] + c[up, :2]) / 3.0
+    idx = np.round(zu / _FLOOR_BIN).astype(np.int64)
+    keep = idx >= 0
+    hist = np.bincount(idx[keep], weights=wu[keep])
+    floors, last = [], 0.0
+    for i in np.flatnonzero(hist >= _FLOOR_SHARE * hist.max()):
+        if i * _FLOOR_BIN < last + _MIN_STOREY:
+            continue
+        h = _storey_floor(zu, wu, xyu, (lo, hi, w[side]), (idx >= i - 1) & (idx <= i + 1))
+        if h is not None and h >= last + _MIN_STOREY - _FLOOR_BIN:
+            floors.append(h)
+            last = h
+    return tuple(floors)
+
+
 def _facing_areas(v: np.ndarray, f: np.ndarray) -> np.ndarray:
     """Total area of the faces facing each axis (normal within about 25 degrees of it)."""
     n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
@@ -442,6 +500,7 @@ def _load_cached(path: str, _mtime: int, _size: int, scale: float, z_up: bool) -
         raise ValueError(f"mesh file {p} has non-finite vertex coordinates")
     floor_z = _floor_height(v, f, str(p))
     v = v - np.array([0.0, 0.0, floor_z])
+    floors = (0.0, *_upper_floors(v, f))
     arrays = [v, f, vc, fc]
     for a in arrays:
         if a is not None:
@@ -453,7 +512,26 @@ def _load_cached(path: str, _mtime: int, _size: int, scale: float, z_up: bool) -
         face_colors=fc,
         floor_offset=floor_z,
         source=str(p),
+        floors=floors,
     )
+
+
+@lru_cache(maxsize=4)
+def _load_floor(path: str, mtime: int, size: int, scale: float, z_up: bool, floor: int) -> MeshData:
+    """The mesh shifted so that its floor ``floor`` lies at z = 0."""
+    mesh = _load_cached(path, mtime, size, scale, z_up)
+    if floor == 0:
+        return mesh
+    if not 0 <= floor < len(mesh.floors):
+        raise ValueError(
+            f"mesh file {path} has {len(mesh.floors)} floor(s) (at "
+            f"{', '.join(f'{h:.2f}' for h in mesh.floors)} m), no floor {floor}")
+    h = mesh.floors[floor]
+    v = mesh.vertices - np.array([0.0, 0.0, h])
+    v.flags.writeable = False
+    return MeshData(vertices=v, faces=mesh.faces, vertex_colors=mesh.vertex_colors,
+                    face_colors=mesh.face_colors, floor_offset=mesh.floor_offset + h, source=mesh.source,
+                    floors=tuple(x - h for x in mesh.floors), floor=floor)
 
 
 def _check_path(path: str | os.PathLike) -> Path:
@@ -488,7 +566,7 @@ def _check_scale(scale: float) -> float:
     return s
 
 
-def load_mesh(path: str | os.PathLike, scale: float = 1.0, z_up: bool | None = None) -> MeshData:
+def load_mesh(path: str | os.PathLike, scale: float = 1.0, z_up: bool | None = None, floor: int = 0) -> MeshData:
     """Read a mesh file into the world frame (metres, z up, floor at z = 0).
 
     Results are cached per (file, modification time, scale, z_up); the arrays are read-only.
@@ -497,6 +575,8 @@ def load_mesh(path: str | os.PathLike, scale: float = 1.0, z_up: bool | None = N
         path: an ``.obj``, ``.glb``, ``.gltf``, ``.ply`` or ``.urdf`` file.
         scale: uniform scale to metres, applied before the floor is found.
         z_up: whether the file is Z-up. ``None``: GLB/GLTF are Y-up (rotated), others Z-up.
+        floor: which floor (storey) lies at z = 0: 0 the ground floor, 1 the one above, ...
+            (``MeshData.floors`` lists their heights).
 
     Returns:
         A :class:`MeshData`.
@@ -521,7 +601,9 @@ def load_mesh(path: str | os.PathLike, scale: float = 1.0, z_up: bool | None = N
     up = _resolve_z_up(p, z_up)
     st = p.stat()
     key = (str(p.resolve()), st.st_mtime_ns, st.st_size, s, up)
-    mesh = _load_cached(*key)
+    if isinstance(floor, bool) or not isinstance(floor, (int, np.integer)):
+        raise TypeError(f"floor must be an int, got {floor!r}")
+    mesh = _load_floor(*key, int(floor))
     _notes(*key, z_up is None)
     return mesh
 
@@ -531,13 +613,16 @@ def scene_from_mesh(
     scene_id: str | None = None,
     scale: float = 1.0,
     z_up: bool | None = None,
+    floor: int = 0,
 ) -> SceneSpec:
     """A :class:`SceneSpec` for a mesh file (see :func:`load_mesh` for the arguments).
 
-    The scene's ``bounds`` are the mesh's x-y extent plus 0.1 m, ``wall_height`` its top
-    (at least 0.5 m), ``mesh_path`` the absolute file path and ``mesh_z_up`` the resolved
-    axis convention, so ``load_mesh(spec.mesh_path, spec.mesh_scale, spec.mesh_z_up)`` gives
-    the same mesh back. ``scene_id`` defaults to the file's stem.
+    The scene's ``bounds`` are the mesh's x-y extent plus 0.1 m, ``wall_height`` its top above
+    the scene's floor (at least 0.5 m), ``mesh_path`` the absolute file path, ``mesh_z_up`` the
+    resolved axis convention and ``mesh_floor`` the floor, so ``load_mesh(spec.mesh_path,
+    spec.mesh_scale, spec.mesh_z_up, spec.mesh_floor)`` gives the same mesh back. ``scene_id``
+    defaults to the file's stem. ``metadata["floors"]`` holds the heights of all the mesh's
+    floors above its ground floor.
 
     Raises:
         FileNotFoundError, ValueError, TypeError: as :func:`load_mesh`; ValueError also when
@@ -545,12 +630,13 @@ def scene_from_mesh(
     """
     p = _check_path(path)
     up = _resolve_z_up(p, z_up)
-    mesh = load_mesh(p, scale=scale, z_up=z_up)
+    mesh = load_mesh(p, scale=scale, z_up=z_up, floor=floor)
     lo, hi = mesh.bounds
     if not (hi[0] > lo[0] and hi[1] > lo[1]):
         raise ValueError(f"mesh file {p} has no extent in x or y (bounds {lo} .. {hi})")
     pad = 0.1
     bounds = (float(lo[0] - pad), float(lo[1] - pad), float(hi[0] + pad), float(hi[1] + pad))
+    ground = mesh.floors[0]
     return SceneSpec(
         scene_id=scene_id if scene_id is not None else p.stem,
         bounds=bounds,
@@ -558,12 +644,14 @@ def scene_from_mesh(
         mesh_path=str(p.resolve()),
         mesh_scale=_check_scale(scale),
         mesh_z_up=up,
+        mesh_floor=int(floor),
         metadata={
             "source": "mesh",
             "num_vertices": int(len(mesh.vertices)),
             "num_faces": int(len(mesh.faces)),
             "floor_offset": mesh.floor_offset,
             "z_range": (float(lo[2]), float(hi[2])),
+            "floors": tuple(float(h - ground) for h in mesh.floors),
         },
     )
 

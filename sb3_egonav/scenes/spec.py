@@ -68,6 +68,8 @@ class SceneSpec:
         mesh_path: optional path to an OBJ, GLB/GLTF or URDF file.
         mesh_scale: uniform scale applied to the mesh.
         mesh_z_up: whether the mesh is already Z-up (False: Y-up files such as GLB are rotated).
+        mesh_floor: which floor (storey) of the mesh the scene is: the mesh is placed with that
+            floor at z = 0 (0: the ground floor; see :func:`~sb3_egonav.scenes.mesh.load_mesh`).
         metadata: free-form extra data (room count, seed, generator version, ...).
     """
 
@@ -81,6 +83,7 @@ class SceneSpec:
     mesh_path: str | None = None
     mesh_scale: float = 1.0
     mesh_z_up: bool = True
+    mesh_floor: int = 0
     metadata: dict = field(default_factory=dict, compare=False, hash=False)
 
     def __post_init__(self) -> None:
@@ -89,6 +92,10 @@ class SceneSpec:
             raise ValueError(f"SceneSpec {self.scene_id!r}: empty bounds {self.bounds}")
         if self.wall_height <= 0:
             raise ValueError(f"SceneSpec {self.scene_id!r}: wall_height must be > 0")
+        if isinstance(self.mesh_floor, bool) or not isinstance(self.mesh_floor, int) or self.mesh_floor < 0:
+            raise ValueError(f"SceneSpec {self.scene_id!r}: mesh_floor must be an int >= 0, got {self.mesh_floor!r}")
+        if self.mesh_floor and self.mesh_path is None:
+            raise ValueError(f"SceneSpec {self.scene_id!r}: mesh_floor needs a mesh_path")
         if self.mesh_path is None and not self.floor_regions:
             raise ValueError(
                 f"SceneSpec {self.scene_id!r}: needs floor_regions (procedural scene) or a mesh_path"

@@ -83,7 +83,7 @@ def rasterize_scene(
             continue
         _fill_polygon(obstacle, box.footprint(), origin, resolution, pad)
     if spec.mesh_path is not None:
-        mesh = load_mesh(spec.mesh_path, scale=spec.mesh_scale, z_up=spec.mesh_z_up)
+        mesh = load_mesh(spec.mesh_path, scale=spec.mesh_scale, z_up=spec.mesh_z_up, floor=spec.mesh_floor)
         mfloor, mobst = mesh_navigability(mesh, spec.bounds, resolution, agent_height, max_step,
                                          progress)
         mfloor = mfloor[:ny, :nx]

@@ -402,7 +402,7 @@ class BulletWorld:
         return path
 
     def _load_mesh(self, spec: SceneSpec) -> None:
-        mesh = load_mesh(spec.mesh_path, scale=spec.mesh_scale, z_up=spec.mesh_z_up)
+        mesh = load_mesh(spec.mesh_path, scale=spec.mesh_scale, z_up=spec.mesh_z_up, floor=spec.mesh_floor)
         path = self._write_obj(mesh.vertices, mesh.faces)
         cl = self.client
         vs = cl.createVisualShape(self._p.GEOM_MESH, fileName=path, rgbaColor=[0.75, 0.72, 0.68, 1])

@@ -10,6 +10,11 @@ a world point ``(x, y, z)`` is Habitat's ``(x, z, -y)`` up to the scene's ``scal
 its floor was moved by, and a yaw is Habitat's rotation by ``yaw - pi / 2`` about +y. Habitat reads
 every scene file Y-up, so the scenes of a Habitat file are read Y-up unless their ``z_up`` is set.
 
+A scene of several floors (storeys): each episode is played on the floor its start lies on (the
+floor nearest the start's height, within :data:`FLOOR_TOLERANCE`); its goal must lie on the same
+floor, as in Habitat's PointNav datasets. The episode's scene id is then that floor's
+(``"<scene id>#floor<k>"`` for an upper floor), and written back as the scene's id.
+
 Reading a file computes each episode's geodesic distance on this package's grid (the metrics use
 it), compares it with Habitat's and warns once, summarising the episodes that disagree by more
 than :data:`GEODESIC_TOLERANCE`. The converted episodes are cached in the user cache folder.
@@ -35,6 +40,7 @@ import numpy as np
 from sb3_egonav import geometry
 from sb3_egonav.fileio import atomic_write_bytes
 from sb3_egonav.scenes import SceneSet, SceneSpec, get_scene
+from sb3_egonav.scenes.collection import floor_scene_id, is_builtin_scene_id, split_floor_id
 from sb3_egonav.sim.navgrid import NavGrid
 from sb3_egonav.tasks.episodes import Episode, load_episodes, save_episodes
 from sb3_egonav.tasks.navcache import cache_lock, geometry_key, scene_and_grid
@@ -49,6 +55,7 @@ __all__ = [
     "world_to_habitat_position",
     "GEODESIC_TOLERANCE",
     "SNAP_DISTANCE",
+    "FLOOR_TOLERANCE",
 ]
 
 #: Geodesic distances of Habitat and of this package may differ by this much (m, and relative)
@@ -56,7 +63,10 @@ __all__ = [
 GEODESIC_TOLERANCE = (0.25, 0.05)
 #: A start or goal this close to the navigable area (m) is moved onto it; farther is an error.
 SNAP_DISTANCE = 0.1
-_CACHE_VERSION = 1
+#: In a scene of several floors, a start or goal lies on the floor nearest its height if that is
+#: this close (m; Habitat's episode generator keeps start and goal within 0.5 m of height).
+FLOOR_TOLERANCE = 0.5
+_CACHE_VERSION = 2
 
 
 def _read_doc(path: Path) -> Any:
@@ -174,6 +184,30 @@ def _snap(grid: NavGrid, xy: tuple[float, float], what: str, where: str) -> tupl
     return best[1]
 
 
+def _floor_of(rec: dict[str, Any], ground: SceneSpec, where: str) -> int:
+    """The floor an episode is played on: that of its start's height (its goal's must agree)."""
+    floors = tuple(ground.metadata.get("floors", (0.0,)))
+    if len(floors) < 2:
+        return 0
+    found = []
+    for what in ("start", "goal"):
+        z = habitat_position_to_world(rec[what], ground)[2]
+        k = int(np.argmin([abs(z - h) for h in floors]))
+        if abs(z - floors[k]) > FLOOR_TOLERANCE:
+            raise ValueError(
+                f"{where}: its {what} is {z:.2f} m above the ground floor of scene {ground.scene_id!r}, on none "
+                f"of its floors (at {', '.join(f'{h:.2f}' for h in floors)} m, within {FLOOR_TOLERANCE} m)"
+            )
+        found.append(k)
+    if found[0] != found[1]:
+        raise ValueError(
+            f"{where}: its start is on floor {found[0]} and its goal on floor {found[1]} of scene "
+            f"{ground.scene_id!r} (floors at {', '.join(f'{h:.2f}' for h in floors)} m); stairs are not "
+            "navigable here, an episode must stay on one floor"
+        )
+    return found[0]
+
+
 def _convert(rec: dict[str, Any], spec: SceneSpec, grid: NavGrid, where: str) -> tuple[Episode, float | None]:
     """One Habitat record as an :class:`Episode` (our geodesic), and Habitat's geodesic."""
     sx, sy, _ = habitat_position_to_world(rec["start"], spec)
@@ -224,8 +258,12 @@ def _convert_all(path: Path, raw: list[Any], scenes: SceneSet, agent: tuple[floa
             )
     pairs = []
     for rec in recs:
+        where = f"{path}: episode {rec['episode_id']}"
+        sid = rec["scene_id"]
+        ground = get_scene(sid) if sid not in scenes and is_builtin_scene_id(sid) else scenes.spec(sid)
+        rec["scene_id"] = floor_scene_id(sid, _floor_of(rec, ground, where))
         spec, grid = scene_and_grid(rec["scene_id"], scenes, *agent)
-        pairs.append(_convert(rec, spec, grid, f"{path}: episode {rec['episode_id']}"))
+        pairs.append(_convert(rec, spec, grid, where))
     return [e for e, _ in pairs], _summary(path, pairs, tolerance)
 
 
@@ -298,7 +336,8 @@ def save_habitat_episodes(
 
     Args:
         path: the output ``.json.gz``.
-        episodes: the episodes.
+        episodes: the episodes (those of an upper floor, ``<scene id>#floor<k>``, are written
+            with the scene's id and the floor's height).
         scenes: where their scene ids resolve (for each scene's scale and floor height);
             ``None``: built-in ids.
         scene_prefix: prepended to every scene id (e.g. ``"data/scene_datasets/"``).
@@ -311,7 +350,7 @@ def save_habitat_episodes(
             spec = specs[e.scene_id] = scenes.spec(e.scene_id) if scenes is not None else get_scene(e.scene_id)
         out.append({
             "episode_id": e.episode_id,
-            "scene_id": f"{scene_prefix}{e.scene_id}",
+            "scene_id": f"{scene_prefix}{split_floor_id(e.scene_id)[0]}",
             "start_position": world_to_habitat_position(e.start[:2], spec),
             "start_rotation": list(geometry.yaw_to_habitat_rotation(e.start[2])),
             "info": {"geodesic_distance": e.geodesic_distance / spec.mesh_scale,

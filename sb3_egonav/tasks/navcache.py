@@ -40,8 +40,8 @@ _MAX_STEP = 0.1
 
 
 @lru_cache(maxsize=16)
-def _mesh_digest(path: str, _mtime: int, _size: int, scale: float, z_up: bool) -> str:
-    mesh = load_mesh(path, scale=scale, z_up=z_up)
+def _mesh_digest(path: str, _mtime: int, _size: int, scale: float, z_up: bool, floor: int = 0) -> str:
+    mesh = load_mesh(path, scale=scale, z_up=z_up, floor=floor)
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
     h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
@@ -49,11 +49,13 @@ def _mesh_digest(path: str, _mtime: int, _size: int, scale: float, z_up: bool) -
 
 
 def geometry_key(spec: SceneSpec) -> str:
-    """A hash of a scene's geometry: its mesh's vertices and faces as read, and its boxes."""
+    """A hash of a scene's geometry: its mesh's vertices and faces as read (placed at its floor),
+    and its boxes."""
     h = hashlib.sha256(repr((spec.bounds, spec.boxes, spec.floor_regions)).encode())
     if spec.mesh_path is not None:
         st = os.stat(spec.mesh_path)
-        h.update(_mesh_digest(spec.mesh_path, st.st_mtime_ns, st.st_size, spec.mesh_scale, spec.mesh_z_up).encode())
+        h.update(_mesh_digest(spec.mesh_path, st.st_mtime_ns, st.st_size, spec.mesh_scale, spec.mesh_z_up,
+                              spec.mesh_floor).encode())
     return h.hexdigest()
 
 
@@ -63,7 +65,7 @@ def grid_cache_path(spec: SceneSpec, agent_radius: float, agent_height: float, r
         GRID_CACHE_VERSION, geometry_key(spec), round(float(agent_radius), 6), round(float(agent_height), 6),
         round(float(resolution), 6), _MAX_STEP,
     )).encode()).hexdigest()[:20]
-    stem = Path(spec.mesh_path or spec.scene_id).stem
+    stem = Path(spec.mesh_path or spec.scene_id).stem + (f"_floor{spec.mesh_floor}" if spec.mesh_floor else "")
     return cache_dir() / "navgrids" / f"{stem}_{key}.npz"
 
 

@@ -60,13 +60,33 @@ class EpisodeSampling:
             raise ValueError(f"seed must be an int >= 0, got {self.seed!r}")
 
 
+def _floor_counts(grids: Sequence[Any], n: int, min_island_area: float) -> list[int]:
+    """``n`` episodes spread over a building's floors in proportion to their islands' area
+    (largest remainders; islands smaller than ``min_island_area`` do not count)."""
+    if len(grids) == 1:
+        return [n]
+    areas = np.array([float(a[1:][a[1:] >= min_island_area].sum()) for a in (g.islands()[1] for g in grids)])
+    if areas.sum() <= 0:
+        return [n] + [0] * (len(grids) - 1)  # floor 0 then says why it has no episode
+    quota = n * areas / areas.sum()
+    counts = np.floor(quota).astype(int)
+    for k in np.argsort(-(quota - counts), kind="stable")[: n - int(counts.sum())]:
+        counts[k] += 1
+    return [int(c) for c in counts]
+
+
 def _sample(scenes: SceneSet, agent: tuple[float, float, float], sampling: EpisodeSampling) -> list[Episode]:
     out: list[Episode] = []
     for sid in scenes.ids:
-        _, grid = scene_and_grid(sid, scenes, *agent)
-        rng = np.random.default_rng([sampling.seed, zlib.crc32(sid.encode())])
-        out.extend(sample_episodes(grid, sid, sampling.per_scene, rng, sampling.criteria,
-                                   id_prefix=SceneSet.episode_prefix(sid)))
+        floors = scenes.floor_ids(sid)
+        grids = [scene_and_grid(fid, scenes, *agent)[1] for fid in floors]
+        counts = _floor_counts(grids, sampling.per_scene, sampling.criteria.min_island_area)
+        for fid, grid, n in zip(floors, grids, counts):
+            if n == 0:
+                continue
+            rng = np.random.default_rng([sampling.seed, zlib.crc32(fid.encode())])
+            out.extend(sample_episodes(grid, fid, n, rng, sampling.criteria,
+                                       id_prefix=SceneSet.episode_prefix(fid)))
     return out
 
 
@@ -79,6 +99,9 @@ def sample_scene_episodes(
 ) -> tuple[Episode, ...]:
     """Sample the episodes of a scene set (deterministic; cached in the user cache folder).
 
+    A building of several floors gets ``sampling.per_scene`` episodes in all, spread over its
+    floors in proportion to their navigable area; each episode's scene id is its floor's.
+
     Raises:
         ValueError: an empty set, or a scene too small for the criteria (the message names it).
     """
@@ -87,7 +110,8 @@ def sample_scene_episodes(
         raise ValueError("no scenes to sample episodes in (the scene set has only folders)")
     agent = (float(agent_radius), float(agent_height), float(resolution))
     key = hashlib.sha256(repr((
-        GEODESIC_VERSION, [(sid, geometry_key(scenes.spec(sid))) for sid in scenes.ids], agent, sampling,
+        GEODESIC_VERSION, [(sid, geometry_key(scenes.spec(sid)), scenes.floor_ids(sid)) for sid in scenes.ids],
+        agent, sampling,
     )).encode()).hexdigest()[:20]
     path = cache_dir() / "episodes" / f"scenes_{key}.json.gz"
     try:

@@ -18,6 +18,9 @@ floor, as in Habitat's PointNav datasets. The episode's scene id is then that fl
 Reading a file computes each episode's geodesic distance on this package's grid (the metrics use
 it), compares it with Habitat's and warns once, summarising the episodes that disagree by more
 than :data:`GEODESIC_TOLERANCE`. The converted episodes are cached in the user cache folder.
+
+A dataset split into one file per scene (a top file with no episodes beside a ``content``
+folder of ``<scene>.json.gz`` files, Habitat's layout) is read one scene's file at a time.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ import multiprocessing
 import os
 import warnings
 from collections.abc import Sequence
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 import numpy as np
@@ -243,8 +246,10 @@ def _summary(path: Path, pairs: list[tuple[Episode, float | None]], tolerance: t
 
 
 def _convert_all(path: Path, raw: list[Any], scenes: SceneSet, agent: tuple[float, float, float],
-                 tolerance: tuple[float, float]) -> tuple[list[Episode], str]:
+                 tolerance: tuple[float, float], id_prefix: str = "") -> tuple[list[Episode], str]:
     recs = [_parse(r, i, path) for i, r in enumerate(raw)]
+    for rec in recs:
+        rec["episode_id"] = id_prefix + rec["episode_id"]
     seen: set[str] = set()
     for rec in recs:
         if rec["episode_id"] in seen:
@@ -274,30 +279,90 @@ def load_habitat_episodes(
     agent_height: float = 1.5,
     resolution: float = 0.05,
     tolerance: tuple[float, float] = GEODESIC_TOLERANCE,
+    content_scenes: Sequence[str] | None = None,
 ) -> list[Episode]:
     """Read a Habitat PointNav file as :class:`Episode` objects (geodesics computed here).
+
+    A dataset split into one file per scene, as Habitat's larger ones are (``val/val.json.gz``
+    with no episodes, and ``val/content/<scene>.json.gz``), is read from its ``content`` folder
+    one file at a time. Its episode ids are ``<scene>/<id>`` (Habitat numbers each scene's
+    episodes from 0). Only the files of the scenes needed are read: those named by
+    ``content_scenes``, else those of the scene files ``scenes`` holds (a folder given as
+    ``scenes`` holds its files), else (only a scene folder to resolve ids against) every file.
 
     Args:
         path: the ``.json.gz`` (or ``.json``) file.
         scenes: the scene ids resolve here (its folders play Habitat's ``SCENES_DIR``).
         agent_radius, agent_height, resolution: the agent and its grid.
         tolerance: ``(metres, relative)`` beyond which a geodesic disagreement is reported.
+        content_scenes: of a dataset split per scene, the scenes to read (the names of their
+            files in ``content/``, e.g. ``["Cantwell"]``); ``None``: see above.
 
     Raises:
-        FileNotFoundError: the file, or a scene id that resolves to no file (both named).
+        FileNotFoundError: the file, a scene of ``content_scenes`` without its file, or a scene id
+            that resolves to no file (all named).
         ValueError: a malformed file or record, or an episode whose start or goal is off the
             navigable area or unreachable (the message names the episode).
     """
     path = Path(path)
+    doc = _read_habitat(path)
+    scenes = habitat_scene_set(scenes)
+    agent = (float(agent_radius), float(agent_height), float(resolution))
+    files = _content_files(path, doc, scenes, content_scenes)
+    if files is None:
+        return _load_file(path, doc["episodes"], scenes, agent, tolerance, "")
+    del doc
+    out: list[Episode] = []
+    for f in files:  # one scene's file in memory at a time
+        out.extend(_load_file(f, _read_habitat(f)["episodes"], scenes, agent, tolerance, f"{_stem(f.name)}/"))
+    return out
+
+
+def _read_habitat(path: Path) -> dict[str, Any]:
     if not path.exists():
         raise FileNotFoundError(f"episode file not found: {path}")
     doc = _read_doc(path)
     if not isinstance(doc, dict) or not isinstance(doc.get("episodes"), list):
         raise ValueError(f"{path} is not a Habitat PointNav episode file (no 'episodes' list)")
-    scenes = habitat_scene_set(scenes)
-    agent = (float(agent_radius), float(agent_height), float(resolution))
-    key = _cache_key(path, doc["episodes"], scenes, agent, tolerance)
-    cached = cache_dir() / "episodes" / f"habitat_{path.name.split('.')[0]}_{key}.json.gz"
+    return doc
+
+
+def _stem(name: str) -> str:
+    return name.split(".")[0]
+
+
+def _content_files(path: Path, doc: dict[str, Any], scenes: SceneSet,
+                   content_scenes: Sequence[str] | None) -> list[Path] | None:
+    """The per-scene files to read of a dataset split per scene (``None``: not split)."""
+    content = path.parent / "content"
+    if doc["episodes"] or not content.is_dir():
+        if content_scenes is not None:
+            raise ValueError(f"content_scenes given, but {path} is not a dataset split per scene "
+                             f"(it has episodes of its own, or there is no folder {content})")
+        return None
+    files = {_stem(f.name): f for f in sorted(content.iterdir())
+             if f.is_file() and f.name.endswith((".json.gz", ".json"))}
+    if content_scenes is not None:
+        missing = [s for s in content_scenes if s not in files]
+        if missing:
+            raise FileNotFoundError(f"{path}: no per-scene file for scene(s) {missing} in {content} "
+                                    f"(it has {sorted(files)})")
+        return [files[s] for s in content_scenes]
+    if not scenes.ids:
+        return list(files.values())
+    wanted = {_stem(PurePosixPath(split_floor_id(sid)[0]).name) for sid in scenes.ids}
+    chosen = [f for s, f in files.items() if s in wanted]
+    if not chosen:
+        raise FileNotFoundError(f"{path}: none of the per-scene files in {content} ({sorted(files)}) is of the "
+                                f"scenes given ({sorted(scenes.ids)})")
+    return chosen
+
+
+def _load_file(path: Path, raw: list[Any], scenes: SceneSet, agent: tuple[float, float, float],
+               tolerance: tuple[float, float], id_prefix: str) -> list[Episode]:
+    """The episodes of one file: converted, or read from the cache."""
+    key = _cache_key(path, raw, scenes, agent, (tolerance, id_prefix))
+    cached = cache_dir() / "episodes" / f"habitat_{_stem(path.name)}_{key}.json.gz"
     with contextlib.ExitStack() as stack:
         with contextlib.suppress(PermissionError):
             stack.enter_context(cache_lock(cached))
@@ -306,7 +371,7 @@ def load_habitat_episodes(
                 eps, meta = load_episodes(cached)
                 _warn(meta.get("geodesic_summary", ""), first=False)
                 return eps
-        eps, summary = _convert_all(path, doc["episodes"], scenes, agent, tolerance)
+        eps, summary = _convert_all(path, raw, scenes, agent, tolerance, id_prefix)
         with contextlib.suppress(OSError):
             save_episodes(cached, eps, source=path.name, geodesic_summary=summary)
     _warn(summary, first=True)
@@ -314,7 +379,7 @@ def load_habitat_episodes(
 
 
 def _cache_key(path: Path, raw: list[Any], scenes: SceneSet, agent: tuple[float, float, float],
-               tolerance: tuple[float, float]) -> str:
+               tolerance: Any) -> str:
     h = hashlib.sha256(repr((_CACHE_VERSION, agent, tolerance, SNAP_DISTANCE, scenes.scale, scenes.z_up)).encode())
     h.update(path.read_bytes())
     for sid in sorted({str(r.get("scene_id")) for r in raw if isinstance(r, dict)}):

@@ -187,3 +187,78 @@ def test_cli_evaluates_a_habitat_dataset(scene_dir, habitat_file, capsys):
     row = next(line for line in out.splitlines() if line.startswith("| gt_policy"))
     assert row.rstrip().endswith("| 3 |") and "SPL" in out
     assert f"scene_dir={scene_dir}" in out
+
+
+@pytest.fixture
+def split_dataset(tmp_path):
+    """Habitat's layout of a dataset split per scene: ``val/val.json.gz`` without episodes, and
+    ``val/content/<scene>.json.gz`` per scene; two scenes (the flat twice), two episodes each."""
+    scene_dir = tmp_path / "scene_datasets"
+    (scene_dir / "test").mkdir(parents=True)
+    for name in ("flat", "flat_b"):
+        write_flat_glb(scene_dir / "test" / f"{name}.glb")
+    content = tmp_path / "val" / "content"
+    content.mkdir(parents=True)
+    _write(tmp_path / "val" / "val.json.gz", [])
+    for name in ("flat", "flat_b"):
+        scene = f"data/scene_datasets/test/{name}.glb"
+        _write(content / f"{name}.json.gz", [
+            _episode("0", [1.0, 0.0, -1.0], [0.0, -S2, 0.0, S2], [5.0, 0.0, -3.0], math.hypot(4.0, 2.0), scene),
+            _episode("1", [2.0, 0.0, -0.8], [0.0, 1.0, 0.0, 0.0], [1.0, 0.0, -2.0], 1.56, scene),
+        ])
+    return tmp_path / "val" / "val.json.gz", scene_dir
+
+
+def _record_reads(monkeypatch) -> list[str]:
+    """The order in which episode files are read and converted."""
+    from sb3_egonav.tasks import habitat
+
+    events: list[str] = []
+    read, convert = habitat._read_doc, habitat._convert_all
+
+    def reading(path):
+        events.append(f"read {path.name}")
+        return read(path)
+
+    def converting(path, *args, **kwargs):
+        events.append(f"convert {path.name}")
+        return convert(path, *args, **kwargs)
+
+    monkeypatch.setattr(habitat, "_read_doc", reading)
+    monkeypatch.setattr(habitat, "_convert_all", converting)
+    return events
+
+
+def test_a_dataset_split_per_scene_is_read_one_file_at_a_time(split_dataset, monkeypatch):
+    top, scene_dir = split_dataset
+    assert is_habitat_episode_file(top)
+    events = _record_reads(monkeypatch)
+    eps = load_habitat_episodes(top, scene_set(None, scene_dir=scene_dir), resolution=0.1)
+    assert events == ["read val.json.gz", "read flat.json.gz", "convert flat.json.gz",
+                      "read flat_b.json.gz", "convert flat_b.json.gz"]
+    assert [e.episode_id for e in eps] == ["flat/0", "flat/1", "flat_b/0", "flat_b/1"]
+    assert [e.scene_id for e in eps] == ["data/scene_datasets/test/flat.glb"] * 2 + ["data/scene_datasets/test/flat_b.glb"] * 2
+    assert eps[0].geodesic_distance == pytest.approx(math.hypot(4.0, 2.0), abs=0.05)  # through the door
+    assert eps[2].geodesic_distance == pytest.approx(eps[0].geodesic_distance)
+
+
+def test_only_the_files_of_the_scenes_needed_are_read(split_dataset, monkeypatch):
+    top, scene_dir = split_dataset
+    events = _record_reads(monkeypatch)
+    one = scene_set(scene_dir / "test" / "flat_b.glb", scene_dir=scene_dir)  # one scene file given
+    eps = load_habitat_episodes(top, one, resolution=0.1)
+    assert [e.episode_id for e in eps] == ["flat_b/0", "flat_b/1"]
+    assert "read flat.json.gz" not in events
+    events.clear()
+    eps = load_habitat_episodes(top, scene_set(None, scene_dir=scene_dir), resolution=0.1, content_scenes=["flat"])
+    assert [e.episode_id for e in eps] == ["flat/0", "flat/1"] and "read flat_b.json.gz" not in events
+    with pytest.raises(FileNotFoundError, match=r"no per-scene file for scene\(s\) \['nope'\].*content"):
+        load_habitat_episodes(top, scene_set(None, scene_dir=scene_dir), content_scenes=["nope"])
+    # make_env with the scene folder reads the files of all its scenes
+    env = sb3_egonav.make_env("habitat2019", episodes=top, scenes=scene_dir, **KW)
+    try:
+        assert [e.episode_id for e in env.unwrapped.episodes] == ["flat/0", "flat/1", "flat_b/0", "flat_b/1"]
+        _, info = env.reset(seed=0, options={"episode_id": "flat_b/0"})
+        assert info["episode_id"] == "flat_b/0"
+    finally:
+        env.close()

@@ -45,6 +45,7 @@ from sb3_egonav.policies.traced import onednn_off
 
 __all__ = [
     "fast_process_sequence",
+    "packed_process_sequence",
     "FastLstmMixin",
     "FastMlpLstmPolicy",
     "FastCnnLstmPolicy",
@@ -145,6 +146,51 @@ def fast_process_sequence(
     return th.flatten(out.transpose(0, 1), start_dim=0, end_dim=1), (h, c)
 
 
+def packed_process_sequence(
+    features: th.Tensor,
+    lstm_states: tuple[th.Tensor, th.Tensor],
+    episode_starts: th.Tensor,
+    lstm: nn.LSTM,
+    valid_mask: th.Tensor,
+) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]] | None:
+    """The LSTM over a padded minibatch's real steps only, as one packed call.
+
+    sb3-contrib's rollout buffer cuts sequences at episode starts and pads each to the longest
+    one, so the LSTM would run over several times more steps than there are samples (4-6x on
+    early-training minibatches, whose episodes are short). When every sequence's real steps
+    come first and no real step after ``t = 0`` starts an episode (the buffer's layout), the
+    sequences are packed (:func:`torch.nn.utils.rnn.pack_padded_sequence`) and the LSTM computes
+    exactly the real steps. Real steps get the same outputs as :func:`fast_process_sequence`
+    (padded steps get zeros; every loss masks them out).
+
+    Args:
+        features: ``(n_seq * T, features_dim)`` features, sequence-major.
+        lstm_states: ``(h, c)``, each ``(n_layers, n_seq, hidden)``, the states before ``t = 0``.
+        episode_starts: ``(n_seq * T,)`` episode-start flags.
+        lstm: The LSTM module.
+        valid_mask: ``(n_seq * T,)`` bool, False on padded steps.
+
+    Returns:
+        The output ``(n_seq * T, hidden)`` and the final ``(h, c)`` of each sequence, or None
+        when the layout is not the buffer's (the caller then runs the unpacked path).
+    """
+    n_seq = lstm_states[0].shape[1]
+    valid = valid_mask.reshape((n_seq, -1))
+    n_steps = valid.shape[1]
+    lengths = valid.sum(dim=1)
+    prefix = th.arange(n_steps, device=valid.device).unsqueeze(0) < lengths.unsqueeze(1)
+    starts = episode_starts.reshape((n_seq, -1))
+    if bool((lengths == 0).any()) or not bool(th.equal(prefix, valid)) or bool((starts[:, 1:].bool() & valid[:, 1:]).any()):
+        return None
+    keep = (1.0 - starts[:, 0]).view(1, n_seq, 1)
+    h, c = lstm_states
+    x = features.reshape((n_seq, n_steps, lstm.input_size))
+    packed = nn.utils.rnn.pack_padded_sequence(x, lengths.cpu(), batch_first=True, enforce_sorted=False)
+    out, (h, c) = lstm(packed, (keep * h, keep * c))
+    padded, _ = nn.utils.rnn.pad_packed_sequence(out, batch_first=True, total_length=n_steps)
+    return th.flatten(padded, start_dim=0, end_dim=1), (h, c)
+
+
 class FastLstmMixin:
     """Mixin for a ``RecurrentActorCriticPolicy`` subclass: fast sequences and masked features.
 
@@ -171,6 +217,22 @@ class FastLstmMixin:
         if self.fast_lstm:
             return fast_process_sequence(features, lstm_states, episode_starts, lstm)
         return RecurrentActorCriticPolicy._process_sequence(features, lstm_states, episode_starts, lstm)
+
+    def _training_sequence(
+        self,
+        features: th.Tensor,
+        lstm_states: tuple[th.Tensor, th.Tensor],
+        episode_starts: th.Tensor,
+        lstm: nn.LSTM,
+        valid_mask: th.Tensor | None,
+    ) -> th.Tensor:
+        """The LSTM output of a training minibatch: packed on its real steps when the mask
+        allows (:func:`packed_process_sequence`), else :meth:`_process_sequence`."""
+        if self.fast_lstm and valid_mask is not None:
+            packed = packed_process_sequence(features, lstm_states, episode_starts, lstm, valid_mask.reshape(-1).bool())
+            if packed is not None:
+                return packed[0]
+        return self._process_sequence(features, lstm_states, episode_starts, lstm)[0]
 
     def _masked_features(
         self, obs: th.Tensor | dict[str, th.Tensor], valid_mask: th.Tensor | None
@@ -234,12 +296,12 @@ class FastLstmMixin:
             pi_features = vf_features = features
         else:
             pi_features, vf_features = features  # type: ignore[misc]
-        latent_lstm_pi, _ = self._process_sequence(
-            pi_features, lstm_states.pi, episode_starts, self.lstm_actor  # type: ignore[attr-defined]
+        latent_lstm_pi = self._training_sequence(
+            pi_features, lstm_states.pi, episode_starts, self.lstm_actor, valid_mask  # type: ignore[attr-defined]
         )
         if self.lstm_critic is not None:  # type: ignore[attr-defined]
-            latent_vf, _ = self._process_sequence(
-                vf_features, lstm_states.vf, episode_starts, self.lstm_critic  # type: ignore[attr-defined]
+            latent_vf = self._training_sequence(
+                vf_features, lstm_states.vf, episode_starts, self.lstm_critic, valid_mask  # type: ignore[attr-defined]
             )
         elif self.shared_lstm:  # type: ignore[attr-defined]
             latent_vf = latent_lstm_pi.detach()

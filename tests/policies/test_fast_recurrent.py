@@ -19,6 +19,7 @@ from sb3_egonav.policies.fast_recurrent import (
     MaskedRecurrentDictRolloutBuffer,
     PaddedRNNStates,
     fast_process_sequence,
+    packed_process_sequence,
 )
 from sb3_egonav.policies.policies import EgoNavLstmPolicy
 from sb3_egonav.wrappers.privileged import PrivilegedTargets
@@ -61,6 +62,49 @@ def test_no_start_and_single_step_cases() -> None:
     b, sb = fast_process_sequence(one, states, th.tensor([1.0, 0.0]), lstm)
     th.testing.assert_close(a, b)
     th.testing.assert_close(sa[1], sb[1])
+
+
+@pytest.mark.parametrize("n_layers", [1, 2])
+def test_packed_sequences_give_the_stock_outputs_on_real_steps(n_layers: int) -> None:
+    """Sequences padded at the end (the buffer's layout): the packed LSTM gives sb3-contrib's
+    outputs, final states and gradients on the real steps, and computes only those."""
+    th.manual_seed(2)
+    n_seq, steps, dim, hidden = 6, 9, 5, 7
+    lstm = th.nn.LSTM(dim, hidden, num_layers=n_layers)
+    lengths = th.tensor([9, 1, 4, 9, 2, 6])
+    valid = (th.arange(steps).unsqueeze(0) < lengths.unsqueeze(1)).reshape(-1)
+    feats = th.randn(n_seq * steps, dim, requires_grad=True)
+    starts = th.zeros(n_seq, steps)
+    starts[[0, 2, 5], 0] = 1.0  # some sequences start an episode at t = 0, none later
+    starts = starts.reshape(-1)
+    states = (th.randn(n_layers, n_seq, hidden), th.randn(n_layers, n_seq, hidden))
+    stock, _ = RecurrentActorCriticPolicy._process_sequence(feats, states, starts, lstm)
+    (g_stock,) = th.autograd.grad(stock[valid].square().sum(), feats)
+    rows = []
+    forward = lstm.forward
+
+    def spy(x, hx=None):
+        rows.append(int(x.data.shape[0]))
+        return forward(x, hx)
+
+    lstm.forward = spy
+    out, (h, _c) = packed_process_sequence(feats, states, starts, lstm, valid)
+    (g_packed,) = th.autograd.grad(out[valid].square().sum(), feats)
+    assert rows == [int(lengths.sum())]  # one call over the real steps only
+    th.testing.assert_close(out[valid], stock[valid], atol=1e-5, rtol=1e-5)
+    assert th.all(out[~valid] == 0)
+    th.testing.assert_close(g_packed, g_stock, atol=1e-5, rtol=1e-5)
+    # the final state of each sequence is the one after its last real step
+    for k in range(n_seq):
+        last = k * steps + int(lengths[k]) - 1
+        th.testing.assert_close(h[-1, k], stock[last], atol=1e-5, rtol=1e-5)
+    # layouts the buffer never makes are left to the unpacked path
+    later_start = starts.clone().reshape(n_seq, steps)
+    later_start[0, 3] = 1.0
+    assert packed_process_sequence(feats, states, later_start.reshape(-1), lstm, valid) is None
+    holes = valid.clone()
+    holes[1] = False  # a padded step before a real one
+    assert packed_process_sequence(feats, states, starts, lstm, holes) is None
 
 
 def _ppo_loss(model: RecurrentPPO, data, values, log_prob, entropy) -> th.Tensor:
@@ -246,10 +290,22 @@ def test_fast_training_matches_stock_recurrent_ppo() -> None:
             seen.append(valid_mask is not None and not bool(valid_mask.all()))
         return masked(self, obs, valid_mask)
 
+    import sb3_egonav.policies.fast_recurrent as fast_module
+
+    packed_calls: list[bool] = []
+    packed = fast_module.packed_process_sequence
+
+    def packed_spy(*args):
+        out = packed(*args)
+        packed_calls.append(out is not None)
+        return out
+
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(EgoNavLstmPolicy, "_masked_features", spy)
+        mp.setattr(fast_module, "packed_process_sequence", packed_spy)
         fast = _trained(FastRecurrentPPO, EgoNavLstmPolicy)
     assert fast.policy.fast_lstm and any(seen)  # padded minibatches got their mask
+    assert packed_calls and all(packed_calls)  # every minibatch ran the packed LSTM
     a, b = stock.policy.state_dict(), fast.policy.state_dict()
     for name in a:
         th.testing.assert_close(b[name], a[name], atol=1e-6, rtol=1e-5, msg=name)

@@ -96,6 +96,7 @@ def make_vec_env(
     monitor: bool = True,
     workers: int | None = None,
     ray_address: str | None = None,
+    vec_localization: bool = False,
     **kwargs: Any,
 ):
     """An SB3 ``VecEnv`` of ``n_envs`` PointNav envs (env ``i`` seeded with ``seed + i``).
@@ -111,6 +112,11 @@ def make_vec_env(
             (default: the most that fit the usable cores).
         ray_address: for ``"ray"``: the cluster to join (``"HOST:PORT"`` or ``"auto"``; default: the
             Ray instance of this process, else a new local one).
+        vec_localization: localize at the vector level
+            (:class:`~sb3_egonav.wrappers.vec_localization.VecLocalization`): the envs run with
+            ground-truth localization and the ``localization`` / ``odometer`` / ``expose_pose``
+            given here are applied to all of them in this process, one batched odometer call per
+            vector step, instead of one odometer per env inside each env's process.
         **kwargs: passed to :func:`make_env` (odometers must be picklable: pass a checkpoint path).
 
     Whichever ``vec_env_cls``, env ``i`` is built and seeded the same way, so the same actions
@@ -150,6 +156,24 @@ def make_vec_env(
 
         return _init
 
+    if vec_localization:
+        layer = {k: kwargs.pop(k) for k in ("localization", "odometer", "expose_pose") if k in kwargs}
+        kind = layer.get("localization", "gt")
+        if kind not in LOCALIZATION_CHOICES:
+            raise ValueError(f"unknown localization {kind!r}; choose one of {LOCALIZATION_CHOICES}")
+        if (kind == "ego") != (layer.get("odometer") is not None):
+            raise ValueError(f"localization={kind!r} with odometer={layer.get('odometer')!r}: an odometer "
+                             "is needed with localization='ego' and only then")
+        venv = make_vec_env(n_envs, preset, split, seed=seed, vec_env_cls=vec_env_cls, monitor=monitor,
+                            workers=workers, ray_address=ray_address, **kwargs)
+        from sb3_egonav.wrappers.vec_localization import VecLocalization  # stable-baselines3
+
+        try:
+            return VecLocalization(venv, kind, layer.get("odometer"),
+                                   expose_pose=layer.get("expose_pose", False))
+        except BaseException:
+            venv.close()
+            raise
     fns = [factory(i) for i in range(n_envs)]
     if vec_env_cls == "batched":
         from sb3_egonav.envs.batched import BatchedVecEnv

@@ -1,5 +1,7 @@
 """Gymnasium wrappers: localization layers (GPS+Compass, none, dead reckoning, learned VO),
-odometer hot-swap, and privileged training targets.
+odometer hot-swap, privileged training targets, and the vector-level localization
+(:class:`~sb3_egonav.wrappers.vec_localization.VecLocalization`, one batched odometer call for
+all envs of a VecEnv).
 
 Importing this package does not import torch: a trained odometer is only loaded when used.
 """
@@ -21,7 +23,7 @@ from sb3_egonav.wrappers.localization import (
 )
 from sb3_egonav.wrappers.swap import find_ego_layers, swap_odometer
 
-_LAZY = {"PrivilegedTargets": "privileged", "PRIVILEGED_KEY": "privileged"}
+_LAZY = {"PrivilegedTargets": "privileged", "PRIVILEGED_KEY": "privileged", "VecLocalization": "vec_localization"}
 
 __all__ = [
     "LOCALIZATION_KINDS",

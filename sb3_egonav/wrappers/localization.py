@@ -46,6 +46,8 @@ from sb3_egonav.odometry.spec import nominal_motion, resolve_odometer
 __all__ = [
     "LOCALIZATION_KINDS",
     "LocalizationWrapper",
+    "LocalizationEstimate",
+    "localization_space",
     "GTLocalization",
     "NoLocalization",
     "DeadReckoning",
@@ -58,6 +60,95 @@ __all__ = [
 #: Valid ``kind`` values of :func:`make_localization`.
 LOCALIZATION_KINDS = ("gt", "none", "dead_reckoning", "ego")
 POSE_KEY = "pose_estimate"
+
+
+class LocalizationEstimate:
+    """One episode's integrated estimate: the start pose, the pose since the start and the goal.
+
+    The per-env wrappers and :class:`~sb3_egonav.wrappers.vec_localization.VecLocalization` keep
+    one each, so both integrate egomotion the same way.
+
+    Args:
+        passthrough_goal: Take the goal and pose from the env (ground-truth localization).
+        expose_pose: Add the observation key ``"pose_estimate"`` (pose relative to the start).
+    """
+
+    def __init__(self, passthrough_goal: bool = False, expose_pose: bool = False) -> None:
+        self.passthrough_goal = bool(passthrough_goal)
+        self.expose_pose = bool(expose_pose)
+        self.start_pose = np.zeros(3)
+        self.rel_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.goal: tuple[float, float] = (0.0, 0.0)
+
+    def reset(self, obs: Mapping[str, Any], info: Mapping[str, Any]) -> None:
+        """Start at the (known) start pose and true goal of a new episode."""
+        start = info.get("start_pose", info.get("pose"))
+        if start is None:
+            raise KeyError("localization wrappers need info['start_pose'] or info['pose'] at reset")
+        self.start_pose = np.asarray(start, dtype=np.float64).reshape(3).copy()
+        self.rel_pose = (0.0, 0.0, 0.0)
+        pg = np.asarray(obs["pointgoal"], dtype=np.float64)
+        self.goal = polar_to_cartesian(float(pg[0]), float(pg[1]))
+
+    def follow_env(self, obs: Mapping[str, Any], info: Mapping[str, Any]) -> None:
+        """Take this step's goal and pose from the env (ground truth)."""
+        pg = np.asarray(obs["pointgoal"], dtype=np.float64)
+        self.goal = polar_to_cartesian(float(pg[0]), float(pg[1]))
+        d = egomotion(self.start_pose, info["pose"])
+        self.rel_pose = (d[0], d[1], d[3])
+
+    def integrate(self, delta: Any) -> None:
+        """Apply one step's egomotion estimate ``(dx, dy, dz, dyaw)`` to the goal and pose."""
+        delta = np.asarray(delta, dtype=np.float64)
+        if delta.shape != (4,) or not np.all(np.isfinite(delta)):
+            raise ValueError(f"egomotion estimate must be 4 finite numbers (dx, dy, dz, dyaw), got {delta}")
+        self.goal = apply_egomotion_to_goal(self.goal, delta)
+        self.rel_pose = compose(self.rel_pose, delta)
+
+    @property
+    def pose_estimate(self) -> np.ndarray:
+        """Estimated world pose ``(x, y, yaw)``."""
+        return np.asarray(compose(self.start_pose, self.rel_pose), dtype=np.float64)
+
+    @property
+    def relative_pose_estimate(self) -> np.ndarray:
+        """Estimated pose ``(x, y, yaw)`` in the episode's start frame."""
+        return np.asarray(self.rel_pose, dtype=np.float64)
+
+    @property
+    def goal_estimate(self) -> np.ndarray:
+        """Estimated goal ``(distance, angle)`` in the current agent frame."""
+        return np.asarray(cartesian_to_polar(*self.goal), dtype=np.float64)
+
+    def observe(self, obs: Mapping[str, Any], info: dict[str, Any]) -> dict[str, Any]:
+        """``obs`` with the estimated goal (and pose); the estimates written into ``info``."""
+        out = dict(obs)
+        goal = self.goal_estimate
+        if not self.passthrough_goal:
+            out["pointgoal"] = goal.astype(np.float32)
+        if self.expose_pose:
+            out[POSE_KEY] = self.relative_pose_estimate.astype(np.float32)
+        info["pose_estimate"] = self.pose_estimate
+        info["pointgoal_estimate"] = (
+            np.asarray(obs["pointgoal"], dtype=np.float64) if self.passthrough_goal else goal
+        )
+        return out
+
+
+def localization_space(space: gym.Space, expose_pose: bool, owner: str) -> spaces.Dict:
+    """The observation space a localization layer gives for an env's ``space``.
+
+    Raises:
+        TypeError: ``space`` is not a ``Dict`` with a ``"pointgoal"`` key.
+        ValueError: ``expose_pose`` on a space that already has ``"pose_estimate"``.
+    """
+    if not isinstance(space, spaces.Dict) or "pointgoal" not in space.spaces:
+        raise TypeError(f"{owner} needs a Dict observation space with a 'pointgoal' key, got {space}")
+    if expose_pose and POSE_KEY in space.spaces:
+        raise ValueError(f"observation already has a {POSE_KEY!r} key (two localization layers?)")
+    if not expose_pose:
+        return space
+    return spaces.Dict({**space.spaces, POSE_KEY: spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float32)})
 
 
 class LocalizationWrapper(gym.Wrapper):
@@ -76,25 +167,11 @@ class LocalizationWrapper(gym.Wrapper):
 
     def __init__(self, env: gym.Env, expose_pose: bool = False) -> None:
         super().__init__(env)
-        space = env.observation_space
-        if not isinstance(space, spaces.Dict) or "pointgoal" not in space.spaces:
-            raise TypeError(
-                f"{type(self).__name__} needs a Dict observation space with a 'pointgoal' key, "
-                f"got {space}"
-            )
-        if expose_pose and POSE_KEY in space.spaces:
-            raise ValueError(f"observation already has a {POSE_KEY!r} key (two localization layers?)")
+        space = localization_space(env.observation_space, expose_pose, type(self).__name__)
         self.expose_pose = bool(expose_pose)
         if self.expose_pose:
-            self.observation_space = spaces.Dict(
-                {
-                    **space.spaces,
-                    POSE_KEY: spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float32),
-                }
-            )
-        self._start_pose = np.zeros(3)
-        self._rel_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        self._goal: tuple[float, float] = (0.0, 0.0)
+            self.observation_space = space
+        self._estimate = LocalizationEstimate(self.passthrough_goal, self.expose_pose)
         self._prev_obs: Any = None
 
     # -- to implement -------------------------------------------------------------
@@ -113,16 +190,10 @@ class LocalizationWrapper(gym.Wrapper):
     ) -> tuple[Any, dict[str, Any]]:
         """Reset the env; the estimate starts at the (known) start pose and true goal."""
         obs, info = self.env.reset(seed=seed, options=options)
-        start = info.get("start_pose", info.get("pose"))
-        if start is None:
-            raise KeyError("localization wrappers need info['start_pose'] or info['pose'] at reset")
-        self._start_pose = np.asarray(start, dtype=np.float64).reshape(3).copy()
-        self._rel_pose = (0.0, 0.0, 0.0)
-        pg = np.asarray(obs["pointgoal"], dtype=np.float64)
-        self._goal = polar_to_cartesian(float(pg[0]), float(pg[1]))
+        self._estimate.reset(obs, info)
         self._prev_obs = obs
         self.on_reset(obs, info)
-        return self._observe(obs, info), info
+        return self._estimate.observe(obs, info), info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         """Step the env and integrate this step's egomotion estimate."""
@@ -131,49 +202,27 @@ class LocalizationWrapper(gym.Wrapper):
         obs, reward, terminated, truncated, info = self.env.step(action)
         a = int(np.asarray(action).reshape(()))
         if self.passthrough_goal:
-            pg = np.asarray(obs["pointgoal"], dtype=np.float64)
-            self._goal = polar_to_cartesian(float(pg[0]), float(pg[1]))
-            d = egomotion(self._start_pose, info["pose"])
-            self._rel_pose = (d[0], d[1], d[3])
+            self._estimate.follow_env(obs, info)
         else:
-            delta = np.asarray(self.estimate_egomotion(self._prev_obs, obs, a, info), dtype=np.float64)
-            if delta.shape != (4,) or not np.all(np.isfinite(delta)):
-                raise ValueError(
-                    f"egomotion estimate must be 4 finite numbers (dx, dy, dz, dyaw), got {delta}"
-                )
-            self._goal = apply_egomotion_to_goal(self._goal, delta)
-            self._rel_pose = compose(self._rel_pose, delta)
+            self._estimate.integrate(self.estimate_egomotion(self._prev_obs, obs, a, info))
         self._prev_obs = obs
-        return self._observe(obs, info), reward, terminated, truncated, info
+        return self._estimate.observe(obs, info), reward, terminated, truncated, info
 
     # -- helpers --------------------------------------------------------------------
     @property
     def pose_estimate(self) -> np.ndarray:
         """Estimated world pose ``(x, y, yaw)``."""
-        return np.asarray(compose(self._start_pose, self._rel_pose), dtype=np.float64)
+        return self._estimate.pose_estimate
 
     @property
     def relative_pose_estimate(self) -> np.ndarray:
         """Estimated pose ``(x, y, yaw)`` in the episode's start frame."""
-        return np.asarray(self._rel_pose, dtype=np.float64)
+        return self._estimate.relative_pose_estimate
 
     @property
     def goal_estimate(self) -> np.ndarray:
         """Estimated goal ``(distance, angle)`` in the current agent frame."""
-        return np.asarray(cartesian_to_polar(*self._goal), dtype=np.float64)
-
-    def _observe(self, obs: Any, info: dict[str, Any]) -> dict[str, Any]:
-        out = dict(obs)
-        goal = self.goal_estimate
-        if not self.passthrough_goal:
-            out["pointgoal"] = goal.astype(np.float32)
-        if self.expose_pose:
-            out[POSE_KEY] = self.relative_pose_estimate.astype(np.float32)
-        info["pose_estimate"] = self.pose_estimate
-        info["pointgoal_estimate"] = (
-            np.asarray(obs["pointgoal"], dtype=np.float64) if self.passthrough_goal else goal
-        )
-        return out
+        return self._estimate.goal_estimate
 
 
 class GTLocalization(LocalizationWrapper):

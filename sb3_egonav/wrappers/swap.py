@@ -3,7 +3,8 @@
 :func:`swap_odometer` finds every :class:`~sb3_egonav.wrappers.localization.EgoLocalization`
 layer in a gymnasium env (any wrapper stack) or an SB3 ``VecEnv`` (``DummyVecEnv`` directly,
 ``SubprocVecEnv`` and other process-based VecEnvs through ``env_method("set_odometer", ...)``,
-VecEnv wrappers such as ``VecNormalize`` walked through) and replaces its odometer.
+VecEnv wrappers such as ``VecNormalize`` walked through) and replaces its odometer; a
+:class:`~sb3_egonav.wrappers.vec_localization.VecLocalization` layer changes its own.
 
 Subprocess envs cannot receive a live torch module: a trained ``Odometer`` is sent as its
 serialized checkpoint (bytes), a checkpoint path as the path, and the small pure-Python
@@ -74,8 +75,13 @@ def swap_odometer(
     if odometer is None:
         raise ValueError("swap_odometer needs an odometer (got None)")
     if _is_vec_env(env):
+        from sb3_egonav.wrappers.vec_localization import VecLocalization  # stable-baselines3
+
         base = env
         for _ in range(100):  # walk VecEnv wrappers down to the base VecEnv
+            if isinstance(base, VecLocalization):
+                base.set_odometer(odometer, indices=indices, check=check)
+                return base.num_envs if indices is None else (1 if isinstance(indices, int) else len(indices))
             nxt = getattr(base, "venv", None)
             if nxt is None:
                 break

@@ -29,6 +29,7 @@ from sb3_egonav.console import (
 from sb3_egonav.envs.config import PRESET_TABLE, PRESETS, resolve_config
 from sb3_egonav.evaluation import episode_seed, evaluate, resolve_agent
 from sb3_egonav.evaluation.evaluate import AGENT_HELP, AGENT_SPEC
+from sb3_egonav.evaluation.records import source_label
 from sb3_egonav.evaluation.video import labelled_frame, replay_record_video
 from sb3_egonav.make import VEC_ENV_CHOICES, make_env
 from sb3_egonav.odometry.dataset import DEPTH_ENCODINGS, SPLITS
@@ -298,7 +299,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.size:
         env_kwargs.update(width=args.size, height=args.size)
     agent_label = args.agent if resolved == args.agent or args.agent == "classic" else f"{args.agent} ({resolved})"
-    _print_config("evaluate", agent=agent_label, split=args.split, preset=args.preset,
+    _print_config("evaluate", agent=agent_label, split=source_label(env_kwargs, args.split), preset=args.preset,
                   localization=args.localization, odometer=args.odometer,
                   episodes=args.episodes or "all", seed=args.seed,
                   actions="argmax" if args.deterministic else "sampled", size=args.size or "preset",

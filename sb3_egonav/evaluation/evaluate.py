@@ -41,6 +41,7 @@ from sb3_egonav.evaluation.records import (
     EpisodeRecord,
     format_table,
     read_records,
+    source_label,
     write_records,
 )
 from sb3_egonav.make import make_env
@@ -588,7 +589,8 @@ def evaluate(agent: Any, *args: Any, **kwargs: Any) -> EvaluationResult:
     env_args.update(
         preset=preset, split=split, seed=int(seed), localization=localization, odometer=odometer
     )
-    labels = {"agent_name": agent_name, "preset": preset, "split": split, "localization": localization}
+    source = source_label(cfg.env_kwargs, split)  # your own scenes: the episode file or the scenes
+    labels = {"agent_name": agent_name, "preset": preset, "split": source, "localization": localization}
     job = _Job(agent=agent, env_args=env_args, seed=int(seed), deterministic=deterministic,
                labels=labels, record_shortest_path=cfg.record_shortest_path, device=device,
                backend=cfg.backend, ray_address=cfg.ray_address)
@@ -602,7 +604,7 @@ def evaluate(agent: Any, *args: Any, **kwargs: Any) -> EvaluationResult:
         aggregate=_metrics.aggregate(records, n_boot=cfg.n_boot, seed=seed),
         agent_name=agent_name,
         preset=preset,
-        split=split,
+        split=source,
         localization=localization,
         seed=int(seed),
         extra={"resumed": resumed},

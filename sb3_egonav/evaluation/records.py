@@ -27,7 +27,46 @@ __all__ = [
     "records_to_csv",
     "format_table",
     "METRIC_LABELS",
+    "source_label",
 ]
+
+def _scene_names(scenes: Any) -> list[str]:
+    """The names of what ``make_env(scenes=...)`` was given (files and folders by their names)."""
+    if scenes is None:
+        return []
+    if isinstance(scenes, (str, os.PathLike)):
+        p = Path(os.fspath(scenes))
+        return [p.name or p.resolve().name or str(p)]
+    paths = getattr(scenes, "paths", None)  # MeshScenes
+    if paths is not None:
+        return [n for q in paths for n in _scene_names(q)]
+    scene_id = getattr(scenes, "scene_id", None)  # SceneSpec
+    if isinstance(scene_id, str):
+        return [scene_id]
+    ids = getattr(scenes, "ids", None)  # SceneSet
+    if ids is not None:
+        return list(ids) or [Path(f).name for f in getattr(scenes, "folders", ())]
+    if isinstance(scenes, Iterable):
+        return [n for item in scenes for n in _scene_names(item)]
+    return [str(scenes)]
+
+
+def source_label(env_kwargs: Mapping[str, Any] | None, split: str) -> str:
+    """What an evaluation's records and tables name as its split.
+
+    ``split`` for the built-in houses; with your own scenes, the episode file's name
+    (``"val.json.gz"``), else the scenes' (a folder's or a mesh file's name, ``"my_scans"``;
+    several joined by ``+``, the first three and how many more).
+    """
+    kw = env_kwargs or {}
+    episodes = kw.get("episodes")
+    if isinstance(episodes, (str, os.PathLike)):
+        return Path(os.fspath(episodes)).name
+    names = list(dict.fromkeys(_scene_names(kw.get("scenes"))))
+    if not names:
+        return split
+    return "+".join(names) if len(names) <= 3 else "+".join(names[:3]) + f"+{len(names) - 3} more"
+
 
 #: Column headers of :func:`format_table` (arrow: higher or lower is better), as in the paper.
 METRIC_LABELS: dict[str, str] = {

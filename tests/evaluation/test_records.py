@@ -171,3 +171,16 @@ def test_format_table_errors() -> None:
         format_table(_rows(), metrics=["collisions"])
     with pytest.raises(ValueError, match="at least one row"):
         format_table({})
+
+
+def test_source_label_names_own_scenes_by_their_source(tmp_path):
+    from sb3_egonav.evaluation.records import source_label
+    from sb3_egonav.scenes import MeshScenes
+
+    assert source_label(None, "val") == "val" and source_label({"width": 16}, "tiny") == "tiny"
+    assert source_label({"episodes": str(tmp_path / "d" / "val.json.gz")}, "val") == "val.json.gz"
+    assert source_label({"scenes": str(tmp_path / "my_scans") + "/"}, "val") == "my_scans"
+    assert source_label({"scenes": [tmp_path / "a.glb", tmp_path / "b.obj"]}, "val") == "a.glb+b.obj"
+    assert source_label({"scenes": MeshScenes(str(tmp_path / "flat_cm.obj"), scale=0.01)}, "val") == "flat_cm.obj"
+    many = [f"s{i}.glb" for i in range(5)]
+    assert source_label({"scenes": many}, "val") == "s0.glb+s1.glb+s2.glb+2 more"

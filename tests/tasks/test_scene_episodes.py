@@ -154,3 +154,30 @@ def test_gymnasium_ids_take_scenes(folder, fresh_cache):
         assert env.reset(seed=0)[1]["scene_id"] == "flat.glb"
     finally:
         env.close()
+
+
+def test_records_of_own_scenes_name_their_source(folder, tmp_path, fresh_cache, capsys):
+    """Records and tables of an evaluation in your own scenes name the scenes or the episode
+    file, not the ``split`` argument (which the built-in houses keep)."""
+    from sb3_egonav.cli import main
+    from sb3_egonav.evaluation.records import read_records
+
+    kw = dict(KW, scenes=str(folder), episodes=EpisodeSampling(per_scene=2))
+    records = tmp_path / "own.jsonl"
+    res = sb3_egonav.evaluate("expert", env_kwargs=kw, n_episodes=2, progress=False, records_path=records)
+    assert res.split == folder.name and {r.split for r in res.records} == {folder.name}
+    assert {r.split for r in read_records(records)} == {folder.name}
+    small = dict(width=16, height=16)  # the command line's grid resolution: the preset's
+    env = sb3_egonav.make_env("habitat2019", scenes=str(folder), episodes=EpisodeSampling(per_scene=1), **small)
+    eps_file = tmp_path / "mine.json.gz"
+    save_episodes(eps_file, list(env.unwrapped.episodes))
+    env.close()
+    res = sb3_egonav.evaluate("expert", env_kwargs=dict(small, episodes=str(eps_file), scenes=str(folder)),
+                              n_episodes=2, progress=False)
+    assert {r.split for r in res.records} == {"mine.json.gz"}
+    builtin = sb3_egonav.evaluate("expert", split="tiny", env_kwargs=dict(KW), n_episodes=1, progress=False)
+    assert builtin.split == "tiny" and builtin.records[0].split == "tiny"
+    assert main(["evaluate", "expert", "--episodes-file", str(eps_file), "--scenes", str(folder),
+                 "--episodes", "2", "--size", "16", "--workers", "1", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "split=mine.json.gz" in out and "split=val" not in out

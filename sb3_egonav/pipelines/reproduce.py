@@ -26,11 +26,24 @@ learned agents share one recipe, sized by ``--size``):
 * beyond the paper, in both tables: the ego-localization policy with its odometer's estimate
   refined by registering the two depth frames (GICP, odometer ``"<checkpoint>+gicp"``).
 
-With ``backend="ray"`` (``reproduce --ray [ADDRESS]``) the evaluation rows and the egomotion
-collection run on ``n_workers`` Ray actors, on this machine or a cluster (the same tables); the
-training stages run in this process, as with the local backend. On a cluster ``out_dir`` must be
-an absolute path on a filesystem every node sees: the actors write the egomotion shards there
-and read the policies and odometers from it. Resuming works the same with either backend.
+With ``backend="ray"`` (``reproduce --ray [ADDRESS]``) every stage not done yet is a Ray task
+(``sb3_egonav.pipelines.ray_stages``), on this machine or a cluster, started as soon as the
+artifacts it reads exist: the two odometers (each collecting its dataset) together; each policy
+at once, or, trained with an odometer, when that odometer is written; each evaluation row when
+its policy and odometer are. A collection or a row runs in ``n_workers`` local processes of its
+task and a policy's envs in the size's ``n_envs``; each task reserves that many CPUs, and Ray
+runs as many at once as the CPUs allow. Torch runs with this process's thread count in every
+task (training results depend on it), so the odometers' and policies' weights, the records and
+the tables are those of the local backend on this machine. Each task writes its artifact into
+``out_dir`` under a temporary name and renames it when done (an odometer
+``odometers/.<setting>.partial.pt``, a policy's folder ``policies/.<name>.partial``, a row's
+aggregate), so a run stopped at any point resumes from what the folder holds and never takes a
+half-written artifact as done; an interrupted policy or odometer goes on from its checkpoints.
+A stage that fails does not stop the others: those that do not need it finish and stay, and the
+run then raises ``StageError`` naming it and the stages left out. The tables and figures are
+written here at the end. On a cluster ``out_dir`` must be an absolute path on a filesystem
+every node sees. Resuming works the same with either backend (a run started locally goes on
+with Ray, and back).
 
 ``quick`` finishes in about an hour on 2 CPU cores; ``full`` is the recipe at a size where the
 numbers settle (several days on 2 cores, a few hours on a GPU machine).
@@ -39,6 +52,8 @@ numbers settle (several days on 2 cores, a few hours on a GPU machine).
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -48,7 +63,9 @@ from typing import Any
 from sb3_egonav.agents.classic import ClassicAgent
 from sb3_egonav.evaluation.evaluate import BACKENDS, evaluate
 from sb3_egonav.evaluation.records import format_table, read_records
+from sb3_egonav.fileio import atomic_write_bytes
 from sb3_egonav.pipelines.collect import collect_splits
+from sb3_egonav.pipelines.ray_stages import Stage, run_stages
 from sb3_egonav.tasks.splits import get_navgrid
 
 __all__ = ["ReproduceSize", "SIZES", "TABLES", "reproduce"]
@@ -140,33 +157,68 @@ _ROWS = {
 TABLES = tuple(_ROWS)
 _TABLE_PRESET = {"noiseless": "habitat2019", "noisy": "noisy"}
 _ODOMETER_PRESET = {"noiseless": "habitat2019", "noisy": "noisy"}
+_SETTINGS = ("noiseless", "noisy")
 
 
 def _log(msg: str) -> None:
     print(f"[reproduce {time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
 
-def _odometer(out: Path, setting: str, size: ReproduceSize, progress: bool, workers: dict[str, Any]) -> Path:
-    """The odometer of ``setting``, its dataset collected first (``workers``: the collection's
-    ``n_workers`` and backend)."""
-    from sb3_egonav.pipelines.train_odometer import train_odometer
+def _state(ckpt: Path) -> Path:
+    """The training state next to an odometer checkpoint (present while it trains)."""
+    return ckpt.with_name(ckpt.name + ".train_state")
 
-    ckpt = out / "odometers" / f"{setting}.pt"
-    if ckpt.exists() and not (ckpt.parent / f"{setting}.pt.train_state").exists():
-        return ckpt
+
+def _odometer_done(ckpt: Path) -> bool:
+    return ckpt.exists() and not _state(ckpt).exists()
+
+
+def _collect(out: Path, setting: str, size: ReproduceSize, progress: bool, workers: dict[str, Any]) -> Path:
+    """The egomotion dataset of ``setting`` (``workers``: the collection's ``n_workers`` and backend)."""
     data = out / "egomotion" / setting
     _log(f"egomotion dataset ({setting}) -> {data}")
     extra = {} if size.vo_scenes is None else {"scenes": size.vo_scenes}
     collect_splits(data, preset=_ODOMETER_PRESET[setting], pairs_per_scene=size.pairs_per_scene,
                    val_pairs_per_scene=size.val_pairs_per_scene, seed=0, width=size.resolution,
                    height=size.resolution, progress=progress, **workers, **extra)
+    return data
+
+
+def _train_odometer(out: Path, setting: str, size: ReproduceSize, progress: bool, ckpt: Path) -> None:
+    from sb3_egonav.pipelines.train_odometer import train_odometer
+
     _log(f"training the {setting} odometer -> {ckpt}")
     ckpt.parent.mkdir(parents=True, exist_ok=True)
-    train_odometer(data, ckpt, model="paper", epochs=size.vo_epochs, seed=0, progress=progress,
-                   log_dir=out / "tb" / f"odometer_{setting}")
-    state = ckpt.parent / f"{setting}.pt.train_state"
-    if state.exists():
-        state.unlink()
+    train_odometer(out / "egomotion" / setting, ckpt, model="paper", epochs=size.vo_epochs, seed=0,
+                   progress=progress, log_dir=out / "tb" / f"odometer_{setting}")
+
+
+def _odometer(out: Path, setting: str, size: ReproduceSize, progress: bool, workers: dict[str, Any]) -> Path:
+    """The odometer of ``setting``, its dataset collected first (``workers``: the collection's
+    ``n_workers`` and backend)."""
+    ckpt = out / "odometers" / f"{setting}.pt"
+    if _odometer_done(ckpt):
+        return ckpt
+    _collect(out, setting, size, progress, workers)
+    _train_odometer(out, setting, size, progress, ckpt)
+    if _state(ckpt).exists():
+        _state(ckpt).unlink()
+    return ckpt
+
+
+def _odometer_stage(out: Path, setting: str, size: ReproduceSize, n_workers: int) -> Path:
+    """A Ray stage: the odometer of ``setting`` (its dataset collected in ``n_workers`` local
+    processes), trained under a temporary name and renamed when done, so that a checkpoint with
+    that name is always a finished one; an interrupted stage resumes from its training state."""
+    ckpt = out / "odometers" / f"{setting}.pt"
+    if _odometer_done(ckpt):
+        return ckpt
+    _collect(out, setting, size, False, {"n_workers": int(n_workers)})
+    tmp = ckpt.with_name(f".{setting}.partial.pt")
+    _train_odometer(out, setting, size, False, tmp)
+    os.replace(tmp, ckpt)
+    for stale in (_state(ckpt), _state(tmp)):  # a local run's unfinished state; this one's
+        stale.unlink(missing_ok=True)
     return ckpt
 
 
@@ -179,12 +231,32 @@ def _odometer_spec(odometers: dict[str, Path], setting: str | None) -> str | Non
 
 
 def _policy(out: Path, spec: tuple, size: ReproduceSize, odometers: dict[str, Path], progress: bool) -> Path:
+    final = out / "policies" / spec[0] / "final_model.zip"
+    if final.exists():
+        return final
+    return _train_policy(out / "policies" / spec[0], spec, size, odometers, progress)
+
+
+def _policy_stage(out: Path, spec: tuple, size: ReproduceSize, odometers: dict[str, Path]) -> Path:
+    """A Ray stage: the policy of ``spec``, trained in a temporary folder renamed to
+    ``policies/<name>`` when done, so that that folder always holds a finished policy; an
+    interrupted stage resumes from the temporary folder's checkpoints."""
+    run_dir = out / "policies" / spec[0]
+    if (run_dir / "final_model.zip").exists():
+        return run_dir / "final_model.zip"
+    tmp = run_dir.with_name(f".{spec[0]}.partial")
+    _train_policy(tmp, spec, size, odometers, False)  # its final model is not atomic: train (or resume)
+    if run_dir.exists():  # an unfinished local run's folder (no final model)
+        shutil.rmtree(run_dir)
+    os.replace(tmp, run_dir)
+    return run_dir / "final_model.zip"
+
+
+def _train_policy(run_dir: Path, spec: tuple, size: ReproduceSize, odometers: dict[str, Path],
+                  progress: bool) -> Path:
     from sb3_egonav.pipelines.train_policy import train_policy
 
     name, preset, localization, aux, odo = spec
-    final = out / "policies" / name / "final_model.zip"
-    if final.exists():
-        return final
     _log(f"policy {name} ({preset}, localization={localization}, aux={aux})")
     return train_policy(
         localization=localization,
@@ -199,7 +271,7 @@ def _policy(out: Path, spec: tuple, size: ReproduceSize, odometers: dict[str, Pa
                    "beta": size.dagger_beta, "dagger_max_steps": size.dagger_max_steps,
                    "batch_episodes": 16, "n_workers": size.n_envs},
         seed=0,
-        out_dir=out / "policies" / name,
+        out_dir=run_dir,
         eval_freq=10**12,
         progress=progress,
         env_kwargs={"width": size.resolution, "height": size.resolution},
@@ -208,6 +280,30 @@ def _policy(out: Path, spec: tuple, size: ReproduceSize, odometers: dict[str, Pa
         critic_warmup_steps=size.critic_warmup_steps,
         **dict(size.ppo_overrides),
     )
+
+
+def _slug(label: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in label).strip("_")
+
+
+def _evaluate_row(out: Path, table: str, row: tuple, sz: ReproduceSize, n_eval: int, odometers: dict[str, Path],
+                  policies: dict[str, Path], eval_kw: dict[str, Any]) -> dict[str, Any]:
+    """Evaluate one row; its records (``<slug>.jsonl``, kept as each episode ends, so an
+    interrupted row resumes) and aggregate (``<slug>.json``, written atomically) in ``eval/<table>``."""
+    label, agent_key, loc, odo, extra = row
+    cache = out / "eval" / table
+    cache.mkdir(parents=True, exist_ok=True)
+    agent = ClassicAgent.from_env if agent_key == "classic" else str(policies[agent_key])
+    odometer = _odometer_spec(odometers, odo)
+    preset = _TABLE_PRESET[table]
+    _log(f"evaluating [{table}] {label}: split={sz.eval_split}, preset={preset}, "
+         f"localization={loc}, odometer={odometer or '-'}, episodes={n_eval}, seed=0")
+    res = evaluate(agent, preset=preset, split=sz.eval_split, localization=loc, odometer=odometer,
+                   n_episodes=n_eval, seed=0, agent_name=label,
+                   env_kwargs={"width": sz.resolution, "height": sz.resolution, **extra},
+                   records_path=cache / f"{_slug(label)}.jsonl", **eval_kw)
+    atomic_write_bytes(cache / f"{_slug(label)}.json", json.dumps(res.aggregate).encode())
+    return res.aggregate
 
 
 def reproduce(
@@ -226,16 +322,18 @@ def reproduce(
         out_dir: working folder; existing artifacts in it are reused.
         size: ``"quick"`` or ``"full"`` (see :data:`SIZES`).
         eval_episodes: override the number of ``val`` episodes per row.
-        n_workers: evaluation processes (or Ray actors; with ``"ray"`` also the collection's).
+        n_workers: evaluation processes; with ``"ray"`` the local processes (and reserved CPUs)
+            of each evaluation row's and each egomotion collection's task.
         tables: which tables to make.
         progress: progress bars.
-        backend: ``"local"`` (local processes) or ``"ray"``: the evaluation rows and the
-            egomotion collection on ``n_workers`` Ray actors (see the module docstring).
+        backend: ``"local"`` (this process and local processes) or ``"ray"``: every stage a Ray
+            task, each as soon as what it needs exists (see the module docstring).
         ray_address: for ``"ray"``: the cluster to join (``"HOST:PORT"`` or ``"auto"``; default:
             the Ray instance of this process, else a new local one).
 
     Raises:
         ValueError: an unknown size, table or backend, or ``ray_address`` without ``"ray"``.
+        StageError: with ``"ray"``: stages failed (the finished ones stay in ``out_dir``).
     """
 
     if size not in SIZES:
@@ -247,59 +345,41 @@ def reproduce(
         raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
     if ray_address is not None and backend != "ray":
         raise ValueError(f"ray_address is only used with backend='ray', not {backend!r}")
-    # the collection: 2 local processes, as always, or the Ray actors of the evaluation
-    workers: dict[str, Any] = {"n_workers": 2} if backend == "local" else {
-        "n_workers": int(n_workers), "backend": "ray", "ray_address": ray_address}
     sz = SIZES[size]
     n_eval = sz.eval_episodes if eval_episodes is None else int(eval_episodes)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps({"size": size, **asdict(sz), "eval_episodes": n_eval}, indent=2))
     t0 = time.time()
-    timings_path = out / "timings.json"
-    timings: dict[str, float] = json.loads(timings_path.read_text()) if timings_path.exists() else {}
-
-    def timed(key: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
-        start = time.time()
-        result = fn(*args, **kwargs)
-        if key not in timings or time.time() - start > 1.0:  # keep the time of the real work
-            timings[key] = round(time.time() - start, 1)
-            timings_path.write_text(json.dumps(timings, indent=2))
-        return result
-
-    odometers = {s: timed(f"odometer {s}", _odometer, out, s, sz, progress, workers) for s in ("noiseless", "noisy")}
+    timings = _Timings(out / "timings.json")
+    odometers = {s: out / "odometers" / f"{s}.pt" for s in _SETTINGS}
     needed = {row[1] for t in tables for row in _ROWS[t]} - {"classic"}
-    policies = {
-        spec[0]: timed(f"policy {spec[0]}", _policy, out, spec, sz, odometers, progress)
-        for spec in _POLICIES
-        if spec[0] in needed
-    }
+    policies = {spec[0]: out / "policies" / spec[0] / "final_model.zip" for spec in _POLICIES if spec[0] in needed}
+    eval_kw: dict[str, Any] | None = None
+    if backend == "ray":  # every stage a Ray task (where the workers' folder may be another); the
+        # tables below then read their results
+        _run_on_ray(_ray_stages(out.resolve(), sz, tables, n_eval, int(n_workers)), ray_address, timings)
+    else:  # the collection in 2 local processes, as always
+        odometers = {s: timings.timed(f"odometer {s}", _odometer, out, s, sz, progress, {"n_workers": 2})
+                     for s in _SETTINGS}
+        policies = {
+            spec[0]: timings.timed(f"policy {spec[0]}", _policy, out, spec, sz, odometers, progress)
+            for spec in _POLICIES
+            if spec[0] in needed
+        }
+        eval_kw = {"n_workers": n_workers, "progress": progress, "backend": backend, "ray_address": ray_address}
     results: dict[str, str] = {}
     for table in tables:
-        preset = _TABLE_PRESET[table]
         rows: dict[str, Any] = {}
-        cache = out / "eval" / table
-        cache.mkdir(parents=True, exist_ok=True)
-        for label, agent_key, loc, odo, extra in _ROWS[table]:
-            slug = "".join(c if c.isalnum() else "_" for c in label).strip("_")
-            agg_path = cache / f"{slug}.json"
+        for row in _ROWS[table]:
+            agg_path = out / "eval" / table / f"{_slug(row[0])}.json"
             if agg_path.exists():
-                rows[label] = json.loads(agg_path.read_text())
-                continue
-            agent = ClassicAgent.from_env if agent_key == "classic" else str(policies[agent_key])
-            odometer = _odometer_spec(odometers, odo)
-            _log(f"evaluating [{table}] {label}: split={sz.eval_split}, preset={preset}, "
-                 f"localization={loc}, odometer={odometer or '-'}, episodes={n_eval}, seed=0")
-            # each episode is kept in the row's records as it ends: an interrupted row resumes
-            res = timed(
-                f"eval {table}: {label}", evaluate, agent, preset=preset, split=sz.eval_split,
-                localization=loc, odometer=odometer,
-                n_episodes=n_eval, seed=0, n_workers=n_workers, agent_name=label,
-                progress=progress, env_kwargs={"width": sz.resolution, "height": sz.resolution, **extra},
-                records_path=cache / f"{slug}.jsonl", backend=backend, ray_address=ray_address,
-            )
-            agg_path.write_text(json.dumps(res.aggregate))
-            rows[label] = res.aggregate
+                rows[row[0]] = json.loads(agg_path.read_text())
+            elif eval_kw is None:
+                raise RuntimeError(f"the Ray stages left no result for row {row[0]!r} of {table}")
+            else:  # each episode is kept in the row's records as it ends: an interrupted row resumes
+                rows[row[0]] = timings.timed(f"eval {table}: {row[0]}", _evaluate_row, out, table, row, sz,
+                                             n_eval, odometers, policies, eval_kw)
         md = format_table(rows, fmt="markdown")
         (out / f"table_{table}.md").write_text(md + "\n")
         (out / f"table_{table}.csv").write_text(format_table(rows, fmt="csv"))
@@ -308,6 +388,71 @@ def reproduce(
     _figures(out, odometers, policies, sz)
     _log(f"done in {(time.time() - t0) / 60:.1f} min; tables and figures in {out}")
     return results
+
+
+class _Timings:
+    """The seconds of each stage, in ``timings.json`` (the real work's: a skipped stage's
+    near-zero time does not replace it)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.seconds: dict[str, float] = json.loads(path.read_text()) if path.exists() else {}
+
+    def record(self, key: str, seconds: float) -> None:
+        if key not in self.seconds or seconds > 1.0:
+            self.seconds[key] = round(seconds, 1)
+            self.path.write_text(json.dumps(self.seconds, indent=2))
+
+    def timed(self, key: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
+        start = time.time()
+        result = fn(*args, **kwargs)
+        self.record(key, time.time() - start)
+        return result
+
+
+def _ray_stages(out: Path, sz: ReproduceSize, tables: Sequence[str], n_eval: int, n_workers: int) -> list[Stage]:
+    """The stages not done yet in ``out``, each needing the unfinished stages whose artifacts it
+    reads: the odometers; the policies (those trained with an odometer after it); the rows (after
+    their policy and odometer). A collection or a row runs in ``n_workers`` local processes of its
+    task, a policy's envs in ``n_envs``; each task reserves that many CPUs."""
+    cpus = max(1, n_workers)
+    odometers = {s: out / "odometers" / f"{s}.pt" for s in _SETTINGS}
+    stages = [Stage(f"odometer {s}", _odometer_stage, (out, s, sz, n_workers), num_cpus=cpus)
+              for s in _SETTINGS if not _odometer_done(odometers[s])]
+    planned = {stage.name for stage in stages}
+
+    def unfinished(*names: str) -> tuple[str, ...]:
+        return tuple(n for n in names if n in planned)
+
+    needed = {row[1] for t in tables for row in _ROWS[t]}
+    policies = {spec[0]: out / "policies" / spec[0] / "final_model.zip" for spec in _POLICIES if spec[0] in needed}
+    for spec in _POLICIES:
+        if spec[0] in policies and not policies[spec[0]].exists():
+            needs = unfinished(f"odometer {spec[4]}") if spec[4] else ()
+            stages.append(Stage(f"policy {spec[0]}", _policy_stage, (out, spec, sz, odometers), needs, sz.n_envs))
+            planned.add(stages[-1].name)
+    for table in tables:
+        for row in _ROWS[table]:
+            if (out / "eval" / table / f"{_slug(row[0])}.json").exists():
+                continue
+            needs = unfinished(f"policy {row[1]}", f"odometer {(row[3] or '').partition('+')[0]}")
+            args = (out, table, row, sz, n_eval, odometers, policies, {"n_workers": n_workers, "progress": False})
+            stages.append(Stage(f"eval {table}: {row[0]}", _evaluate_row, args, needs, cpus))
+    return stages
+
+
+def _run_on_ray(stages: list[Stage], ray_address: str | None, timings: _Timings) -> None:
+    """Run the stages on Ray, torch in each task with this process's thread count (training
+    results depend on it: so the artifacts are those of a local run here)."""
+    import torch
+
+    _log(f"{len(stages)} stage(s) to run on Ray: {', '.join(s.name for s in stages) or '-'}")
+
+    def done(name: str, result: Any, seconds: float) -> None:
+        timings.record(name, seconds)
+        _log(f"{name}: done in {seconds:.1f} s")
+
+    run_stages(stages, on_done=done, address=ray_address, torch_threads=torch.get_num_threads())
 
 
 def _figures(out: Path, odometers: dict[str, Path], policies: dict[str, Path], sz: ReproduceSize) -> None:

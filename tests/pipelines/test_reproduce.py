@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from types import SimpleNamespace
 
 import pytest
@@ -56,6 +57,7 @@ class _Stages:
     def __init__(self) -> None:
         self.collections: list[dict] = []
         self.evaluations: list[dict] = []
+        self.ray: list[dict] = []
 
     def collect_splits(self, data, **kw) -> None:
         self.collections.append(kw)
@@ -66,10 +68,26 @@ class _Stages:
     def policy(self, out, spec, *args):
         return out / "policies" / spec[0] / "final_model.zip"
 
+    def train_policy(self, run_dir, spec, *args):
+        run_dir.mkdir(parents=True)
+        (run_dir / "final_model.zip").write_text("policy")
+        return run_dir / "final_model.zip"
+
     def evaluate(self, agent, **kw):
         self.evaluations.append(kw)
         metric = {"mean": 0.5, "low": 0.4, "high": 0.6, "n": 1}
         return SimpleNamespace(aggregate={m: metric for m in ("softspl", "spl", "success", "distance_to_goal")})
+
+    def run_stages(self, stages, on_done=None, address=None, torch_threads=None):
+        """The Ray runner, in this process: the stages in their (dependency) order."""
+        self.ray.append({"stages": list(stages), "address": address, "torch_threads": torch_threads})
+        done = {}
+        for stage in stages:
+            assert set(stage.needs) <= set(done)
+            done[stage.name] = stage.fn(*stage.args)
+            if on_done is not None:
+                on_done(stage.name, done[stage.name], 0.0)
+        return done
 
 
 @pytest.fixture
@@ -81,23 +99,61 @@ def stages(monkeypatch):
     monkeypatch.setattr(module, "collect_splits", fake.collect_splits)
     monkeypatch.setattr(train_odometer, "train_odometer", fake.train_odometer)
     monkeypatch.setattr(module, "_policy", fake.policy)
+    monkeypatch.setattr(module, "_train_policy", fake.train_policy)
     monkeypatch.setattr(module, "evaluate", fake.evaluate)
+    monkeypatch.setattr(module, "run_stages", fake.run_stages)
     monkeypatch.setattr(module, "_figures", lambda *args: None)
     return fake
 
 
-def test_the_ray_backend_reaches_the_rows_and_the_collection(tmp_path, stages):
+def test_the_ray_plan_of_an_empty_folder_and_of_a_partly_done_one(tmp_path):
+    from sb3_egonav.pipelines.reproduce import _odometer_stage, _ray_stages
+
+    plan = {s.name: s for s in _ray_stages(tmp_path, SIZES["smoke"], ["noiseless", "noisy"], 2, 3)}
+    policies = {p[0] for p in _POLICIES}
+    assert list(plan)[:2] == ["odometer noiseless", "odometer noisy"]
+    assert {n for n in plan if n.startswith("policy ")} == {f"policy {p}" for p in policies}
+    assert len([n for n in plan if n.startswith("eval ")]) == len(_ROWS["noiseless"]) + len(_ROWS["noisy"])
+    assert plan["odometer noisy"].fn is _odometer_stage and plan["odometer noisy"].needs == ()
+    assert plan["policy ego"].needs == ("odometer noiseless",) and plan["policy ego_noisy"].needs == ("odometer noisy",)
+    assert plan["policy gt"].needs == () and plan["policy gt"].num_cpus == SIZES["smoke"].n_envs
+    assert plan["eval noiseless: classic (mapping + planning, VO)"].needs == ("odometer noiseless",)
+    assert plan["eval noisy: estimated, re-trained odometer + policy"].needs == ("policy ego_noisy", "odometer noisy")
+    assert plan["eval noiseless: GT-localization"].needs == ("policy gt",)
+    assert {plan[n].num_cpus for n in plan if not n.startswith("policy ")} == {3}
+    # the noiseless odometer and the GT policy done: their stages go, and so do the needs of them
+    (tmp_path / "odometers").mkdir()
+    (tmp_path / "odometers" / "noiseless.pt").write_text("odometer")
+    (tmp_path / "policies" / "gt").mkdir(parents=True)
+    (tmp_path / "policies" / "gt" / "final_model.zip").write_text("policy")
+    plan = {s.name: s for s in _ray_stages(tmp_path, SIZES["smoke"], ["noiseless"], 2, 1)}
+    assert "odometer noiseless" not in plan and "policy gt" not in plan and "policy ego_noisy" not in plan
+    assert plan["policy ego"].needs == () and plan["eval noiseless: GT-localization"].needs == ()
+    assert plan["eval noiseless: classic (mapping + planning, VO)"].needs == ()
+    # an odometer still training (its training state next to it) is not done
+    (tmp_path / "odometers" / "noiseless.pt.train_state").write_text("state")
+    assert "odometer noiseless" in {s.name for s in _ray_stages(tmp_path, SIZES["smoke"], ["noiseless"], 2, 1)}
+
+
+def test_the_ray_backend_runs_every_stage_as_a_task(tmp_path, stages):
     tables = reproduce(tmp_path, size="smoke", n_workers=3, tables=["noiseless"], progress=False,
                        backend="ray", ray_address="10.0.0.1:6379")
     assert "GT-localization" in tables["noiseless"]
+    (run,) = stages.ray
+    assert run["address"] == "10.0.0.1:6379" and run["torch_threads"] >= 1
     assert len(stages.collections) == 2 and len(stages.evaluations) == len(_ROWS["noiseless"])
-    for kw in stages.collections:
-        assert (kw["backend"], kw["ray_address"], kw["n_workers"]) == ("ray", "10.0.0.1:6379", 3)
-    for kw in stages.evaluations:
-        assert (kw["backend"], kw["ray_address"], kw["n_workers"]) == ("ray", "10.0.0.1:6379", 3)
+    # in the tasks: the collections and the rows in 3 local processes each
+    for kw in stages.collections + stages.evaluations:
+        assert kw["n_workers"] == 3 and kw.get("backend", "local") == "local" and not kw["progress"]
+    assert (tmp_path / "odometers" / "noisy.pt").read_text() == "odometer"
+    assert not list(tmp_path.glob("*/.*partial*"))
+    assert "policy ego" in json.loads((tmp_path / "timings.json").read_text())
     # a second run, local this time, resumes from the folder: nothing is collected or evaluated
     assert reproduce(tmp_path, size="smoke", tables=["noiseless"], progress=False) == tables
     assert len(stages.collections) == 2 and len(stages.evaluations) == len(_ROWS["noiseless"])
+    # and so does a Ray run: no stage is left to run
+    assert reproduce(tmp_path, size="smoke", tables=["noiseless"], progress=False, backend="ray") == tables
+    assert stages.ray[-1]["stages"] == []
 
 
 def test_the_local_backend_collects_in_two_processes(tmp_path, stages):

@@ -202,8 +202,10 @@ class SceneSet:
                                floor=floor)
 
     def floor_ids(self, scene_id: str) -> tuple[str, ...]:
-        """The ids of a scene's floors, the ground floor (the scene's own id) first."""
-        n = len(self.spec(scene_id).metadata.get("floors", (0.0,)))
+        """The ids of a scene's floors, the ground floor (the scene's own id) first (a scene given
+        as an upper floor's :class:`SceneSpec` is that floor alone)."""
+        spec = self.spec(scene_id)
+        n = 1 if spec.mesh_floor or split_floor_id(scene_id)[1] else len(spec.metadata.get("floors", (0.0,)))
         return tuple(floor_scene_id(scene_id, k) for k in range(n))
 
     @staticmethod

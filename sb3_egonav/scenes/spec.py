@@ -69,7 +69,7 @@ class SceneSpec:
         mesh_scale: uniform scale applied to the mesh.
         mesh_z_up: whether the mesh is already Z-up (False: Y-up files such as GLB are rotated).
         mesh_floor: which floor (storey) of the mesh the scene is: the mesh is placed with that
-            floor at z = 0 (0: the ground floor; see :func:`~sb3_egonav.scenes.mesh.load_mesh`).
+            floor at z = 0 (0: the ground floor; see :func:`~sb3_egonav.scenes.load_mesh`).
         metadata: free-form extra data (room count, seed, generator version, ...).
     """
 

@@ -10,9 +10,10 @@ a world point ``(x, y, z)`` is Habitat's ``(x, z, -y)`` up to the scene's ``scal
 its floor was moved by, and a yaw is Habitat's rotation by ``yaw - pi / 2`` about +y. Habitat reads
 every scene file Y-up, so the scenes of a Habitat file are read Y-up unless their ``z_up`` is set.
 
-A scene of several floors (storeys): each episode is played on the floor its start lies on (the
-floor nearest the start's height, within :data:`FLOOR_TOLERANCE`); its goal must lie on the same
-floor, as in Habitat's PointNav datasets. The episode's scene id is then that floor's
+A mesh scene of several floors (storeys): each episode is played on the floor its start lies on
+(the floor nearest the start's height, within :data:`FLOOR_TOLERANCE`); its goal must lie on the
+same floor, as in Habitat's PointNav datasets. A start or goal at no floor's height (a floor this
+package did not find, or a stair) is an error naming the episode. The episode's scene id is then that floor's
 (``"<scene id>#floor<k>"`` for an upper floor), and written back as the scene's id.
 
 Reading a file computes each episode's geodesic distance on this package's grid (the metrics use
@@ -189,9 +190,9 @@ def _snap(grid: NavGrid, xy: tuple[float, float], what: str, where: str) -> tupl
 
 def _floor_of(rec: dict[str, Any], ground: SceneSpec, where: str) -> int:
     """The floor an episode is played on: that of its start's height (its goal's must agree)."""
-    floors = tuple(ground.metadata.get("floors", (0.0,)))
-    if len(floors) < 2:
+    if "floors" not in ground.metadata:  # a built-in house: one floor, at 0
         return 0
+    floors = tuple(ground.metadata["floors"])
     found = []
     for what in ("start", "goal"):
         z = habitat_position_to_world(rec[what], ground)[2]

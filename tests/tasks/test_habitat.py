@@ -169,6 +169,10 @@ def test_bad_habitat_files(scene_dir, tmp_path):
     _write(off, [_episode("9", [3.0, 0.0, -0.7], [0, 0, 0, 1], [5.0, 0.0, -3.0], 5.0)])  # in the wall
     with pytest.raises(ValueError, match=r"off\.json\.gz: episode 9: the start .* is off the navigable area"):
         load_habitat_episodes(off, scenes, resolution=0.1)
+    high = tmp_path / "high.json.gz"  # 2 m up: on no floor of the one-storey flat
+    _write(high, [_episode("4", [1.0, 2.0, -1.0], [0, 0, 0, 1], [5.0, 2.0, -3.0], 5.0)])
+    with pytest.raises(ValueError, match=r"high\.json\.gz: episode 4: its start is 2\.00 m above .* none of its floors"):
+        load_habitat_episodes(high, scenes, resolution=0.1)
     bad = tmp_path / "bad.json.gz"
     _write(bad, [{"episode_id": "3", "scene_id": "test/flat.glb", "start_position": [1, 0], "goals": []}])
     with pytest.raises(ValueError, match="episode 3"):

@@ -69,6 +69,23 @@ def test_a_single_storey_mesh_has_one_floor(tmp_path):
     assert load_mesh(tmp_path / "mixed.obj").floors == (0.0,)
 
 
+def test_a_ramp_is_not_navigable(tmp_path):
+    """A 10 degree ramp up to 1 m (gentle enough to count as horizontal): only its foot, below the
+    0.1 m step height, is floor; the rest is an obstacle."""
+    from sb3_egonav.scenes import mesh_navigability
+
+    rise = math.tan(math.radians(10.0))
+    v = [[0, 0, 0], [8, 0, 0], [8, 4, 0], [0, 4, 0],  # the floor
+         [2, 1, 0], [2 + 1 / rise, 1, 1], [2 + 1 / rise, 3, 1], [2, 3, 0]]  # the ramp, x from 2 to 7.7
+    path = tmp_path / "ramp.obj"
+    trimesh.Trimesh(v, [[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]], process=False).export(path)
+    floor, obstacle = mesh_navigability(load_mesh(path), (0.0, 0.0, 8.0, 4.0), 0.05, 1.5)
+    xs = 2.0 + np.array([0.1, 0.3, 0.8, 3.0, 5.0])  # along the ramp's middle, y = 2: 0.02, 0.05, 0.14, 0.53, 0.88 m up
+    cells = [obstacle[40, int(x / 0.05)] for x in xs]
+    assert cells == [False, False, True, True, True], list(zip(xs * rise - 2 * rise, cells))
+    assert load_mesh(path).floors == (0.0,)
+
+
 def test_each_floor_grid_agrees_with_the_reference_planner(house):
     scenes = scene_set(house)
     rng = np.random.default_rng(0)
@@ -181,6 +198,10 @@ def test_habitat_episodes_are_played_on_the_floor_of_their_start(habitat_house, 
     assert back["up"]["scene_id"] == "house.glb"
     assert back["up"]["start_position"][1] == pytest.approx(UPPER_Z, abs=1e-6)
     assert back["down"]["start_position"][1] == pytest.approx(0.0, abs=1e-6)
+    again = {e.episode_id: e for e in load_habitat_episodes(out, scenes, *AGENT)}
+    assert {k: e.scene_id for k, e in again.items()} == {k: e.scene_id for k, e in eps.items()}
+    for k, e in eps.items():
+        assert again[k].geodesic_distance == pytest.approx(e.geodesic_distance, abs=1e-9)
     env = sb3_egonav.make_env("habitat2019", episodes=path, scenes=habitat_house, **KW)
     try:
         env.reset(seed=0, options={"episode_id": "up"})

@@ -121,7 +121,8 @@ def _demo(args: argparse.Namespace) -> int:
     if agent == "classic":  # the classic agent reads the estimated pose
         env_kwargs["expose_pose"] = True
     records = out / "records.jsonl"
-    _print_config("demo", agent=name, split=args.split, preset=args.preset, localization=localization,
+    _print_config("demo", agent=name, split=source_label(scene_kwargs, args.split), preset=args.preset,
+                  localization=localization,
                   odometer=odometer, episodes=args.episodes, seed=args.seed, size=args.size,
                   workers=args.workers, records=records, **_scene_labels(args))
     out.mkdir(parents=True, exist_ok=True)
@@ -141,7 +142,7 @@ def _demo(args: argparse.Namespace) -> int:
         resume=not args.no_resume,
     )
     resumed = res.extra.get("resumed", 0)
-    print(f"\n{name} on {args.split} ({args.preset}, localization={localization}), "
+    print(f"\n{name} on {res.split} ({args.preset}, localization={localization}), "
           f"{len(res.records)} episodes{f' ({resumed} resumed from {records})' if resumed else ''}, "
           "mean [95% CI]:\n")
     print(res.table())

@@ -181,3 +181,7 @@ def test_records_of_own_scenes_name_their_source(folder, tmp_path, fresh_cache, 
                  "--episodes", "2", "--size", "16", "--workers", "1", "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "split=mine.json.gz" in out and "split=val" not in out
+    assert main(["demo", "--agent", "expert", "--scenes", str(folder), "--episodes-per-scene", "1", "--episodes",
+                 "1", "--size", "16", "--workers", "1", "--no-video", "--quiet", "--out", str(tmp_path / "demo")]) == 0
+    out = capsys.readouterr().out
+    assert f"split={folder.name}" in out and f"expert on {folder.name} (" in out and "split=val" not in out

@@ -1,33 +1,41 @@
-"""Training throughput: stock RecurrentPPO vs this package's fast path vs plain PPO.
+"""Training throughput: stock RecurrentPPO against the fast path, GT and ego, and the compute bound.
 
-All three train the same network (EgoNavExtractor; an LSTM for the recurrent two) on the same
-envs with the same PPO settings (the paper's: n_steps 128, 4 epochs, 2 minibatches), and the
-script prints environment steps per second overall and the time spent in the rollout phase
-(acting) and in the train() phase (PPO updates) separately, with ratios against stock. The fast
-path collects rollouts with oneDNN off (``FastRecurrentPPO.rollouts_without_onednn``); a fourth
-row collects them with oneDNN on, for comparison::
+Every row trains the same network (``EgoNavLstmPolicy``: the paper's CNN, a 256-unit LSTM) with
+the same PPO hyper-parameters (the paper's: n_steps 128, 4 epochs, 2 minibatches) on the same
+real env at the same number of envs, and the script prints env steps per second end to end, the
+time in the rollout phase (acting and env steps) and in the PPO updates, and ratios against the
+stock row:
 
-    python benchmarks/train_throughput.py --timesteps 2048 --width 64 --height 64
+* ``stock``: sb3-contrib's ``RecurrentPPO`` (its own LSTM loop) with SB3's ``SubprocVecEnv``;
+* ``fast GT``: ``FastRecurrentPPO`` (packed LSTM over the real steps of each minibatch, the
+  updates on ``--update-threads`` threads) with ``BatchedVecEnv`` workers, GT localization;
+* ``fast ego``: the same with the bundled noisy odometer in the loop at the vector level
+  (``VecLocalization``: one batched network call per vector step);
+* ``fast ego, per env`` (``--per-env-ego``): the odometer inside each env worker instead.
 
-``--vec-env batched`` runs the envs in :class:`~sb3_egonav.envs.batched.BatchedVecEnv` workers;
-``benchmarks/vec_env_throughput.py`` compares the vector envs and prints the compute bound.
+It then measures, in the same run, the compute bound
+``bound = workers / (t_env + t_act + E * t_upd)`` (``benchmarks/vec_env_throughput.py`` defines
+its parts: one env step in this process, the plain policy's acting cost per env at ``--n-envs``,
+one eager float32 forward + backward + Adam step per sample on one thread, E epochs) and prints
+each row's share of it, with the machine's load before and after::
 
-Use ``--fake`` to run on a synthetic env with the same observation space (no simulator).
+    python benchmarks/train_throughput.py --n-envs 8 --timesteps 4096
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import torch as th
-from sb3_contrib import RecurrentPPO
-from stable_baselines3 import PPO
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from sb3_egonav.policies import EgoNavExtractor, EgoNavLstmPolicy, FastRecurrentPPO
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from vec_env_throughput import _load, _policy, measure_t_act, measure_t_env, measure_t_upd  # noqa: E402
 
 
 def _timed(model: Any) -> dict[str, float]:
@@ -50,95 +58,112 @@ def _timed(model: Any) -> dict[str, float]:
     return times
 
 
-def _onednn_rollouts(model: FastRecurrentPPO) -> FastRecurrentPPO:
-    """The fast path with rollouts collected with oneDNN on (as before it was switched off)."""
-    model.rollouts_without_onednn = False
-    return model
+def _rows(args: argparse.Namespace) -> list[tuple[str, Callable[[], Any], Callable[[Any], Any]]]:
+    """``(name, build the vec env, build the model)`` of each row."""
+    from sb3_contrib import RecurrentPPO
+
+    from sb3_egonav.make import make_vec_env
+    from sb3_egonav.policies import EgoNavLstmPolicy, FastRecurrentPPO, paper_ppo_kwargs
+
+    env = dict(n_envs=args.n_envs, preset=args.preset, split=args.split, seed=0, width=args.width,
+               height=args.height)
+    ego = dict(localization="ego", odometer=args.odometer)
+    ppo = dict(seed=0, device=args.device, **paper_ppo_kwargs(args.n_envs, args.n_steps))
+    lstm = dict(lstm_hidden_size=args.lstm_hidden)
+
+    def stock(venv: Any) -> Any:
+        return RecurrentPPO(EgoNavLstmPolicy, venv, policy_kwargs=dict(fast_lstm=False, **lstm), **ppo)
+
+    def fast(venv: Any) -> Any:
+        return FastRecurrentPPO(EgoNavLstmPolicy, venv, policy_kwargs=lstm, update_threads=args.update_threads,
+                                **ppo)
+
+    batched = dict(vec_env_cls="batched", workers=args.workers)
+    rows = [
+        ("stock RecurrentPPO, SubprocVecEnv, GT", lambda: make_vec_env(vec_env_cls="subproc", **env), stock),
+        ("fast, BatchedVecEnv, GT", lambda: make_vec_env(**batched, **env), fast),
+        ("fast, BatchedVecEnv, ego (vector level)",
+         lambda: make_vec_env(**batched, **env, **ego, vec_localization=True), fast),
+    ]
+    if args.per_env_ego:
+        rows.append(("fast, BatchedVecEnv, ego (per env)", lambda: make_vec_env(**batched, **env, **ego), fast))
+    if args.skip_stock:
+        rows = rows[1:]
+    return rows
 
 
-def _make_envs(args: argparse.Namespace) -> Callable[[], VecEnv]:
-    if args.fake:
-        import pathlib
-        import sys
+def _bound(args: argparse.Namespace, workers: int) -> tuple[float, dict[str, float]]:
+    """The compute bound of this run's shapes and its parts (seconds)."""
+    from sb3_egonav.make import make_env
 
-        sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
-        from tests.policies.fakes import FakePointNavEnv
-
-        def fake() -> VecEnv:
-            return DummyVecEnv(
-                [lambda: FakePointNavEnv(args.width, args.height, max_steps=60)] * args.n_envs
-            )
-
-        return fake
-
-    def real() -> VecEnv:
-        from sb3_egonav.make import make_vec_env
-
-        extra = {"workers": args.workers} if args.vec_env == "batched" else {}
-        return make_vec_env(
-            args.n_envs, args.preset, args.split, seed=0, vec_env_cls=args.vec_env,
-            width=args.width, height=args.height, **extra,
-        )
-
-    return real
+    env_kwargs = dict(preset=args.preset, split=args.split, width=args.width, height=args.height)
+    probe = make_env(**env_kwargs)
+    policy = _policy(probe.observation_space, probe.action_space, args.lstm_hidden)
+    probe.close()
+    threads = th.get_num_threads()
+    th.set_num_threads(1)
+    try:
+        parts = {"t_env": measure_t_env(env_kwargs, steps=400), "t_act": measure_t_act(policy, args.n_envs),
+                 "t_upd": measure_t_upd(policy, args.n_envs, args.n_steps)}
+    finally:
+        th.set_num_threads(threads)
+    return workers / (parts["t_env"] + parts["t_act"] + 4 * parts["t_upd"]), parts
 
 
 def main() -> None:
     """Run the benchmark and print the table."""
+    from sb3_egonav.envs.batched import check_workers, usable_cores
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--timesteps", type=int, default=2048)
-    p.add_argument("--n-envs", type=int, default=2)
+    p.add_argument("--timesteps", type=int, default=4096)
+    p.add_argument("--n-envs", type=int, default=8)
     p.add_argument("--n-steps", type=int, default=128)
     p.add_argument("--width", type=int, default=64)
     p.add_argument("--height", type=int, default=64)
-    p.add_argument("--preset", default="habitat2019")
+    p.add_argument("--preset", default="noisy")
     p.add_argument("--split", default="train")
-    p.add_argument("--vec-env", default="dummy", choices=("dummy", "subproc", "batched"))
-    p.add_argument("--workers", type=int, default=None, help="with --vec-env batched (default: the cores)")
+    p.add_argument("--odometer", default="pretrained:noisy", help="the ego rows' odometer")
+    p.add_argument("--workers", type=int, default=None, help="BatchedVecEnv workers (default: the cores)")
+    p.add_argument("--update-threads", type=int, default=None, help="PPO update threads (default: the cores)")
     p.add_argument("--lstm-hidden", type=int, default=256)
-    p.add_argument("--threads", type=int, default=1)
     p.add_argument("--device", default="cpu")
-    p.add_argument("--fake", action="store_true", help="synthetic env with the same spaces")
+    p.add_argument("--per-env-ego", action="store_true", help="also the odometer inside each env worker")
+    p.add_argument("--skip-stock", action="store_true", help="leave out the (slow) stock row")
     args = p.parse_args()
-    th.set_num_threads(args.threads)
-    make = _make_envs(args)
-    common = dict(
-        n_steps=args.n_steps, batch_size=args.n_steps * args.n_envs // 2, n_epochs=4,
-        learning_rate=2.5e-4, seed=0, device=args.device, ent_coef=0.01,
-    )
-    lstm = dict(lstm_hidden_size=args.lstm_hidden)
-    variants: list[tuple[str, Callable[[VecEnv], Any]]] = [
-        ("RecurrentPPO (sb3-contrib, stock)", lambda env: RecurrentPPO(
-            EgoNavLstmPolicy, env, policy_kwargs=dict(fast_lstm=False, **lstm), **common)),
-        ("FastRecurrentPPO (fast path)", lambda env: FastRecurrentPPO(
-            EgoNavLstmPolicy, env, policy_kwargs=dict(fast_lstm=True, **lstm), **common)),
-        ("FastRecurrentPPO, oneDNN in rollouts", lambda env: _onednn_rollouts(FastRecurrentPPO(
-            EgoNavLstmPolicy, env, policy_kwargs=dict(fast_lstm=True, **lstm), **common))),
-        ("PPO (no LSTM, reference)", lambda env: PPO(
-            "MultiInputPolicy", env, policy_kwargs=dict(
-                features_extractor_class=EgoNavExtractor, normalize_images=False, net_arch=[]),
-            **common)),
-    ]
-    print(f"env: {'fake' if args.fake else args.preset + '/' + args.split} {args.width}x{args.height}, "
-          f"{args.n_envs} envs ({args.vec_env}), n_steps {args.n_steps}, 4 epochs, 2 minibatches, "
-          f"{args.timesteps} steps, torch threads {args.threads}, device {args.device}")
-    rows = []
-    for name, build in variants:
-        env = make()
-        model = build(env)
-        times = _timed(model)
-        t = time.perf_counter()
-        model.learn(args.timesteps)
-        total = time.perf_counter() - t
-        env.close()
-        steps = model.num_timesteps
-        rows.append((name, steps / total, times["rollout"], times["train"], steps))
-    stock = rows[0]
-    print(f"{'variant':36s} {'steps/s':>8s} {'rollout s':>10s} {'train s':>8s} "
-          f"{'x stock (all)':>13s} {'x stock (rollout)':>17s} {'x stock (train)':>15s}")
-    for name, sps, roll, train, _ in rows:
-        print(f"{name:36s} {sps:8.1f} {roll:10.2f} {train:8.2f} {sps / stock[1]:13.2f} "
-              f"{stock[2] / max(roll, 1e-9):17.2f} {stock[3] / max(train, 1e-9):15.2f}")
+    cores = usable_cores()
+    args.workers = check_workers(args.n_envs, args.workers or min(cores, args.n_envs))
+    args.update_threads = args.update_threads or cores
+    th.set_num_threads(1)
+    print(f"env {args.preset}/{args.split} {args.width}x{args.height}, {args.n_envs} envs, {args.workers} "
+          f"workers, {cores} usable cores, n_steps {args.n_steps}, 4 epochs, 2 minibatches, "
+          f"{args.timesteps} steps, update threads {args.update_threads}, device {args.device}")
+    print(_load())
+    results = []
+    for name, make, build in _rows(args):
+        venv = make()
+        try:
+            model = build(venv)
+            times = _timed(model)
+            t = time.perf_counter()
+            model.learn(args.timesteps)
+            total = time.perf_counter() - t
+        finally:
+            venv.close()
+        results.append((name, model.num_timesteps / total, times["rollout"], times["train"]))
+        print(f"  {name}: {results[-1][1]:.1f} steps/s ({_load()})", flush=True)
+    bound, parts = _bound(args, args.workers)
+    print(f"\ncompute bound {bound:.0f} steps/s = {args.workers} / (t_env {parts['t_env'] * 1e3:.2f} + t_act "
+          f"{parts['t_act'] * 1e3:.2f} + 4 x t_upd {parts['t_upd'] * 1e3:.3f}) ms")
+    ref = results[0]
+    print(f"\n{'variant':42s} {'steps/s':>8s} {'rollout s':>10s} {'update s':>9s} {'x first':>8s} "
+          f"{'of bound':>8s}")
+    for name, sps, roll, train in results:
+        print(f"{name:42s} {sps:8.1f} {roll:10.2f} {train:9.2f} {sps / ref[1]:8.2f} {sps / bound:8.0%}")
+    gt = [r for r in results if r[0].endswith("GT") and r[0].startswith("fast")]
+    for name, sps, *_ in results:
+        if "ego" in name and gt:
+            print(f"{name}: {sps / gt[0][1]:.0%} of the fast GT row's steps/s")
+    print(f"\n{_load()}, pid {os.getpid()}")
 
 
 if __name__ == "__main__":

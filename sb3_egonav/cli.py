@@ -705,6 +705,12 @@ def _add_train_policy(p: argparse.ArgumentParser) -> None:
     p.add_argument("--critic-warmup-steps", type=_non_negative, default=0,
                    help="PPO steps with the actor frozen (only the critic learns) at the start")
     p.add_argument("--threads", type=_positive, default=1, help="torch threads")
+    p.add_argument("--update-threads", type=_positive, default=None,
+                   help="torch threads of the PPO updates (default: --threads); the env workers wait "
+                   "while the update runs, so it may use every core")
+    p.add_argument("--vec-localization", action="store_true",
+                   help="localize all envs at once in this process (one batched odometer call per "
+                   "vector step) instead of one odometer per env in the env workers")
     p.set_defaults(func=_train_policy)
 
 
@@ -723,7 +729,8 @@ def _train_policy(args: argparse.Namespace) -> int:
         env_kwargs=env_kwargs, verbose=1, bc_kwargs=bc_kwargs, init_from=args.init_from,
         vec_env_cls="ray" if args.ray else args.vec_env, workers=args.workers,
         ray_address=None if args.ray in (None, "local") else args.ray, critic_warmup_steps=args.critic_warmup_steps,
-        checkpoint_freq=args.checkpoint_freq, **ppo_kwargs,
+        checkpoint_freq=args.checkpoint_freq, vec_localization=args.vec_localization, **ppo_kwargs,
+        **({"update_threads": args.update_threads} if args.update_threads else {}),
     )
     print(path)
     return 0

@@ -4,7 +4,9 @@ the gymnasium ids point here."""
 
 from __future__ import annotations
 
+import os
 import sys
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -97,6 +99,7 @@ def make_vec_env(
     workers: int | None = None,
     ray_address: str | None = None,
     vec_localization: bool = False,
+    egl_devices: Sequence[int] | None = None,
     **kwargs: Any,
 ):
     """An SB3 ``VecEnv`` of ``n_envs`` PointNav envs (env ``i`` seeded with ``seed + i``).
@@ -117,6 +120,9 @@ def make_vec_env(
             ground-truth localization and the ``localization`` / ``odometer`` / ``expose_pose``
             given here are applied to all of them in this process, one batched odometer call per
             vector step, instead of one odometer per env inside each env's process.
+        egl_devices: with ``renderer="egl"``: the EGL devices (GPUs) to render on, spread over the
+            worker processes (``EGL_VISIBLE_DEVICES`` of worker ``w`` is ``egl_devices[w % len]``;
+            with ``"subproc"`` each env is a worker).
         **kwargs: passed to :func:`make_env` (odometers must be picklable: pass a checkpoint path).
 
     Whichever ``vec_env_cls``, env ``i`` is built and seeded the same way, so the same actions
@@ -146,9 +152,13 @@ def make_vec_env(
 
         workers = check_workers(n_envs, workers)
     subproc = vec_env_cls == "subproc" and n_envs > 1
+    devices = _check_egl_devices(egl_devices, kwargs, vec_env_cls, n_envs)
+    per_worker = n_envs // workers if vec_env_cls in ("batched", "ray") else 1
 
     def factory(i: int):
         def _init():
+            if devices:  # before the env loads pybullet's EGL plugin, which reads it
+                os.environ["EGL_VISIBLE_DEVICES"] = str(devices[(i // per_worker) % len(devices)])
             env = make_env(preset, split, seed=seed + i, **kwargs)
             if subproc and "torch" in sys.modules:  # a worker process that runs an odometer
                 sys.modules["torch"].set_num_threads(1)
@@ -165,7 +175,7 @@ def make_vec_env(
             raise ValueError(f"localization={kind!r} with odometer={layer.get('odometer')!r}: an odometer "
                              "is needed with localization='ego' and only then")
         venv = make_vec_env(n_envs, preset, split, seed=seed, vec_env_cls=vec_env_cls, monitor=monitor,
-                            workers=workers, ray_address=ray_address, **kwargs)
+                            workers=workers, ray_address=ray_address, egl_devices=egl_devices, **kwargs)
         from sb3_egonav.wrappers.vec_localization import VecLocalization  # stable-baselines3
 
         try:
@@ -194,6 +204,22 @@ def make_vec_env(
 
 _MAKE_ENV_KEYS = {"localization", "odometer", "render_mode", "expose_pose", "privileged", "episodes",
                   "episodes_per_scene", "scenes"}
+
+
+def _check_egl_devices(devices: Sequence[int] | None, kwargs: dict[str, Any], vec_env_cls: str, n_envs: int) -> list[int]:
+    """The EGL device indices, checked: non-negative integers, with the EGL renderer, in worker
+    processes (one process cannot render on several)."""
+    if devices is None:
+        return []
+    out = [int(d) for d in devices]
+    if not out or any(d < 0 for d in out) or any(float(d) != float(o) for d, o in zip(out, devices)):
+        raise ValueError(f"egl_devices must be a non-empty list of device indices >= 0, got {devices!r}")
+    if kwargs.get("renderer") != "egl":
+        raise ValueError("egl_devices is only used with renderer='egl'")
+    if (vec_env_cls == "dummy" or n_envs == 1) and len(set(out)) > 1:
+        raise ValueError("envs in one process render on one EGL device: use vec_env_cls='batched' or 'subproc' "
+                         "to spread them over several")
+    return out
 
 
 def _check_picklable(odometer: Any) -> None:

@@ -8,6 +8,8 @@
   (batch statistics would depend on the padding of recurrent minibatches and on batch size).
 * :func:`freeze_trace` — a module traced and frozen by TorchScript, checked against the eager
   module; ``None`` (with a warning) when tracing fails or disagrees.
+* :func:`resolve_device` — a device name checked against the machine (``"cuda"`` without a GPU
+  is an error naming it, raised before any worker starts).
 
 The modules are built in a fixed order, so a seeded construction draws the same initial weights
 whichever model builds them, and the submodule names are those of the models' checkpoints.
@@ -31,6 +33,7 @@ __all__ = [
     "basic_block_layers",
     "BasicBlock",
     "freeze_trace",
+    "resolve_device",
 ]
 
 #: ``(out channels, kernel, stride)`` of the paper CNN's three convolutions.
@@ -191,3 +194,26 @@ def freeze_trace(
                       stacklevel=stacklevel + 1)
         return None
     return traced
+
+
+def resolve_device(device: str | torch.device) -> torch.device:
+    """The torch device ``device`` names (``"auto"``: the GPU when there is one), checked.
+
+    Raises:
+        ValueError: An unknown device name, or a CUDA device on a machine without one (or with
+            fewer GPUs than its index needs).
+    """
+    if isinstance(device, str) and device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as exc:
+        raise ValueError(f"unknown device {device!r}; use 'cpu', 'cuda', 'cuda:<index>' or 'auto'") from exc
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {device!r} requested but this machine has no CUDA GPU "
+                             "(torch.cuda.is_available() is False); use 'cpu' or 'auto'")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"device {device!r} requested but this machine has "
+                             f"{torch.cuda.device_count()} CUDA GPU(s)")
+    return dev

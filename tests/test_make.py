@@ -104,6 +104,29 @@ def test_make_vec_env_errors():
         sb3_egonav.make_vec_env(2, "habitat2019", "tiny", vec_env_cls="dummy", fov=90)
 
 
+def test_egl_devices_are_checked_and_set_in_each_worker() -> None:
+    for bad, match in (([], "non-empty"), ([-1], ">= 0"), ([0.5], "indices")):
+        with pytest.raises(ValueError, match=match):
+            sb3_egonav.make_vec_env(2, "habitat2019", "tiny", vec_env_cls="subproc", renderer="egl", egl_devices=bad)
+    with pytest.raises(ValueError, match="renderer='egl'"):
+        sb3_egonav.make_vec_env(2, "habitat2019", "tiny", vec_env_cls="subproc", egl_devices=[0])
+    with pytest.raises(ValueError, match="one EGL device"):
+        sb3_egonav.make_vec_env(2, "habitat2019", "tiny", vec_env_cls="dummy", renderer="egl", egl_devices=[0, 1])
+    try:  # where EGL renders (a GPU driver or Mesa's software EGL), the workers render through it
+        probe = sb3_egonav.make_env("habitat2019", "tiny", renderer="egl", width=16, height=16)
+        probe.reset(seed=0)
+        probe.close()
+    except RuntimeError as exc:
+        pytest.skip(f"no EGL here: {exc}")
+    venv = sb3_egonav.make_vec_env(4, "habitat2019", "tiny", vec_env_cls="batched", workers=2, renderer="egl",
+                                   egl_devices=[0], width=16, height=16)
+    try:
+        obs = venv.reset()
+        assert float(obs["depth"].std()) > 0  # not blank
+    finally:
+        venv.close()
+
+
 def test_make_env_builds_a_refined_bundled_odometer() -> None:
     pytest.importorskip("small_gicp")
     from sb3_egonav.agents.classic import GeometricOdometer

@@ -575,6 +575,10 @@ def evaluate(agent: Any, *args: Any, **kwargs: Any) -> EvaluationResult:
         cfg = EvaluationConfig(*args, **kwargs)
     preset, split, localization, odometer, seed = cfg.preset, cfg.split, cfg.localization, cfg.odometer, cfg.seed
     agent_name, deterministic, device = cfg.agent_name, cfg.deterministic, cfg.device
+    if str(device).startswith("cuda"):  # a GPU that is not there: an error before any worker starts
+        from sb3_egonav.networks import resolve_device  # torch
+
+        resolve_device(device)
     if agent_name is None:
         agent_name = default_agent_name(agent)
     env_args: dict[str, Any] = dict(cfg.env_kwargs or {})

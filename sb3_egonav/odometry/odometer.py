@@ -40,7 +40,7 @@ import torch
 
 from sb3_egonav.actions import STOP
 from sb3_egonav.fileio import atomic_write_bytes
-from sb3_egonav.networks import freeze_trace
+from sb3_egonav.networks import freeze_trace, resolve_device
 from sb3_egonav.odometry.base import BaseOdometer, DeadReckoningOdometer, OracleOdometer
 from sb3_egonav.odometry.models import FLIP_SIGN, build_model, flip_actions
 
@@ -609,11 +609,4 @@ class _FromInitial(torch.nn.Module):
 
 
 def _resolve_device(device: str | torch.device) -> torch.device:
-    if isinstance(device, torch.device):
-        return device
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        return torch.device(device)
-    except RuntimeError as exc:
-        raise ValueError(f"unknown device {device!r}; use 'cpu', 'cuda' or 'auto'") from exc
+    return resolve_device(device)

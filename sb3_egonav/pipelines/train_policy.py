@@ -30,6 +30,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, Check
 
 from sb3_egonav.evaluation import evaluate
 from sb3_egonav.make import make_env, make_vec_env
+from sb3_egonav.networks import resolve_device
 from sb3_egonav.pipelines.bc import behaviour_cloning
 from sb3_egonav.policies.aux_ppo import AUX_KINDS, AuxLossRecurrentPPO
 from sb3_egonav.policies.fast_recurrent import FastRecurrentPPO
@@ -252,6 +253,9 @@ class TrainPolicyConfig:
             ``init_from`` policy.
         ray_address: With ``vec_env_cls="ray"``: the Ray cluster to join (``"HOST:PORT"`` or
             ``"auto"``; default: a local Ray instance).
+        vec_localization: Localize all envs at once in the training process (one batched odometer
+            call per vector step, :class:`~sb3_egonav.wrappers.vec_localization.VecLocalization`)
+            instead of one odometer per env in the env workers.
         ppo_kwargs: Overrides of :func:`~sb3_egonav.policies.paper_ppo_kwargs` / other
             ``RecurrentPPO`` arguments.
 
@@ -289,6 +293,7 @@ class TrainPolicyConfig:
     init_from: str | Path | None = None
     critic_warmup_steps: int = 0
     ray_address: str | None = None
+    vec_localization: bool = False
     ppo_kwargs: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -339,7 +344,8 @@ class TrainPolicyConfig:
             warm_start_bc_episodes=self.warm_start_bc_episodes, seed=self.seed, env_kwargs=self.env_kwargs,
             split=self.split, eval_split=self.eval_split, fast=self.fast,
             init_from=None if self.init_from is None else str(self.init_from),
-            critic_warmup_steps=int(self.critic_warmup_steps),
+            critic_warmup_steps=int(self.critic_warmup_steps), vec_env_cls=self.vec_env_cls,
+            workers=self.workers, vec_localization=self.vec_localization,
             ppo_kwargs={k: repr(v) for k, v in self.ppo_kwargs.items()},
             policy_kwargs={k: repr(v) for k, v in (self.policy_kwargs or {}).items()},
         )
@@ -363,12 +369,13 @@ def train_policy(*args: Any, **kwargs: Any) -> Path:
         names = {f.name for f in fields(TrainPolicyConfig)}
         ppo = {**kwargs.pop("ppo_kwargs", {}), **{k: kwargs.pop(k) for k in list(kwargs) if k not in names}}
         cfg = TrainPolicyConfig(*args, **kwargs, ppo_kwargs=ppo)
+    resolve_device(cfg.device)  # a GPU that is not there: an error before any worker starts
     out = cfg.run_dir
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(cfg.summary(), indent=2))
     ray = {"ray_address": cfg.ray_address} if cfg.ray_address is not None else {}
     vec_env = make_vec_env(cfg.n_envs, cfg.preset, cfg.split, seed=cfg.seed, vec_env_cls=cfg.vec_env_cls,
-                           workers=cfg.workers, **ray, **cfg.env_args)
+                           workers=cfg.workers, vec_localization=cfg.vec_localization, **ray, **cfg.env_args)
     try:
         model, resumed = build_model(cfg, vec_env)
         if not resumed:

@@ -379,6 +379,16 @@ class FastRecurrentPPO(RecurrentPPO):
     #: process's own setting.
     rollouts_without_onednn: bool = True
 
+    def __init__(self, *args: Any, update_threads: int | None = None, **kwargs: Any) -> None:
+        """sb3-contrib's ``RecurrentPPO`` arguments, and ``update_threads``: torch threads for the
+        PPO updates (``train``) on the CPU, restored afterwards (None: the process's setting).
+        The vector env's workers wait while the update runs, so the update may use every core
+        while rollouts act on one thread."""
+        if update_threads is not None and int(update_threads) < 1:
+            raise ValueError(f"update_threads must be >= 1 or None, got {update_threads}")
+        self.update_threads = None if update_threads is None else int(update_threads)
+        super().__init__(*args, **kwargs)
+
     def collect_rollouts(self, *args: Any, **kwargs: Any) -> bool:
         """sb3-contrib's rollout collection, with oneDNN off on the CPU (see
         :attr:`rollouts_without_onednn`)."""
@@ -403,15 +413,21 @@ class FastRecurrentPPO(RecurrentPPO):
         self.rollout_buffer = cls(*args, **kwargs)  # type: ignore[arg-type]
 
     def train(self) -> None:
-        """sb3-contrib's ``RecurrentPPO.train``, then ``train/aux_loss`` logged: the mean over
-        the minibatches of the policy's ``last_aux_loss``, when it reports one."""
+        """sb3-contrib's ``RecurrentPPO.train`` (on ``update_threads`` threads, if set), then
+        ``train/aux_loss`` logged: the mean over the minibatches of the policy's ``last_aux_loss``,
+        when it reports one."""
         policy = self.policy
         aux_losses: list[float] = []
         if isinstance(policy, FastLstmMixin):
             policy._aux_loss_log = aux_losses
+        threads = getattr(self, "update_threads", None) if self.device.type == "cpu" else None
+        previous = th.get_num_threads()
+        if threads is not None:
+            th.set_num_threads(threads)
         try:
             super().train()
         finally:
+            th.set_num_threads(previous)
             if isinstance(policy, FastLstmMixin):
                 policy._aux_loss_log = None
         if aux_losses:

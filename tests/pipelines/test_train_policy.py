@@ -145,6 +145,33 @@ def test_batched_vec_env_trains_the_same_policy(tmp_path) -> None:
         train_policy("gt", out_dir=tmp_path / "x", **{**kw, "vec_env_cls": "batched", "n_envs": 3}, workers=2)
 
 
+def test_vector_level_localization_trains_the_same_policy(tmp_path) -> None:
+    """Ego localization (the oracle) at the vector level, in batched workers, with the updates
+    on 2 threads, trains the policy the per-env layer trains in one process: the estimates are
+    the same, so are the trajectories; the update's thread count moves only float rounding."""
+    kw = dict(total_timesteps=64, eval_freq=0, checkpoint_freq=0, odometer="oracle", **TINY)
+    per_env = train_policy("ego", out_dir=tmp_path / "p", **kw)
+    vec = train_policy("ego", out_dir=tmp_path / "v", **{**kw, "vec_env_cls": "batched"}, workers=2,
+                       vec_localization=True, update_threads=2)
+    a, b = FastRecurrentPPO.load(per_env), FastRecurrentPPO.load(vec)
+    assert b.update_threads == 2 and a.update_threads is None
+    ref = a.policy.state_dict()
+    for k, v in b.policy.state_dict().items():
+        th.testing.assert_close(v, ref[k], atol=1e-5, rtol=1e-4, msg=k)
+    assert th.get_num_threads() == 1  # restored after the updates
+    with pytest.raises(ValueError, match="update_threads"):
+        train_policy("gt", out_dir=tmp_path / "x", **{**kw, "odometer": None}, update_threads=0)
+
+
+def test_a_gpu_that_is_not_there_is_refused_before_any_worker_starts(tmp_path, monkeypatch) -> None:
+    from sb3_egonav.pipelines import train_policy as train_mod
+
+    monkeypatch.setattr(th.cuda, "is_available", lambda: False)
+    monkeypatch.setattr(train_mod, "make_vec_env", lambda *a, **k: pytest.fail("envs were built"))
+    with pytest.raises(ValueError, match="no CUDA GPU"):
+        train_policy("gt", total_timesteps=64, out_dir=tmp_path, device="cuda", **TINY)
+
+
 def test_train_policy_command_passes_the_vec_env_flags(monkeypatch) -> None:
     from sb3_egonav import cli
     from sb3_egonav.pipelines import train_policy as train_mod
@@ -157,6 +184,8 @@ def test_train_policy_command_passes_the_vec_env_flags(monkeypatch) -> None:
     assert (seen["vec_env_cls"], seen["ray_address"], seen["workers"]) == ("ray", "10.0.0.1:6379", 2)
     cli.main(["train-policy", "--ray", "--no-progress"])
     assert (seen["vec_env_cls"], seen["ray_address"]) == ("ray", None)
+    cli.main(["train-policy", "--vec-localization", "--update-threads", "2", "--no-progress"])
+    assert seen["vec_localization"] is True and seen["update_threads"] == 2
 
 
 def test_config_validates_and_collects_ppo_arguments(tmp_path) -> None:

@@ -43,7 +43,7 @@ class EpisodeSampling:
     """How the episodes of user scenes are sampled (``make_env(scenes=..., episodes=...)``).
 
     Attributes:
-        per_scene: episodes in each scene.
+        per_scene: episodes in each scene (a building's spread over its floors by navigable area).
         seed: the sampling seed: scene ``s`` draws from ``default_rng([seed, crc32(s)])``, so a
             scene's episodes do not depend on the other scenes of the set.
         criteria: the filters (Habitat's generator settings by default).

@@ -36,7 +36,7 @@ def test_samurai_episodes(samurai_env):
     eps = samurai_env.unwrapped.episodes
     assert len(eps) == 20
     assert [e.episode_id for e in eps[:2]] == ["samurai_00000", "samurai_00001"]
-    # no absolute path; the monastery has a second walkable level (7.3 m up), a scene of its own
+    # no absolute path; the flat tops of the monastery's buildings (7.3 m up) are a floor of their own
     assert {e.scene_id for e in eps} == {"samurai.urdf", "samurai.urdf#floor1"}
     assert all(1.0 <= e.geodesic_distance <= 30.0 for e in eps)
     assert samurai_env.unwrapped.scenes.spec("samurai.urdf").wall_height < 40.0

@@ -5,9 +5,13 @@ resumed run that keeps the finished stages, and a failing stage that names itsel
 from __future__ import annotations
 
 import hashlib
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 import zipfile
-from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -15,25 +19,16 @@ import pytest
 from sb3_egonav.envs.ray_vec_env import ray_available
 from sb3_egonav.pipelines import reproduce as module
 from sb3_egonav.pipelines.ray_stages import StageError
+from tests.pipelines.reproduce_tiny import KW, patch
 
 pytestmark = pytest.mark.skipif(not ray_available(), reason='the Ray backend is an optional extra: pip install -e ".[ray]"')
-
-# the smoke size, smaller: one house of VO data, one cloned episode, no DAgger or PPO, 2 episodes
-TINY = replace(module.SIZES["smoke"], pairs_per_scene=8, val_pairs_per_scene=4, bc_episodes=1, dagger_iters=0,
-               ppo_timesteps=0, eval_episodes=2, resolution=40, vo_scenes=1, n_envs=1)
-# three rows: a policy without localization, one with the noiseless odometer (it waits for that
-# odometer), one with GT localization
-ROWS = {"noiseless": [r for r in module._ROWS["noiseless"]
-                      if r[0] in ("no-localization", "ego-localization", "GT-localization")]}
-KW = dict(size="tiny", tables=["noiseless"], n_workers=1, progress=False)
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module", autouse=True)
 def tiny_size():
     with pytest.MonkeyPatch.context() as mp:
-        mp.setitem(module.SIZES, "tiny", TINY)
-        mp.setattr(module, "_ROWS", ROWS)
-        mp.setattr(module, "_figures", lambda *args: None)  # the figures are the driver's, as before
+        patch(mp)
         yield
 
 
@@ -65,7 +60,7 @@ def _artifacts(out: Path) -> dict[str, object]:
     """What the stages made: weights, records and aggregates (with the folder's own path, which
     the records name in their odometer, left out)."""
     arts: dict[str, object] = {f"odometer {p.stem}": _odometer_weights(p) for p in (out / "odometers").glob("[!.]*.pt")}
-    arts.update({f"policy {p.parent.name}": _policy_weights(p) for p in (out / "policies").glob("*/final_model.zip")})
+    arts.update({f"policy {p.parent.name}": _policy_weights(p) for p in (out / "policies").glob("[!.]*/final_model.zip")})
     arts.update({f"eval {p.name}": p.read_bytes().replace(str(out).encode(), b"OUT")
                  for p in (out / "eval" / "noiseless").iterdir()})
     return arts
@@ -115,6 +110,49 @@ def test_an_interrupted_run_resumes_from_the_finished_stages(ray_run, tmp_path) 
     before = {d: _mtimes(out, f"{d}/**/*") for d in ("egomotion", "odometers", "policies", "eval")}
     assert module.reproduce(out, backend="ray", **KW) == tables
     assert {d: _mtimes(out, f"{d}/**/*") for d in before} == before
+
+
+def _running_stages() -> list[int]:
+    """The processes running a stage's task now (Ray titles a worker with its task's name)."""
+    pids = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            if Path("/proc", pid, "cmdline").read_bytes().startswith((b"ray::odometer ", b"ray::policy ", b"ray::eval ")):
+                pids.append(int(pid))
+        except OSError:
+            pass
+    return pids
+
+
+def _wait(condition, timeout_s: float, what: str) -> None:
+    deadline = time.time() + timeout_s
+    while not condition():
+        assert time.time() < deadline, f"waited {timeout_s} s for {what}"
+        time.sleep(0.2)
+
+
+def test_a_killed_run_resumes_after_its_odometers(ray_run, local_ray, tmp_path) -> None:
+    """The driver killed once the odometers are written (its policies' tasks then die with it)."""
+    done, tables = ray_run
+    out = tmp_path / "killed"
+    address = local_ray.get_runtime_context().gcs_address
+    driver = subprocess.Popen([sys.executable, "-m", "tests.pipelines.reproduce_tiny", str(out), address], cwd=ROOT,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _wait(lambda: all((out / "odometers" / f"{s}.pt").exists() for s in ("noiseless", "noisy")), 120,
+              "the odometers")
+        _wait(_running_stages, 30, "the policies' tasks")
+    finally:
+        driver.send_signal(signal.SIGKILL)
+        driver.wait()
+    _wait(lambda: not _running_stages(), 30, "Ray to end the killed driver's tasks")
+    odometers = _mtimes(out, "odometers/*.pt")
+    assert not (out / "eval" / "noiseless" / "GT_localization.json").exists()  # killed before the end
+    assert module.reproduce(out, backend="ray", **KW) == tables
+    assert _mtimes(out, "odometers/*.pt") == odometers
+    remote = _artifacts(out)
+    for key, value in _artifacts(done).items():
+        assert remote[key] == value, key
 
 
 def test_a_failing_stage_names_itself_and_the_others_are_kept(ray_run, tmp_path, monkeypatch) -> None:

@@ -1,0 +1,37 @@
+"""The reproduction at a tiny size, for the Ray stage tests: the size, the rows, and a command
+that runs it (``python -m tests.pipelines.reproduce_tiny OUT RAY_ADDRESS``) for a test to kill."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+
+from sb3_egonav.pipelines import reproduce as module
+
+# the smoke size, smaller: one house of VO data, one cloned episode, no DAgger or PPO, 2 episodes
+TINY = replace(module.SIZES["smoke"], pairs_per_scene=8, val_pairs_per_scene=4, bc_episodes=1, dagger_iters=0,
+               ppo_timesteps=0, eval_episodes=2, resolution=40, vo_scenes=1, n_envs=1)
+# three rows: a policy without localization, one with the noiseless odometer (it waits for that
+# odometer), one with GT localization
+ROWS = {"noiseless": [r for r in module._ROWS["noiseless"]
+                      if r[0] in ("no-localization", "ego-localization", "GT-localization")]}
+KW = dict(size="tiny", tables=["noiseless"], n_workers=1, progress=False)
+
+
+def patch(mp) -> None:
+    """Make ``reproduce(size="tiny")`` the tiny reproduction (``mp``: a ``pytest.MonkeyPatch``)."""
+    mp.setitem(module.SIZES, "tiny", TINY)
+    mp.setattr(module, "_ROWS", ROWS)
+    mp.setattr(module, "_figures", lambda *args: None)  # the figures are the driver's, as before
+
+
+def main(out: str, address: str) -> None:
+    import pytest
+
+    with pytest.MonkeyPatch.context() as mp:
+        patch(mp)
+        module.reproduce(out, backend="ray", ray_address=address, **KW)
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:3])

@@ -182,12 +182,14 @@ class Odometer(BaseOdometer):
         self._model = value
         self._traced, self._traced_key, self._traced_tensors = None, None, None
         self._traced_from, self._traced_from_key = None, None
+        self._batch_traces: dict[tuple[int, ...], Any] = {}
 
     def __getstate__(self) -> dict[str, Any]:
         """Pickle without the traced copy (it is re-made on the first call after loading)."""
         state = self.__dict__.copy()
         state["_traced"], state["_traced_key"], state["_traced_tensors"] = None, None, None
         state["_traced_from"], state["_traced_from_key"] = None, None
+        state["_batch_traces"] = {}
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -436,9 +438,27 @@ class Odometer(BaseOdometer):
             self.trace = False
         return traced
 
+    def _batch_model(self, x: torch.Tensor, a: torch.Tensor | None) -> Any:
+        """The network for a batch of ``x.shape[0]`` rows: a frozen trace per batch size when
+        enabled (the vector-level localization calls it with one size every step); the last
+        :data:`_BATCH_TRACES` sizes are kept."""
+        if not self.trace:
+            return self.model
+        key = (int(x.shape[0]), *self._weights_key())
+        traces: dict[tuple[int, ...], Any] = self.__dict__.setdefault("_batch_traces", {})
+        if key in traces:
+            return traces[key]
+        while len(traces) >= _BATCH_TRACES:
+            traces.pop(next(iter(traces)))
+        traced = self._make_trace(self.model, (x,) if a is None else (x, a))
+        if traced is None:
+            return self.model
+        traces[key] = traced
+        return traced
+
     def _run(self, x: torch.Tensor, actions: torch.Tensor, flip: bool, single: bool = False) -> torch.Tensor:
         a = actions if self.action_conditioning else None
-        model = self._single_step_model(x, a) if single else self.model
+        model = self._single_step_model(x, a) if single else self._batch_model(x, a)
         return self._unflip((model(x) if a is None else model(x, a)) * self._std_t, flip)
 
     def _unflip(self, out: torch.Tensor, flip: bool) -> torch.Tensor:
@@ -606,6 +626,10 @@ class _FromInitial(torch.nn.Module):
 
     def forward(self, x: torch.Tensor, actions: torch.Tensor, initial: torch.Tensor) -> torch.Tensor:
         return self.model(x, actions, initial=initial)
+
+
+#: Batch sizes whose traces an :class:`Odometer` keeps.
+_BATCH_TRACES = 4
 
 
 def _resolve_device(device: str | torch.device) -> torch.device:

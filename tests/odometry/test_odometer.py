@@ -122,6 +122,36 @@ def test_traced_single_steps_match_eager_and_follow_weight_changes() -> None:
     np.testing.assert_allclose(again.predict(a, b, MOVE_FORWARD), eager.predict(a, b, MOVE_FORWARD), atol=1e-6)
 
 
+def test_traced_batches_match_eager_per_batch_size_and_follow_weight_changes(monkeypatch) -> None:
+    import pickle
+
+    import sb3_egonav.odometry.odometer as odometer_module
+
+    monkeypatch.setattr(odometer_module, "_BATCH_TRACES", 2)
+    odo, eager = _geometric_odometer(), _geometric_odometer()
+    eager.trace = False
+    rng = np.random.default_rng(3)
+
+    def batch(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        a = rng.random((n, 1, 64, 64), dtype=np.float32) * 0.5 + 0.1
+        b = np.clip(a + 0.02 * rng.standard_normal(a.shape).astype(np.float32), 0, 1)
+        return a, b, rng.integers(1, 4, n)
+
+    for n in (3, 5, 3):
+        src, tgt, actions = batch(n)
+        np.testing.assert_allclose(odo.predict_batch(src, tgt, actions), eager.predict_batch(src, tgt, actions),
+                                   atol=1e-6)
+    assert sorted(k[0] for k in odo._batch_traces) == [6, 10]  # one per size (flip-averaged rows)
+    assert not eager._batch_traces
+    with torch.no_grad():  # an optimizer step re-makes the trace
+        for net in (odo.model, eager.model):
+            next(net.parameters()).add_(0.05)
+    np.testing.assert_allclose(odo.predict_batch(src, tgt, actions), eager.predict_batch(src, tgt, actions), atol=1e-6)
+    odo.predict_batch(*batch(1))  # a third size: the oldest trace goes
+    assert len(odo._batch_traces) == 2 and (2,) == next(reversed(odo._batch_traces))[:1]
+    assert not pickle.loads(pickle.dumps(odo))._batch_traces
+
+
 def test_refine_iterations_are_validated() -> None:
     odo = _geometric_odometer()
     for bad in (0, -1, 1.5, True):

@@ -156,6 +156,19 @@ def test_the_ray_backend_runs_every_stage_as_a_task(tmp_path, stages):
     assert stages.ray[-1]["stages"] == []
 
 
+def test_the_ray_stages_replace_what_an_interrupted_local_run_left(tmp_path, stages):
+    # a local run stopped while training the noisy odometer and the GT policy
+    (tmp_path / "odometers").mkdir()
+    (tmp_path / "odometers" / "noisy.pt").write_text("epoch 1 of 8")
+    (tmp_path / "odometers" / "noisy.pt.train_state").write_text("state")
+    (tmp_path / "policies" / "gt" / "checkpoints").mkdir(parents=True)
+    reproduce(tmp_path, size="smoke", tables=["noiseless"], progress=False, backend="ray")
+    assert (tmp_path / "odometers" / "noisy.pt").read_text() == "odometer"
+    assert not list((tmp_path / "odometers").glob("*train_state"))
+    assert sorted(p.name for p in (tmp_path / "policies" / "gt").iterdir()) == ["final_model.zip"]
+    assert not list(tmp_path.glob("*/.*partial*"))
+
+
 def test_the_local_backend_collects_in_two_processes(tmp_path, stages):
     reproduce(tmp_path, size="smoke", n_workers=1, tables=["noiseless"], progress=False)
     assert [kw.get("backend", "local") for kw in stages.collections] == ["local", "local"]

@@ -83,13 +83,19 @@ def _rows(args: argparse.Namespace) -> list[tuple[str, Callable[[], Any], Callab
         ("stock RecurrentPPO, SubprocVecEnv, GT", lambda: make_vec_env(vec_env_cls="subproc", **env), stock),
         ("fast, BatchedVecEnv, GT", lambda: make_vec_env(**batched, **env), fast),
         ("fast, BatchedVecEnv, ego (vector level)",
-         lambda: make_vec_env(**batched, **env, **ego, vec_localization=True), fast),
+         lambda: _threaded(make_vec_env(**batched, **env, **ego, vec_localization=True), args.update_threads), fast),
     ]
     if args.per_env_ego:
         rows.append(("fast, BatchedVecEnv, ego (per env)", lambda: make_vec_env(**batched, **env, **ego), fast))
     if args.skip_stock:
         rows = rows[1:]
     return rows
+
+
+def _threaded(venv: Any, threads: int) -> Any:
+    """The vector-level odometer on ``threads`` threads (it runs while the workers wait)."""
+    venv.threads = threads
+    return venv
 
 
 def _bound(args: argparse.Namespace, workers: int) -> tuple[float, dict[str, float]]:

@@ -255,7 +255,8 @@ class TrainPolicyConfig:
             ``"auto"``; default: a local Ray instance).
         vec_localization: Localize all envs at once in the training process (one batched odometer
             call per vector step, :class:`~sb3_egonav.wrappers.vec_localization.VecLocalization`)
-            instead of one odometer per env in the env workers.
+            instead of one odometer per env in the env workers; the call runs on the model's
+            ``update_threads`` (it too runs while the workers wait).
         ppo_kwargs: Overrides of :func:`~sb3_egonav.policies.paper_ppo_kwargs` / other
             ``RecurrentPPO`` arguments.
 
@@ -378,6 +379,8 @@ def train_policy(*args: Any, **kwargs: Any) -> Path:
                            workers=cfg.workers, vec_localization=cfg.vec_localization, **ray, **cfg.env_args)
     try:
         model, resumed = build_model(cfg, vec_env)
+        if cfg.vec_localization:  # the batched odometer also runs while the env workers wait
+            vec_env.threads = getattr(model, "update_threads", None)
         if not resumed:
             warm_start(cfg, model)
         remaining = int(cfg.total_timesteps) - int(model.num_timesteps)

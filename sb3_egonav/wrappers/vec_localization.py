@@ -116,6 +116,9 @@ class VecLocalization(VecEnvWrapper):
         expose_pose: Add the observation key ``"pose_estimate"`` (pose relative to the start).
         device: Device of an odometer loaded from a checkpoint.
         check: Check the odometer's input contract against the envs' sensors.
+        threads: Torch threads of the batched network call on the CPU (None: the process's
+            setting). The env workers wait while it runs, so it may use every core; on a machine
+            busy with other work keep it at 1.
 
     Raises:
         ValueError: An unknown ``kind``, ``"ego"`` without an odometer (or another kind with one),
@@ -130,7 +133,11 @@ class VecLocalization(VecEnvWrapper):
         expose_pose: bool = False,
         device: str = "cpu",
         check: bool = True,
+        threads: int | None = None,
     ) -> None:
+        if threads is not None and int(threads) < 1:
+            raise ValueError(f"threads must be >= 1 or None, got {threads}")
+        self.threads = None if threads is None else int(threads)
         if kind not in LOCALIZATION_KINDS:
             raise ValueError(f"unknown localization {kind!r}; choose one of {LOCALIZATION_KINDS}")
         if (kind == "ego") != (odometer is not None):
@@ -270,17 +277,31 @@ class VecLocalization(VecEnvWrapper):
                 groups.setdefault(id(real), []).append(i)
                 nets[id(real)] = real
         rows: dict[int, np.ndarray] = {}
-        for key, envs in groups.items():
-            src = [self._prev[i] for i in envs]
-            tgt = [targets[i] for i in envs]
-            rgb = "rgb" in src[0] and "rgb" in tgt[0]
-            out = nets[key].predict_batch(
-                np.stack([s["depth"] for s in src]), np.stack([t["depth"] for t in tgt]), self._actions[envs],
-                rgb_src=np.stack([s["rgb"] for s in src]) if rgb else None,
-                rgb_tgt=np.stack([t["rgb"] for t in tgt]) if rgb else None,
-            )
-            rows.update({i: np.asarray(row, dtype=np.float64) for i, row in zip(envs, out)})
+        if not groups:
+            return rows
+        import torch  # the networks already loaded it
+
+        previous = torch.get_num_threads()
+        if self.threads is not None:
+            torch.set_num_threads(self.threads)
+        try:
+            for key, envs in groups.items():
+                rows.update(self._batch_rows(nets[key], envs, targets))
+        finally:
+            torch.set_num_threads(previous)
         return rows
+
+    def _batch_rows(self, network: Any, envs: list[int], targets: list[dict[str, Any]]) -> dict[int, np.ndarray]:
+        """One ``predict_batch`` call of ``network`` for the envs ``envs``."""
+        src = [self._prev[i] for i in envs]
+        tgt = [targets[i] for i in envs]
+        rgb = "rgb" in src[0] and "rgb" in tgt[0]
+        out = network.predict_batch(
+            np.stack([s["depth"] for s in src]), np.stack([t["depth"] for t in tgt]), self._actions[envs],
+            rgb_src=np.stack([s["rgb"] for s in src]) if rgb else None,
+            rgb_tgt=np.stack([t["rgb"] for t in tgt]) if rgb else None,
+        )
+        return {i: np.asarray(row, dtype=np.float64) for i, row in zip(envs, out)}
 
     def _observe(self, obs: dict[str, np.ndarray], infos: Sequence[dict[str, Any]], dones: Any = None) -> dict[str, np.ndarray]:
         """The vector observation with every env's estimate; the estimates written into the

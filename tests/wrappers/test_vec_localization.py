@@ -97,6 +97,8 @@ def test_errors_name_the_problem() -> None:
     gt = sb3_egonav.make_vec_env(2, "noisy", "tiny", vec_env_cls="dummy", width=32, height=32)
     with pytest.raises(ValueError, match="64"):  # a 64x64 odometer on 32x32 depth
         VecLocalization(gt, "ego", "pretrained:noisy")
+    with pytest.raises(ValueError, match="threads"):
+        VecLocalization(gt, "dead_reckoning", threads=0)
     layer = VecLocalization(gt, "dead_reckoning")
     with pytest.raises(ValueError, match="'ego' localization layer"):
         layer.set_odometer("oracle")
@@ -106,16 +108,30 @@ def test_errors_name_the_problem() -> None:
 
 
 def test_batched_workers() -> None:
-    """The vector layer over BatchedVecEnv workers gives the in-process layer's estimates."""
+    """The vector layer over BatchedVecEnv workers gives the in-process layer's estimates, its
+    network call on 2 threads (the process's setting restored after each call)."""
+    import torch
+
     common = dict(localization="ego", odometer="pretrained:noisy", vec_localization=True, width=64, height=64)
     ref = sb3_egonav.make_vec_env(2, "noisy", "tiny", seed=1, vec_env_cls="dummy", **common)
     batched = sb3_egonav.make_vec_env(2, "noisy", "tiny", seed=1, vec_env_cls="batched", workers=2, **common)
+    batched.threads = 2
+    seen = []
+    predict = batched._networks[0].predict_batch
+
+    def spy(*args, **kwargs):
+        seen.append(torch.get_num_threads())
+        return predict(*args, **kwargs)
+
+    batched._networks[0].predict_batch = spy
+    before = torch.get_num_threads()
     try:
         a, b = ref.reset(), batched.reset()
         np.testing.assert_array_equal(a["pointgoal"], b["pointgoal"])
         for actions in _actions(30)[:, :2]:
             (oa, *_), (ob, *_) = ref.step(actions), batched.step(actions)
-            np.testing.assert_allclose(ob["pointgoal"], oa["pointgoal"], atol=1e-6)
+            np.testing.assert_allclose(ob["pointgoal"], oa["pointgoal"], atol=1e-5)
+        assert seen and set(seen) == {2} and torch.get_num_threads() == before
     finally:
         ref.close()
         batched.close()

@@ -108,6 +108,8 @@ def test_the_fast_path_learns_as_the_path_before_it() -> None:
     before, new = _ppo_success(False), _ppo_success(True)
     first = np.mean(before[:200]), np.mean(new[:200])
     last = np.mean(before[-300:]), np.mean(new[-300:])
+    print(f"training success, first 200 / last 300 episodes: before {first[0]:.3f} / {last[0]:.3f}, "
+          f"new path {first[1]:.3f} / {last[1]:.3f}")
     assert max(first) < 0.1, first
     assert min(last) > 0.2, last
     assert abs(last[0] - last[1]) < 0.1, last

@@ -33,6 +33,7 @@ from sb3_egonav.policies.fast_recurrent import fast_process_sequence
 from sb3_egonav.rollout.agents import reset_agent
 from sb3_egonav.rollout.loop import play_episode, step_limit
 from sb3_egonav.rollout.pool import LocalProcessBackend, Task, run_tasks
+from sb3_egonav.rollout.seeding import agent_seed as episode_agent_seed
 
 __all__ = ["behaviour_cloning", "BCConfig", "BCResult", "collect_expert_episodes"]
 
@@ -76,39 +77,64 @@ def _default_expert(env: gym.Env) -> Any:
 class _LabellingAgent:
     """The agent of a collected episode (an :class:`~sb3_egonav.rollout.agents.AgentRunner`):
     the expert labels every step; with probability ``beta`` the learner's action is executed
-    instead (DAgger). It keeps the observations it saw (copied before the step) and the labels."""
+    instead (DAgger). It keeps the observations it saw (copied before the step) and the labels.
 
-    def __init__(self, expert: Any, policy: Any, beta: float, rng: np.random.Generator,
-                 learner_deterministic: bool) -> None:
-        self.expert, self.policy, self.beta, self.rng = expert, policy, float(beta), rng
+    All its randomness comes from the episode's agent seed (``reset(seed)``): the expert is
+    reseeded from it, and the learner's sampled actions and the mixing draws come from one
+    numpy stream of it (not torch's global generator), so an episode does not depend on the
+    process, the worker count or the episodes played before it."""
+
+    def __init__(self, expert: Any, policy: Any, beta: float, learner_deterministic: bool) -> None:
+        self.expert, self.policy, self.beta = expert, policy, float(beta)
         self.learner_deterministic = learner_deterministic
 
     def reset(self, seed: int | None) -> None:
-        reset_agent(self.expert, seed, reseed=False)  # the expert keeps its own random stream
-        self.state: Any = None
-        self.start = np.ones((1,), dtype=bool)
+        expert_seq, learner_seq = np.random.SeedSequence(seed).spawn(2)
+        reset_agent(self.expert, int(expert_seq.generate_state(1)[0]))
+        self.rng = np.random.default_rng(learner_seq)
+        self.state: tuple[th.Tensor, th.Tensor] | None = None
+        self.start = np.ones((1,), dtype=np.float32)
         self.seen: list[dict[str, np.ndarray]] = []
         self.labels: list[int] = []
+        if self.policy is not None:
+            self.policy.set_training_mode(False)
 
     def act(self, obs: Any) -> int:
         label = int(np.asarray(self.expert.act()).reshape(-1)[0])
         action = label
         if self.policy is not None and self.beta > 0:
-            learner, self.state = self.policy.predict(obs, self.state, self.start,
-                                                      deterministic=self.learner_deterministic)
+            learner = self._learner_action(obs)
             if self.rng.random() < self.beta:
-                action = int(np.asarray(learner).reshape(-1)[0])
-        self.start = np.zeros((1,), dtype=bool)
+                action = learner
+        self.start = np.zeros((1,), dtype=np.float32)
         self.seen.append({k: np.array(v, copy=True) for k, v in obs.items()})
         self.labels.append(label)
         return action
+
+    def _learner_action(self, obs: Any) -> int:
+        """The learner's action on ``obs`` (its most likely one, or one drawn from its action
+        probabilities with the episode's stream); advances its recurrent state."""
+        policy = self.policy
+        obs_t, _ = policy.obs_to_tensor(obs)
+        if self.state is None:
+            zeros = th.zeros(policy.lstm_hidden_state_shape, dtype=th.float32, device=policy.device)
+            self.state = (zeros, zeros.clone())
+        with th.no_grad():
+            starts = th.as_tensor(self.start, device=policy.device)
+            dist, self.state = policy.get_distribution(obs_t, self.state, starts)
+            probs = dist.distribution.probs.reshape(-1).cpu().numpy().astype(np.float64)
+        if self.learner_deterministic:
+            return int(np.argmax(probs))
+        cdf = np.cumsum(probs)
+        return min(int(np.searchsorted(cdf, self.rng.random() * cdf[-1], side="right")), len(probs) - 1)
 
 
 @dataclass
 class _ChunkCollector:
     """A rollout worker of behaviour cloning: a task is a chunk of consecutive episodes (key
     ``(first index,)``, payload the episode count, seed the collection's base seed: episode
-    ``i`` is reset with ``seed + i``, the DAgger mixing stream is ``default_rng([seed, first])``)."""
+    ``i`` is reset with ``seed + i`` and its agent (expert, learner sampling, DAgger mixing) is
+    seeded with :func:`~sb3_egonav.rollout.seeding.agent_seed` ``(seed, i)``)."""
 
     env: gym.Env
     expert: Any
@@ -121,22 +147,23 @@ class _ChunkCollector:
 
     def __call__(self, task: Task) -> tuple[list[_Episode], list[float]]:
         (first,), count, seed = task.key, int(task.payload), int(task.seed)
-        rng = np.random.default_rng([seed, first])
-        agent = _LabellingAgent(self.expert, self.policy, self.beta, rng, self.learner_deterministic)
+        agent = _LabellingAgent(self.expert, self.policy, self.beta, self.learner_deterministic)
         limit = step_limit(self.env) if self.max_steps is None else min(step_limit(self.env), int(self.max_steps))
         episodes: list[_Episode] = []
         successes: list[float] = []
         for i in range(first, first + count):
-            episode, success = self._episode(agent, seed + i, limit)
+            episode, success = self._episode(agent, seed + i, episode_agent_seed(seed, i), limit)
             episodes.append(episode)
             if success is not None:
                 successes.append(success)
         return episodes, successes
 
-    def _episode(self, agent: _LabellingAgent, seed: int, limit: int) -> tuple[_Episode, float | None]:
-        """One episode reset with ``seed``, and its ``is_success`` flag (``None``: not reported)."""
+    def _episode(self, agent: _LabellingAgent, seed: int, agent_seed: int,
+                 limit: int) -> tuple[_Episode, float | None]:
+        """One episode reset with ``seed`` (its agent with ``agent_seed``), and its ``is_success``
+        flag (``None``: not reported)."""
         rewards: list[float] = []
-        end = play_episode(self.env, agent, seed=seed, agent_seed=seed, max_steps=limit,
+        end = play_episode(self.env, agent, seed=seed, agent_seed=agent_seed, max_steps=limit,
                            on_step=lambda step: rewards.append(float(step.reward)))
         success = float(end.info["is_success"]) if end.done and "is_success" in end.info else None
         stacked = {k: _compact(np.stack([s[k] for s in agent.seen])) for k in agent.seen[0]}
@@ -195,8 +222,10 @@ def collect_expert_episodes(
         beta: Probability of executing the learner's (sampled) action instead of the expert's.
         gamma: Discount of the stored returns.
         seed: Base seed: episode ``i`` is reset with ``seed + i`` (these seeds predate the rollout
-            engine's rule and are kept, so results stay the same); the DAgger mixing draws come
-            from ``default_rng([seed, first_index])``, one stream for all the episodes.
+            engine's rule and are kept, so the episodes stay the same); its agent's randomness
+            (the expert's, the learner's sampled actions, the DAgger mixing draws) is seeded
+            with :func:`~sb3_egonav.rollout.seeding.agent_seed` ``(seed, i)``, so episode ``i``
+            is the same whichever process collects it and whatever it collected before.
         first_index: Index ``i`` of the first episode (workers of a parallel collection take
             disjoint index ranges, so the episodes do not depend on the number of workers).
         max_steps: Cut every episode after this many steps (default: the env's step limit). A
@@ -268,10 +297,10 @@ def _collect_parallel(
     rollout engine run in a fresh process
     (:class:`~sb3_egonav.rollout.pool.LocalProcessBackend` with ``max_tasks_per_worker=1``).
     ``env_fn`` and ``expert_fn`` must be picklable (module-level functions or
-    ``functools.partial`` of them); the learner ``policy`` travels as a saved file. Without a
-    learner (``beta == 0``) the episodes are those one process collects with the same ``seed``
-    and indices; DAgger's mixing draws come from one stream per chunk, so mixed episodes depend
-    on the number of workers.
+    ``functools.partial`` of them); the learner ``policy`` travels as a saved file. The
+    randomness of each episode is seeded by its index (see :func:`collect_expert_episodes`), so
+    the episodes are those one process collects with the same ``seed`` and indices, DAgger's
+    mixed ones included, whatever the number of workers.
 
     Raises:
         ValueError: On ``n_workers < 1`` or the arguments :func:`collect_expert_episodes` rejects.
@@ -418,7 +447,9 @@ class BCConfig:
         seed: Seed of episodes, shuffling and mixing.
         verbose: 1 prints one line per round.
         n_workers: Processes that collect episodes (``> 1`` needs a picklable ``env_fn`` and
-            ``expert_fn``, e.g. ``functools.partial`` of module-level functions).
+            ``expert_fn``, e.g. ``functools.partial`` of module-level functions). Every
+            episode is seeded by its index, so the result does not depend on the count (up
+            to the learner's arithmetic, in this process and in one-thread workers).
         dagger_epochs: Passes over the aggregated dataset per DAgger round (default ``epochs``).
         dagger_max_steps: Cut DAgger episodes after this many steps (default: the env's limit):
             a lost learner's long wandering adds many similar states for little gain.

@@ -159,3 +159,27 @@ def test_dagger_learner_can_act_greedily() -> None:
         len(s.labels) != len(g.labels) or not np.allclose(s.obs["pointgoal"], g.obs["pointgoal"])
         for s, g in zip(sampled, greedy)
     )
+
+
+def _dagger_weights(n_workers: int) -> dict[str, th.Tensor]:
+    """The policy weights after cloning plus one DAgger round (sampled learner) on the tiny split."""
+    import functools
+
+    from sb3_egonav.make import make_env
+
+    env_fn = functools.partial(make_env, "habitat2019", "tiny", seed=0, width=16, height=16)
+    model = FastRecurrentPPO("EgoNavLstmPolicy", DummyVecEnv([env_fn]), seed=0,
+                             policy_kwargs=dict(lstm_hidden_size=16))
+    res = behaviour_cloning(model, env_fn, n_episodes=2, epochs=1, dagger_iters=1, dagger_episodes=3,
+                            beta=0.8, dagger_max_steps=60, seed=0, n_workers=n_workers)
+    assert res.n_episodes == 5 and len(res.mixed_success) == 1
+    return {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+
+
+def test_dagger_is_reproducible_and_independent_of_the_worker_count() -> None:
+    """DAgger's episodes are seeded by index: two runs with 2 workers, and one with 1, give the
+    same weights, bit for bit."""
+    two, again, one = _dagger_weights(2), _dagger_weights(2), _dagger_weights(1)
+    for name, value in two.items():
+        assert th.equal(value, again[name]), name
+        assert th.equal(value, one[name]), name

@@ -759,11 +759,13 @@ def _add_reproduce(p: argparse.ArgumentParser) -> None:
                    "checks the pipeline only")
     p.add_argument("--eval-episodes", type=_positive, default=None, help="val episodes per row (default: the size's)")
     p.add_argument("--workers", type=_positive, default=DEFAULT_WORKERS,
-                   help="evaluation worker processes (or Ray actors)")
+                   help="evaluation worker processes; with --ray the processes (and CPUs reserved) of "
+                   "each egomotion collection's and each evaluation row's task")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
-                   help="evaluate the rows and collect the egomotion data on --workers Ray actors: of a new "
-                   "local Ray instance, or of the cluster at ADDRESS (HOST:PORT or auto; OUT_DIR then an "
-                   "absolute path on a filesystem every node sees); needs the ray extra")
+                   help="run every stage (odometers, policies, evaluation rows) as a Ray task, each as soon "
+                   "as what it needs exists: on a new local Ray instance, or on the cluster at ADDRESS "
+                   "(HOST:PORT or auto; OUT_DIR then an absolute path on a filesystem every node sees); "
+                   "needs the ray extra")
     p.add_argument("--tables", nargs="+", choices=sorted(TABLES), default=["noiseless", "noisy"],
                    help="which tables to make")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")

@@ -34,8 +34,9 @@ its policy and odometer are. A collection or a row runs in ``n_workers`` local p
 task and a policy's envs in the size's ``n_envs``; each task reserves that many CPUs, and Ray
 runs as many at once as the CPUs allow. Torch runs with this process's thread count in every
 task (training results depend on it), so the odometers' and policies' weights, the records and
-the tables are those of the local backend on this machine (where a local run is itself
-reproducible: DAgger rounds collected in several processes are not, from run to run). Each task writes its artifact into
+the tables are those of the local backend on this machine (DAgger's episodes are seeded by
+their index, so cloning gives the same weights in any number of processes). Each task writes its
+artifact into
 ``out_dir`` under a temporary name and renames it when done (an odometer
 ``odometers/.<setting>.partial.pt``, a policy's folder ``policies/.<name>.partial``, a row's
 aggregate), so a run stopped at any point resumes from what the folder holds and never takes a

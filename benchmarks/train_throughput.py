@@ -19,7 +19,7 @@ its parts: one env step in this process, the plain policy's acting cost per env 
 one eager float32 forward + backward + Adam step per sample on one thread, E epochs) and prints
 each row's share of it, with the machine's load before and after::
 
-    python benchmarks/train_throughput.py --n-envs 8 --timesteps 4096
+    python benchmarks/train_throughput.py --n-envs 16 --timesteps 8192 --warmup-rollouts 2
 """
 
 from __future__ import annotations
@@ -135,6 +135,9 @@ def main() -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--per-env-ego", action="store_true", help="also the odometer inside each env worker")
     p.add_argument("--skip-stock", action="store_true", help="leave out the (slow) stock row")
+    p.add_argument("--warmup-rollouts", type=int, default=0,
+                   help="rollouts (and updates) of each row before the timed steps: a new env process builds "
+                   "each house's navigation geometry the first time it meets it (about 40 ms a house)")
     args = p.parse_args()
     cores = usable_cores()
     args.workers = check_workers(args.n_envs, args.workers or min(cores, args.n_envs))
@@ -142,20 +145,23 @@ def main() -> None:
     th.set_num_threads(1)
     print(f"env {args.preset}/{args.split} {args.width}x{args.height}, {args.n_envs} envs, {args.workers} "
           f"workers, {cores} usable cores, n_steps {args.n_steps}, 4 epochs, 2 minibatches, "
-          f"{args.timesteps} steps, update threads {args.update_threads}, device {args.device}")
+          f"{args.timesteps} timed steps after {args.warmup_rollouts} warm-up rollouts, update threads "
+          f"{args.update_threads}, device {args.device}")
     print(_load())
     results = []
     for name, make, build in _rows(args):
         venv = make()
         try:
             model = build(venv)
+            if args.warmup_rollouts:  # not timed: the workers' scene caches, the kernels' first calls
+                model.learn(args.warmup_rollouts * args.n_steps * args.n_envs)
             times = _timed(model)
-            t = time.perf_counter()
-            model.learn(args.timesteps)
+            start, t = model.num_timesteps, time.perf_counter()
+            model.learn(args.timesteps, reset_num_timesteps=False)
             total = time.perf_counter() - t
         finally:
             venv.close()
-        results.append((name, model.num_timesteps / total, times["rollout"], times["train"]))
+        results.append((name, (model.num_timesteps - start) / total, times["rollout"], times["train"]))
         print(f"  {name}: {results[-1][1]:.1f} steps/s ({_load()})", flush=True)
     bound, parts = _bound(args, args.workers)
     print(f"\ncompute bound {bound:.0f} steps/s = {args.workers} / (t_env {parts['t_env'] * 1e3:.2f} + t_act "

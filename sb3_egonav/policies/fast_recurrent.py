@@ -46,6 +46,7 @@ from sb3_egonav.policies.traced import onednn_off
 __all__ = [
     "fast_process_sequence",
     "packed_process_sequence",
+    "channels_last_images",
     "FastLstmMixin",
     "FastMlpLstmPolicy",
     "FastCnnLstmPolicy",
@@ -191,6 +192,25 @@ def packed_process_sequence(
     return th.flatten(padded, start_dim=0, end_dim=1), (h, c)
 
 
+def channels_last_images(obs: th.Tensor | dict[str, th.Tensor]) -> th.Tensor | dict[str, th.Tensor]:
+    """``obs`` with its CPU image batches (4-D tensors) in channels-last memory layout.
+
+    The convolutions then run oneDNN's channels-last kernels, forward and backward, whose
+    backward is many times faster on the CPU for these shapes (the paper CNN's first layer, one
+    depth channel, 8x8 stride 4: about 15x in ``benchmarks/train_throughput.py``'s shapes). The
+    values are the same; only float rounding differs.
+    """
+
+    def convert(t: th.Tensor) -> th.Tensor:
+        if t.dim() == 4 and t.device.type == "cpu":
+            return t.to(memory_format=th.channels_last)  # restrides even one channel (contiguous() would not)
+        return t
+
+    if isinstance(obs, dict):
+        return {k: convert(v) for k, v in obs.items()}
+    return convert(obs)
+
+
 class FastLstmMixin:
     """Mixin for a ``RecurrentActorCriticPolicy`` subclass: fast sequences and masked features.
 
@@ -237,19 +257,20 @@ class FastLstmMixin:
     def _masked_features(
         self, obs: th.Tensor | dict[str, th.Tensor], valid_mask: th.Tensor | None
     ) -> th.Tensor | tuple[th.Tensor, th.Tensor]:
-        """Features of ``obs``, computed on the ``valid_mask`` rows only (zeros elsewhere)."""
+        """Features of ``obs``, computed on the ``valid_mask`` rows only (zeros elsewhere), the
+        images in channels-last layout on the CPU (:func:`channels_last_images`)."""
         if valid_mask is None or not self.fast_lstm:
             return self.extract_features(obs)  # type: ignore[attr-defined]
         valid_mask = valid_mask.reshape(-1).bool()
         n = valid_mask.shape[0]
         if bool(valid_mask.all()):
-            return self.extract_features(obs)  # type: ignore[attr-defined]
+            return self.extract_features(channels_last_images(obs))  # type: ignore[attr-defined]
         idx = th.nonzero(valid_mask).flatten()
         if isinstance(obs, dict):
             sub: th.Tensor | dict[str, th.Tensor] = {k: v[idx] for k, v in obs.items()}
         else:
             sub = obs[idx]
-        feats = self.extract_features(sub)  # type: ignore[attr-defined]
+        feats = self.extract_features(channels_last_images(sub))  # type: ignore[attr-defined]
 
         def scatter(f: th.Tensor) -> th.Tensor:
             return f.new_zeros((n, f.shape[1])).index_copy(0, idx, f)

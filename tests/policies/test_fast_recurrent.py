@@ -18,6 +18,7 @@ from sb3_egonav.policies.fast_recurrent import (
     FastRecurrentPPO,
     MaskedRecurrentDictRolloutBuffer,
     PaddedRNNStates,
+    channels_last_images,
     fast_process_sequence,
     packed_process_sequence,
 )
@@ -105,6 +106,15 @@ def test_packed_sequences_give_the_stock_outputs_on_real_steps(n_layers: int) ->
     holes = valid.clone()
     holes[1] = False  # a padded step before a real one
     assert packed_process_sequence(feats, states, starts, lstm, holes) is None
+
+
+def test_training_images_are_channels_last_with_the_same_values() -> None:
+    depth, goal = th.rand(5, 1, 8, 8), th.rand(5, 2)
+    out = channels_last_images({"depth": depth, "pointgoal": goal})
+    assert out["depth"].stride() == (64, 1, 8, 1)  # restrided, one channel too
+    assert th.equal(out["depth"], depth) and out["pointgoal"] is goal
+    rgb = channels_last_images(th.rand(2, 3, 4, 4))
+    assert rgb.is_contiguous(memory_format=th.channels_last)
 
 
 def _ppo_loss(model: RecurrentPPO, data, values, log_prob, entropy) -> th.Tensor:

@@ -11,8 +11,8 @@ the ratios.
 Part 2 measures, in the same run, the compute bound of issue 25:
 ``bound = workers / (t_env + t_act + E * t_upd)``, with ``t_env`` one env step in this process,
 ``t_act`` the plain policy's acting cost per env at the largest ``n_envs`` (``EgoNavLstmPolicy``'s
-eager ``forward`` under ``no_grad``, oneDNN off as in ``FastRecurrentPPO``'s rollouts, the
-observations converted as the rollout loop converts them), ``t_upd`` one eager forward +
+eager ``forward`` under ``no_grad`` with torch's default settings, the observations converted as
+the rollout loop converts them), ``t_upd`` one eager forward +
 backward + gradient clipping + Adam step per sample (float32, this process's torch threads, a
 synthetic minibatch of the training shapes: ``n_envs`` sequences of ``n_steps / 2`` steps, the
 paper's 2 minibatches) and ``E`` the PPO epochs.
@@ -132,8 +132,6 @@ def measure_t_act(policy: Any, n_envs: int, reps: int = 100) -> float:
     """Seconds of acting per env: one batched ``policy.forward`` for ``n_envs`` envs, divided by them."""
     from stable_baselines3.common.utils import obs_as_tensor
 
-    from sb3_egonav.policies.traced import onednn_off
-
     rng = np.random.default_rng(0)
     obs = _batch_obs(policy.observation_space, n_envs, rng)
     shape = (policy.lstm_actor.num_layers, n_envs, policy.lstm_actor.hidden_size)
@@ -142,7 +140,7 @@ def measure_t_act(policy: Any, n_envs: int, reps: int = 100) -> float:
     states = RNNStates((th.zeros(shape), th.zeros(shape)), (th.zeros(shape), th.zeros(shape)))
     starts_np = np.zeros(n_envs, dtype=bool)
     policy.set_training_mode(False)
-    with th.no_grad(), onednn_off():
+    with th.no_grad():
         for i in range(reps + 5):
             if i == 5:
                 t = time.perf_counter()

@@ -227,7 +227,23 @@ class FastLstmMixin:
     #: policy's ``last_aux_loss`` (when it has one) here after every call.
     _aux_loss_log: list[float] | None = None
 
+    #: Set by :meth:`FastRecurrentPPO.collect_rollouts` for its duration: the LSTM runs with
+    #: oneDNN off (ATen's kernels are faster for a batch of a few envs), the convolutions keep it.
+    _lstm_without_onednn: bool = False
+
     def _process_sequence(  # type: ignore[override]
+        self,
+        features: th.Tensor,
+        lstm_states: tuple[th.Tensor, th.Tensor],
+        episode_starts: th.Tensor,
+        lstm: nn.LSTM,
+    ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor]]:
+        if self._lstm_without_onednn:
+            with onednn_off():
+                return self._sequence(features, lstm_states, episode_starts, lstm)
+        return self._sequence(features, lstm_states, episode_starts, lstm)
+
+    def _sequence(
         self,
         features: th.Tensor,
         lstm_states: tuple[th.Tensor, th.Tensor],
@@ -393,11 +409,12 @@ class FastRecurrentPPO(RecurrentPPO):
         "MultiInputLstmPolicy": FastMultiInputLstmPolicy,
     }
 
-    #: Collect rollouts with oneDNN (``torch.backends.mkldnn``) off on the CPU: its LSTM steps a
-    #: batch of a few envs slower than ATen's kernels (``benchmarks/train_throughput.py``
-    #: compares the two). The setting is restored afterwards; the PPO updates keep it (oneDNN is
-    #: faster on whole sequences there). Set to ``False`` on a model to collect with the
-    #: process's own setting.
+    #: Collect rollouts with the LSTM on ATen's kernels (oneDNN, ``torch.backends.mkldnn``, off
+    #: for the LSTM only) on the CPU: oneDNN's LSTM steps a batch of a few envs slower, while its
+    #: convolutions are 2-3x faster than ATen's at these batch sizes, so they keep it. The PPO
+    #: updates run as the process is set. With a policy lacking :class:`FastLstmMixin` oneDNN is
+    #: off for the whole rollout. Set to ``False`` on a model to collect with the process's own
+    #: setting.
     rollouts_without_onednn: bool = True
 
     def __init__(self, *args: Any, update_threads: int | None = None, **kwargs: Any) -> None:
@@ -411,12 +428,19 @@ class FastRecurrentPPO(RecurrentPPO):
         super().__init__(*args, **kwargs)
 
     def collect_rollouts(self, *args: Any, **kwargs: Any) -> bool:
-        """sb3-contrib's rollout collection, with oneDNN off on the CPU (see
+        """sb3-contrib's rollout collection, the LSTM with oneDNN off on the CPU (see
         :attr:`rollouts_without_onednn`)."""
         if not getattr(self, "rollouts_without_onednn", True) or self.device.type != "cpu":
             return super().collect_rollouts(*args, **kwargs)
-        with onednn_off():
+        policy = self.policy
+        if not isinstance(policy, FastLstmMixin):
+            with onednn_off():
+                return super().collect_rollouts(*args, **kwargs)
+        policy._lstm_without_onednn = True
+        try:
             return super().collect_rollouts(*args, **kwargs)
+        finally:
+            policy._lstm_without_onednn = False
 
     def _setup_model(self) -> None:
         """sb3-contrib's setup, then its rollout buffer replaced by the mask-carrying subclass."""

@@ -197,26 +197,29 @@ def _rollout(without_onednn: bool):
     model = FastRecurrentPPO(EgoNavLstmPolicy, env, n_steps=32, batch_size=64, seed=0, device="cpu",
                              policy_kwargs=dict(lstm_hidden_size=32))
     model.rollouts_without_onednn = without_onednn
-    seen = []
-    forward = model.policy.forward
+    seen: dict[str, list[bool]] = {"lstm": [], "cnn": []}
+    for key, module in (("lstm", model.policy.lstm_actor), ("cnn", model.policy.features_extractor)):
+        forward = module.forward
 
-    def spy(*args, **kwargs):
-        seen.append(th.backends.mkldnn.enabled)
-        return forward(*args, **kwargs)
+        def spy(*args, _forward=forward, _key=key, **kwargs):
+            seen[_key].append(th.backends.mkldnn.enabled)
+            return _forward(*args, **kwargs)
 
-    model.policy.forward = spy
+        module.forward = spy
     _, callback = model._setup_learn(64, callback=None)
     model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=32)
     return model.rollout_buffer, seen
 
 
-def test_rollouts_are_collected_without_onednn_and_the_setting_restored() -> None:
+def test_rollouts_run_the_lstm_without_onednn_and_the_setting_restored() -> None:
+    """Acting: the LSTM on ATen's kernels (oneDNN off), the convolutions on oneDNN's."""
     assert th.backends.mkldnn.enabled
     buf_off, seen_off = _rollout(True)
-    assert seen_off and not any(seen_off)
+    assert seen_off["lstm"] and not any(seen_off["lstm"])
+    assert seen_off["cnn"] and all(seen_off["cnn"])
     assert th.backends.mkldnn.enabled  # restored
     buf_on, seen_on = _rollout(False)
-    assert all(seen_on)
+    assert all(seen_on["lstm"]) and all(seen_on["cnn"])
     # the same rollouts up to float rounding
     np.testing.assert_array_equal(buf_off.actions, buf_on.actions)
     np.testing.assert_allclose(buf_off.values, buf_on.values, rtol=1e-4, atol=1e-5)

@@ -66,6 +66,10 @@ _FLOAT_FIELDS = {
 }
 
 
+#: Batch sizes whose traces an :class:`Odometer` keeps.
+_BATCH_TRACES = 4
+
+
 def check_contract(contract: Mapping[str, Any], sensor_contract: Mapping[str, Any]) -> list[str]:
     """Differences between a checkpoint's input contract and an env's sensor contract.
 
@@ -137,7 +141,7 @@ class Odometer(BaseOdometer):
         refine_iterations: int | None = None,
         trace: bool = True,
     ) -> None:
-        self.device = _resolve_device(device)
+        self.device = resolve_device(device)
         self.model = model.to(self.device).eval()
         if refine_iterations is not None:
             if not hasattr(self.model, "iterations"):
@@ -626,11 +630,3 @@ class _FromInitial(torch.nn.Module):
 
     def forward(self, x: torch.Tensor, actions: torch.Tensor, initial: torch.Tensor) -> torch.Tensor:
         return self.model(x, actions, initial=initial)
-
-
-#: Batch sizes whose traces an :class:`Odometer` keeps.
-_BATCH_TRACES = 4
-
-
-def _resolve_device(device: str | torch.device) -> torch.device:
-    return resolve_device(device)

@@ -24,9 +24,10 @@ import torch.nn.functional as F
 
 from sb3_egonav.actions import NO_ACTION
 from sb3_egonav.envs.config import SensorContract
+from sb3_egonav.networks import resolve_device
 from sb3_egonav.odometry.dataset import EgomotionDataset, atomic_write_bytes
 from sb3_egonav.odometry.models import build_model, default_model_config, flip_batch
-from sb3_egonav.odometry.odometer import Odometer, _resolve_device, check_contract
+from sb3_egonav.odometry.odometer import Odometer, check_contract
 from sb3_egonav.odometry.warp import GEOMETRY_KEYS
 from sb3_egonav.pretrained import resolve_spec
 
@@ -331,7 +332,7 @@ def network_config(
 
 def _start(cfg: TrainOdometerConfig) -> _Run:
     """Datasets, network, optimiser, schedule and RNG, resumed from the training state if any."""
-    dev = _resolve_device(cfg.device)
+    dev = resolve_device(cfg.device)
     train = EgomotionDataset(cfg.dataset_dir, "train", channels=cfg.channels)
     vals = {s: EgomotionDataset(cfg.dataset_dir, s, channels=cfg.channels)
             for s in _VAL_SPLITS if (cfg.dataset_dir / s / "manifest.json").is_file()}

@@ -22,6 +22,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+import torch as th
 from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnv,
     VecEnvObs,
@@ -222,7 +223,8 @@ class VecLocalization(VecEnvWrapper):
             info = infos[i]
             info["terminal_observation"] = self._estimates[i].observe(info["terminal_observation"], info)
         for i in range(self.num_envs):
-            self._prev[i] = self._row(obs, i)
+            # a continuing env's target is already its copied row; a finished one's is terminal
+            self._prev[i] = self._row(obs, i) if dones[i] else targets[i]
             if dones[i]:
                 self._start(i, self._prev[i], reset_infos[i])
         return self._observe(obs, infos, dones), rewards, dones, infos
@@ -279,16 +281,14 @@ class VecLocalization(VecEnvWrapper):
         rows: dict[int, np.ndarray] = {}
         if not groups:
             return rows
-        import torch  # the networks already loaded it
-
-        previous = torch.get_num_threads()
+        previous = th.get_num_threads()
         if self.threads is not None:
-            torch.set_num_threads(self.threads)
+            th.set_num_threads(self.threads)
         try:
             for key, envs in groups.items():
                 rows.update(self._batch_rows(nets[key], envs, targets))
         finally:
-            torch.set_num_threads(previous)
+            th.set_num_threads(previous)
         return rows
 
     def _batch_rows(self, network: Any, envs: list[int], targets: list[dict[str, Any]]) -> dict[int, np.ndarray]:

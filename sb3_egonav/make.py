@@ -68,10 +68,7 @@ def make_env(
     Raises:
         ValueError: unknown preset, split, localization or keyword (the message lists the choices).
     """
-    if localization not in LOCALIZATION_CHOICES:
-        raise ValueError(f"unknown localization {localization!r}; choose one of {LOCALIZATION_CHOICES}")
-    if localization != "ego" and odometer is not None:
-        raise ValueError(f"an odometer is only used with localization='ego', not {localization!r}")
+    _check_localization(localization, odometer)
     from sb3_egonav.envs.pointnav import PointNavEnv  # pybullet: not at ``import sb3_egonav``
 
     env: gym.Env = PointNavEnv(
@@ -135,6 +132,19 @@ def make_vec_env(
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+    if vec_localization:  # ground-truth envs, localized here by one layer over all of them
+        layer = {k: kwargs.pop(k) for k in ("localization", "odometer", "expose_pose") if k in kwargs}
+        kind, odometer = layer.get("localization", "gt"), layer.get("odometer")
+        _check_localization(kind, odometer, require_odometer=True)
+        venv = make_vec_env(n_envs, preset, split, seed=seed, vec_env_cls=vec_env_cls, monitor=monitor,
+                            workers=workers, ray_address=ray_address, egl_devices=egl_devices, **kwargs)
+        from sb3_egonav.wrappers.vec_localization import VecLocalization  # stable-baselines3
+
+        try:
+            return VecLocalization(venv, kind, odometer, expose_pose=layer.get("expose_pose", False))
+        except BaseException:
+            venv.close()
+            raise
     if n_envs < 1:
         raise ValueError(f"n_envs must be >= 1, got {n_envs}")
     if vec_env_cls not in VEC_ENV_CHOICES:
@@ -166,24 +176,6 @@ def make_vec_env(
 
         return _init
 
-    if vec_localization:
-        layer = {k: kwargs.pop(k) for k in ("localization", "odometer", "expose_pose") if k in kwargs}
-        kind = layer.get("localization", "gt")
-        if kind not in LOCALIZATION_CHOICES:
-            raise ValueError(f"unknown localization {kind!r}; choose one of {LOCALIZATION_CHOICES}")
-        if (kind == "ego") != (layer.get("odometer") is not None):
-            raise ValueError(f"localization={kind!r} with odometer={layer.get('odometer')!r}: an odometer "
-                             "is needed with localization='ego' and only then")
-        venv = make_vec_env(n_envs, preset, split, seed=seed, vec_env_cls=vec_env_cls, monitor=monitor,
-                            workers=workers, ray_address=ray_address, egl_devices=egl_devices, **kwargs)
-        from sb3_egonav.wrappers.vec_localization import VecLocalization  # stable-baselines3
-
-        try:
-            return VecLocalization(venv, kind, layer.get("odometer"),
-                                   expose_pose=layer.get("expose_pose", False))
-        except BaseException:
-            venv.close()
-            raise
     fns = [factory(i) for i in range(n_envs)]
     if vec_env_cls == "batched":
         from sb3_egonav.envs.batched import BatchedVecEnv
@@ -204,6 +196,18 @@ def make_vec_env(
 
 _MAKE_ENV_KEYS = {"localization", "odometer", "render_mode", "expose_pose", "privileged", "episodes",
                   "episodes_per_scene", "scenes"}
+
+
+def _check_localization(localization: str, odometer: Any, require_odometer: bool = False) -> None:
+    """A known localization, an odometer only with ``"ego"`` (and, with ``require_odometer``,
+    always with it: :func:`make_env` leaves that message to the localization wrapper)."""
+    if localization not in LOCALIZATION_CHOICES:
+        raise ValueError(f"unknown localization {localization!r}; choose one of {LOCALIZATION_CHOICES}")
+    if localization != "ego" and odometer is not None:
+        raise ValueError(f"an odometer is only used with localization='ego', not {localization!r}")
+    if require_odometer and localization == "ego" and odometer is None:
+        raise ValueError("localization='ego' with vec_localization: an odometer is needed (odometer=..., e.g. "
+                         "'pretrained:noisy')")
 
 
 def _check_egl_devices(devices: Sequence[int] | None, kwargs: dict[str, Any], vec_env_cls: str, n_envs: int) -> list[int]:

@@ -1,5 +1,5 @@
 """The reproduction at a tiny size, for the Ray stage tests: the size, the rows, and a command
-that runs it (``python -m tests.pipelines.reproduce_tiny OUT RAY_ADDRESS``) for a test to kill."""
+that runs it (``python -m tests.pipelines.reproduce_tiny OUT RAY_ADDRESS TORCH_THREADS``) for a test to kill."""
 
 from __future__ import annotations
 
@@ -25,13 +25,17 @@ def patch(mp) -> None:
     mp.setattr(module, "_figures", lambda *args: None)  # the figures are the driver's, as before
 
 
-def main(out: str, address: str) -> None:
+def main(out: str, address: str, threads: str) -> None:
     import pytest
+    import torch
 
+    # the stages train with the driver's torch thread count: the test's, so that a stage this
+    # driver finishes gives the test's reference weights bit for bit
+    torch.set_num_threads(int(threads))
     with pytest.MonkeyPatch.context() as mp:
         patch(mp)
         module.reproduce(out, backend="ray", ray_address=address, **KW)
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:3])
+    main(*sys.argv[1:4])

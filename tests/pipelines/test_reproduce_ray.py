@@ -15,6 +15,7 @@ import zipfile
 from pathlib import Path
 
 import pytest
+import torch
 
 from sb3_egonav.envs.ray_vec_env import ray_available
 from sb3_egonav.pipelines import reproduce as module
@@ -136,7 +137,8 @@ def test_a_killed_run_resumes_after_its_odometers(ray_run, local_ray, tmp_path) 
     done, tables = ray_run
     out = tmp_path / "killed"
     address = local_ray.get_runtime_context().gcs_address
-    driver = subprocess.Popen([sys.executable, "-m", "tests.pipelines.reproduce_tiny", str(out), address], cwd=ROOT,
+    threads = str(torch.get_num_threads())  # this process's, which the reference run trained with
+    driver = subprocess.Popen([sys.executable, "-m", "tests.pipelines.reproduce_tiny", str(out), address, threads], cwd=ROOT,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         _wait(lambda: all((out / "odometers" / f"{s}.pt").exists() for s in ("noiseless", "noisy")), 120,

@@ -8,10 +8,13 @@ stock row:
 
 * ``stock``: sb3-contrib's ``RecurrentPPO`` (its own LSTM loop) with SB3's ``SubprocVecEnv``;
 * ``fast GT``: ``FastRecurrentPPO`` (packed LSTM over the real steps of each minibatch, the
-  updates on ``--update-threads`` threads) with ``BatchedVecEnv`` workers, GT localization;
+  updates on ``--update-threads`` threads, pipelined rollouts: acting for one worker's envs
+  while the other steps) with ``BatchedVecEnv`` workers, GT localization; ``--unpipelined``
+  adds the same row with the pipelining off;
 * ``fast ego``: the same with the bundled noisy odometer in the loop at the vector level
   (``VecLocalization``: one batched network call per vector step);
-* ``fast ego, per env`` (``--per-env-ego``): the odometer inside each env worker instead.
+* ``fast ego, per env`` (``--per-env-ego``): the odometer inside each env worker instead
+  (pipelined; the vector-level row is not: its odometer needs every env's frame).
 
 It then measures, in the same run, the compute bound
 ``bound = workers / (t_env + t_act + E * t_upd)`` (``benchmarks/vec_env_throughput.py`` defines
@@ -74,9 +77,9 @@ def _rows(args: argparse.Namespace) -> list[tuple[str, Callable[[], Any], Callab
     def stock(venv: Any) -> Any:
         return RecurrentPPO(EgoNavLstmPolicy, venv, policy_kwargs=dict(fast_lstm=False, **lstm), **ppo)
 
-    def fast(venv: Any) -> Any:
+    def fast(venv: Any, pipelined: bool = True) -> Any:
         return FastRecurrentPPO(EgoNavLstmPolicy, venv, policy_kwargs=lstm, update_threads=args.update_threads,
-                                **ppo)
+                                pipelined_rollouts=pipelined, **ppo)
 
     batched = dict(vec_env_cls="batched", workers=args.workers)
     rows = [
@@ -85,6 +88,9 @@ def _rows(args: argparse.Namespace) -> list[tuple[str, Callable[[], Any], Callab
         ("fast, BatchedVecEnv, ego (vector level)",
          lambda: _threaded(make_vec_env(**batched, **env, **ego, vec_localization=True), args.update_threads), fast),
     ]
+    if args.unpipelined:
+        rows.insert(2, ("fast, BatchedVecEnv, GT, not pipelined", lambda: make_vec_env(**batched, **env),
+                        lambda venv: fast(venv, pipelined=False)))
     if args.per_env_ego:
         rows.append(("fast, BatchedVecEnv, ego (per env)", lambda: make_vec_env(**batched, **env, **ego), fast))
     if args.skip_stock:
@@ -134,6 +140,8 @@ def main() -> None:
     p.add_argument("--lstm-hidden", type=int, default=256)
     p.add_argument("--device", default="cpu")
     p.add_argument("--per-env-ego", action="store_true", help="also the odometer inside each env worker")
+    p.add_argument("--unpipelined", action="store_true",
+                   help="also the GT row with pipelined rollouts off (acting waits for every worker)")
     p.add_argument("--skip-stock", action="store_true", help="leave out the (slow) stock row")
     p.add_argument("--warmup-rollouts", type=int, default=0,
                    help="rollouts (and updates) of each row before the timed steps: a new env process builds "

@@ -327,6 +327,8 @@ class BatchedVecEnv(VecEnv):
         ctx = mp.get_context(start_method)
         self.closed = False
         self.waiting = False
+        self._pending: set[int] = set()  # workers with a group step in flight
+        self._stash: dict[int, tuple[bool, Any]] = {}  # their answers, received early
         self._conns: list[Any] = []
         self._processes: list[Any] = []
         self._shms: list[shared_memory.SharedMemory] = []
@@ -410,6 +412,7 @@ class BatchedVecEnv(VecEnv):
         return flat, per
 
     def _per_env(self, cmd: str, make_data: Callable[[list[int]], Any], indices: VecEnvIndices) -> list[Any]:
+        self._drain()
         flat, per = self._split(indices)
         for w, local in per.items():
             self._conns[w].send((cmd, make_data(local)))
@@ -425,7 +428,11 @@ class BatchedVecEnv(VecEnv):
     # --- the VecEnv interface ---------------------------------------------------------------------
 
     def reset(self) -> VecEnvObs:
-        """Reset every env (with the seeds / options set since the last reset), as SB3's."""
+        """Reset every env (with the seeds / options set since the last reset), as SB3's; a group
+        step in flight is finished and dropped."""
+        self._drain()
+        self._stash.clear()
+        self._pending.clear()
         k = self.envs_per_worker
         for w, conn in enumerate(self._conns):
             conn.send(("reset", (self._seeds[w * k : (w + 1) * k], self._options[w * k : (w + 1) * k])))
@@ -437,6 +444,9 @@ class BatchedVecEnv(VecEnv):
 
     def step_async(self, actions: np.ndarray) -> None:
         """Send each worker its slice of ``actions``."""
+        if self._pending or self._stash:
+            raise RuntimeError("BatchedVecEnv.step_async while group steps are in flight: wait for them "
+                               "(step_group_wait) first")
         k = self.envs_per_worker
         for w, conn in enumerate(self._conns):
             conn.send(("step", actions[w * k : (w + 1) * k]))
@@ -457,6 +467,54 @@ class BatchedVecEnv(VecEnv):
                 self.reset_infos[w * k + j] = reset_info
         return self._obs(), rews, dones, infos  # type: ignore[return-value]
 
+    # --- group stepping: one worker's envs at a time -----------------------------------------------
+
+    @property
+    def step_groups(self) -> list[slice]:
+        """The env slices that step together (one per worker), for :meth:`step_group_async`."""
+        k = self.envs_per_worker
+        return [slice(w * k, (w + 1) * k) for w in range(self.workers)]
+
+    def step_group_async(self, group: int, actions: np.ndarray) -> None:
+        """Start a step of group ``group``'s envs with their ``actions`` (the group's rows only),
+        while other groups may be stepping or waiting: the caller can act for one group while
+        another steps. Any other command (``get_attr``, ``env_method``, ...) first waits for the
+        steps in flight and keeps their answers for :meth:`step_group_wait`."""
+        if not 0 <= group < self.workers:
+            raise IndexError(f"step group {group} out of range for {self.workers} groups")
+        if self.waiting:
+            raise RuntimeError("BatchedVecEnv.step_group_async while a step of every env is in flight")
+        if group in self._pending or group in self._stash:
+            raise RuntimeError(f"step group {group} already has a step in flight: wait for it first")
+        if len(actions) != self.envs_per_worker:
+            raise ValueError(f"step group {group} needs {self.envs_per_worker} actions, got {len(actions)}")
+        self._conns[group].send(("step", actions))
+        self._pending.add(group)
+
+    def step_group_wait(self, group: int) -> VecEnvStepReturn:
+        """Group ``group``'s step: its envs' observations (copied), rewards, dones and infos, with
+        SB3's auto-reset semantics as :meth:`step_wait`."""
+        if group in self._stash:
+            ok, payload = self._stash.pop(group)
+        elif group in self._pending:
+            ok, payload = self._recv(group)
+        else:
+            raise RuntimeError(f"step group {group} has no step in flight")
+        self._pending.discard(group)
+        if not ok:
+            raise payload
+        rews, dones, infos, reset_infos = payload
+        s = self.step_groups[group]
+        for j, reset_info in reset_infos.items():
+            self.reset_infos[s.start + j] = reset_info
+        obs = dict_to_obs(self.observation_space, {k: v[s].copy() for k, v in self._buffers.items()})
+        return obs, rews, dones, infos  # type: ignore[return-value]
+
+    def _drain(self) -> None:
+        """Receive the answers of the group steps in flight (kept for :meth:`step_group_wait`)."""
+        for w in sorted(self._pending - set(self._stash)):
+            self._stash[w] = self._recv(w)
+
     def close(self) -> None:
         """Stop the workers and free the shared memory (idempotent; also run on garbage collection)."""
         if self.closed:
@@ -471,6 +529,7 @@ class BatchedVecEnv(VecEnv):
             warnings.warn(f"The render mode is {self.render_mode}, but get_images needs 'rgb_array'.",
                           stacklevel=2)
             return [None] * self.num_envs
+        self._drain()
         for conn in self._conns:
             conn.send(("render", None))
         return [img for chunk in self._gather(range(self.workers)) for img in chunk]
@@ -485,6 +544,7 @@ class BatchedVecEnv(VecEnv):
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         """Set ``attr_name`` on each env's outermost wrapper (as SB3's VecEnvs)."""
+        self._drain()
         _, per = self._split(indices)
         for w, local in per.items():
             self._conns[w].send(("set_attr", (attr_name, value, local)))

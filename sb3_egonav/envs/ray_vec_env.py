@@ -185,6 +185,7 @@ class RayVecEnv(BatchedVecEnv):
         payloads = [self._pickled(i, fn) for i, fn in enumerate(env_fns)]
         ray = connect(address)
         self.closed, self.waiting = False, False
+        self._pending, self._stash = set(), {}  # group steps in flight, as BatchedVecEnv's
         self._processes: list[Any] = []
         self._shms: list[Any] = []
         actor_cls = ray.remote(num_cpus=num_cpus_per_worker)(_ActorEnvs)

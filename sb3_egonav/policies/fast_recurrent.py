@@ -21,6 +21,7 @@ and :class:`FastRecurrentPPO` in place of ``RecurrentPPO``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -38,9 +39,10 @@ from sb3_contrib.common.recurrent.type_aliases import (
     RNNStates,
 )
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.vec_env import VecNormalize
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from torch import nn
 
+from sb3_egonav.policies.pipelined import collect_pipelined, supports_group_steps
 from sb3_egonav.policies.traced import onednn_off
 
 __all__ = [
@@ -417,28 +419,46 @@ class FastRecurrentPPO(RecurrentPPO):
     #: setting.
     rollouts_without_onednn: bool = True
 
-    def __init__(self, *args: Any, update_threads: int | None = None, **kwargs: Any) -> None:
-        """sb3-contrib's ``RecurrentPPO`` arguments, and ``update_threads``: torch threads for the
-        PPO updates (``train``) on the CPU, restored afterwards (None: the process's setting).
-        The vector env's workers wait while the update runs, so the update may use every core
-        while rollouts act on one thread."""
+    def __init__(self, *args: Any, update_threads: int | None = None, pipelined_rollouts: bool = True,
+                 **kwargs: Any) -> None:
+        """sb3-contrib's ``RecurrentPPO`` arguments, and:
+
+        Args:
+            update_threads: torch threads for the PPO updates (``train``) on the CPU, restored
+                afterwards (None: the process's setting). The vector env's workers wait while
+                the update runs, so the update may use every core while rollouts act on one.
+            pipelined_rollouts: with a vector env that steps its envs in groups (a
+                :class:`~sb3_egonav.envs.batched.BatchedVecEnv` of 2+ workers), act for one group
+                while the others step (:func:`~sb3_egonav.policies.pipelined.collect_pipelined`:
+                the same transitions as the stock collection). Ignored for other envs and with
+                gSDE.
+        """
         if update_threads is not None and int(update_threads) < 1:
             raise ValueError(f"update_threads must be >= 1 or None, got {update_threads}")
         self.update_threads = None if update_threads is None else int(update_threads)
+        self.pipelined_rollouts = bool(pipelined_rollouts)
         super().__init__(*args, **kwargs)
 
-    def collect_rollouts(self, *args: Any, **kwargs: Any) -> bool:
-        """sb3-contrib's rollout collection, the LSTM with oneDNN off on the CPU (see
+    def _collector(self, env: VecEnv) -> Callable[..., bool]:
+        """The rollout collection for ``env``: pipelined over its step groups when it has them."""
+        if getattr(self, "pipelined_rollouts", False) and not self.use_sde and supports_group_steps(env):
+            return lambda *args, **kwargs: collect_pipelined(self, *args, **kwargs)
+        return super().collect_rollouts
+
+    def collect_rollouts(self, env: VecEnv, *args: Any, **kwargs: Any) -> bool:
+        """sb3-contrib's rollout collection (pipelined over the env's step groups, see
+        ``pipelined_rollouts``), the LSTM with oneDNN off on the CPU (see
         :attr:`rollouts_without_onednn`)."""
+        collect = self._collector(env)
         if not getattr(self, "rollouts_without_onednn", True) or self.device.type != "cpu":
-            return super().collect_rollouts(*args, **kwargs)
+            return collect(env, *args, **kwargs)
         policy = self.policy
         if not isinstance(policy, FastLstmMixin):
             with onednn_off():
-                return super().collect_rollouts(*args, **kwargs)
+                return collect(env, *args, **kwargs)
         policy._lstm_without_onednn = True
         try:
-            return super().collect_rollouts(*args, **kwargs)
+            return collect(env, *args, **kwargs)
         finally:
             policy._lstm_without_onednn = False
 

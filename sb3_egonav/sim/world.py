@@ -13,6 +13,7 @@ per image column (see :class:`BulletWorld`).
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import os
 import sys
@@ -163,6 +164,50 @@ def box_triangles(
     return verts, idx, nrm
 
 
+def _full_height_boxes(spec: SceneSpec) -> tuple[int, ...]:
+    """Indices of the boxes standing from the floor to the ceiling (the analytic walls)."""
+    top = spec.wall_height - 1e-3
+    return tuple(k for k, b in enumerate(spec.boxes) if b.z_min <= 1e-3 and b.z_max >= top)
+
+
+@functools.lru_cache(maxsize=256)
+def _scene_shapes(spec: SceneSpec, walls: bool, planes: bool, max_verts: int) -> tuple[tuple[tuple, tuple], ...]:
+    """The rasterised geometry of a scene: ``(colour, (vertices, indices, normals))`` per visual
+    shape, in draw order. Remembered per scene (a few hundred vertices each), so that a worker
+    switching between houses builds each one's triangles once.
+
+    Draw order matters to TinyRenderer: walls first, then furniture, then the large floor and
+    ceiling quads, so that the hidden parts of later bodies fail the cheap depth test instead of
+    being shaded and overwritten.
+    """
+    groups: dict[tuple, tuple[list, list, list]] = defaultdict(lambda: ([], [], []))
+    shapes: list[tuple[tuple, tuple]] = []
+
+    def add(color, tri):
+        key = tuple(round(float(v), 3) for v in color)
+        verts, idx, nrm = groups[key]
+        if len(verts) + len(tri[0]) > max_verts:
+            shapes.append((key, groups.pop(key)))
+            verts, idx, nrm = groups[key]
+        base = len(verts)
+        verts.extend(tri[0])
+        idx.extend(base + i for i in tri[1])
+        nrm.extend(tri[2])
+
+    boxes = list(spec.boxes)
+    regions = np.asarray(spec.floor_regions, dtype=np.float64).reshape(-1, 4)
+    arrays = _BoxArrays(boxes)
+    analytic = set(_full_height_boxes(spec)) if walls else set()
+    for k in sorted(range(len(boxes)), key=lambda k: boxes[k].kind != "wall"):
+        if k not in analytic:
+            add(boxes[k].color, box_triangles(boxes[k], spec.wall_height, arrays, k, regions if len(regions) else None))
+    for x0, y0, x1, y1 in spec.floor_regions if not planes else ():
+        add(spec.floor_color, _quad(x0, y0, x1, y1, 0.0, True))
+        add(spec.ceiling_color, _quad(x0, y0, x1, y1, spec.wall_height, False))
+    shapes.extend(groups.items())
+    return tuple((key, tuple(tuple(part) for part in data)) for key, data in shapes if data[1])
+
+
 def _quad(x0: float, y0: float, x1: float, y1: float, z: float, up: bool) -> tuple[list, list, list]:
     verts = [[x0, y0, z], [x1, y0, z], [x1, y1, z], [x0, y1, z]]
     idx = [0, 1, 2, 0, 2, 3] if up else [0, 2, 1, 0, 3, 2]
@@ -283,10 +328,6 @@ class BulletWorld:
     def _walls_enabled(self, spec: SceneSpec) -> bool:
         return self.analytic_walls and self._planes_enabled(spec) and abs(self.camera.tilt) < 1e-9
 
-    @staticmethod
-    def _full_height(box: Box, ceiling: float) -> bool:
-        return box.z_min <= 1e-3 and box.z_max >= ceiling - 1e-3
-
     def _walls_depth(self, x: float, y: float, yaw: float) -> np.ndarray:
         """Optical depth ``(W,)`` at which each image column's ray enters a full-height box."""
         w = self._walls
@@ -327,43 +368,13 @@ class BulletWorld:
     # ------------------------------------------------------------------ scene
     def load_scene(self, spec: SceneSpec) -> None:
         """Replace the current scene by ``spec`` (all previous bodies and shapes are freed)."""
-        cl = self.client
-        cl.resetSimulation()
+        self.client.resetSimulation()
         self._bodies = []
-        groups: dict[tuple, tuple[list, list, list]] = defaultdict(lambda: ([], [], []))
-
-        def add(color, tri):
-            key = tuple(round(float(v), 3) for v in color)
-            verts, idx, nrm = groups[key]
-            if len(verts) + len(tri[0]) > self._MAX_VERTS:
-                self._flush(key, groups.pop(key))
-                verts, idx, nrm = groups[key]
-            base = len(verts)
-            verts.extend(tri[0])
-            idx.extend(base + i for i in tri[1])
-            nrm.extend(tri[2])
-
-        # Draw order matters to TinyRenderer: walls first, then furniture, then the large floor
-        # and ceiling quads, so that the hidden parts of later bodies fail the cheap depth test
-        # instead of being shaded and overwritten.
-        boxes = list(spec.boxes)
-        regions = np.asarray(spec.floor_regions, dtype=np.float64).reshape(-1, 4)
-        order = sorted(range(len(boxes)), key=lambda k: boxes[k].kind != "wall")
-        arrays = _BoxArrays(boxes)
-        walls = self._walls_enabled(spec)
-        analytic = {k for k, b in enumerate(boxes) if walls and self._full_height(b, spec.wall_height)}
-        self._walls = _BoxArrays([boxes[k] for k in sorted(analytic)]) if analytic else None
-        for k in order:
-            box = boxes[k]
-            if k in analytic:
-                continue
-            add(box.color, box_triangles(box, spec.wall_height, arrays, k, regions if len(regions) else None))
-        planes = self._planes_enabled(spec)
+        walls, planes = self._walls_enabled(spec), self._planes_enabled(spec)
+        analytic = _full_height_boxes(spec) if walls else ()
+        self._walls = _BoxArrays([spec.boxes[k] for k in analytic]) if analytic else None
         self._plane_depth = self._planes_depth_map(spec.wall_height) if planes else None
-        for x0, y0, x1, y1 in spec.floor_regions if not planes else ():
-            add(spec.floor_color, _quad(x0, y0, x1, y1, 0.0, True))
-            add(spec.ceiling_color, _quad(x0, y0, x1, y1, spec.wall_height, False))
-        for key, data in list(groups.items()):
+        for key, data in _scene_shapes(spec, walls, planes, self._MAX_VERTS):
             self._flush(key, data)
         if spec.mesh_path is not None:
             self._load_mesh(spec)

@@ -379,3 +379,59 @@ def test_time_limits_and_unstructured_spaces_match_dummy_vec_env(env_id: str) ->
     finally:
         batched.close()
         dummy.close()
+
+
+def test_group_steps_match_full_steps_and_survive_other_commands() -> None:
+    """Stepping one worker's envs at a time gives the full step's trajectories, auto-resets and
+    ``reset_infos`` included; a command sent while group steps are in flight (``get_attr``,
+    ``env_method``) is answered and the steps' answers still arrive."""
+    n_envs, rng = 4, np.random.default_rng(3)
+    full = sb3_egonav.make_vec_env(n_envs, "noisy", "tiny", seed=2, vec_env_cls="batched", workers=2, **KW)
+    grouped = sb3_egonav.make_vec_env(n_envs, "noisy", "tiny", seed=2, vec_env_cls="batched", workers=2, **KW)
+    try:
+        assert grouped.step_groups == [slice(0, 2), slice(2, 4)]
+        _assert_same_obs(full.reset(), grouped.reset())
+        for t in range(30):
+            actions = _actions(rng, n_envs)
+            obs, rews, dones, infos = full.step(actions)
+            grouped.step_group_async(1, actions[2:])
+            grouped.step_group_async(0, actions[:2])
+            if t % 7 == 3:  # commands while both groups step
+                assert grouped.get_attr("config")[0] == full.get_attr("config")[0]
+                assert grouped.get_attr("distance_to_goal")[3] == full.get_attr("distance_to_goal")[3]
+                assert grouped.env_method("pointgoal")[1].tolist() == full.env_method("pointgoal")[1].tolist()
+            parts = [grouped.step_group_wait(g) for g in (0, 1)]
+            _assert_same_obs(obs, {k: np.concatenate([p[0][k] for p in parts]) for k in obs})
+            np.testing.assert_array_equal(rews, np.concatenate([p[1] for p in parts]))
+            np.testing.assert_array_equal(dones, np.concatenate([p[2] for p in parts]))
+            for a, b in zip(infos, parts[0][3] + parts[1][3]):
+                _assert_same_info(a, b)
+            assert [sorted(i) for i in grouped.reset_infos] == [sorted(i) for i in full.reset_infos]
+    finally:
+        full.close()
+        grouped.close()
+
+
+def test_group_step_misuse_is_refused() -> None:
+    venv = sb3_egonav.make_vec_env(4, "habitat2019", "tiny", seed=0, vec_env_cls="batched", workers=2, **KW)
+    try:
+        venv.reset()
+        with pytest.raises(RuntimeError, match="no step in flight"):
+            venv.step_group_wait(0)
+        with pytest.raises(IndexError, match="out of range"):
+            venv.step_group_async(2, np.zeros(2, dtype=np.int64))
+        with pytest.raises(ValueError, match="needs 2 actions"):
+            venv.step_group_async(0, np.zeros(3, dtype=np.int64))
+        venv.step_group_async(0, np.ones(2, dtype=np.int64))
+        with pytest.raises(RuntimeError, match="already has a step in flight"):
+            venv.step_group_async(0, np.ones(2, dtype=np.int64))
+        with pytest.raises(RuntimeError, match="group steps are in flight"):
+            venv.step(np.ones(4, dtype=np.int64))
+        venv.step_group_wait(0)
+        venv.step_group_async(1, np.ones(2, dtype=np.int64))
+        venv.reset()  # finishes and drops the step in flight
+        with pytest.raises(RuntimeError, match="no step in flight"):
+            venv.step_group_wait(1)
+        venv.step(np.ones(4, dtype=np.int64))
+    finally:
+        venv.close()

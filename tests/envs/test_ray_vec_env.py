@@ -56,6 +56,30 @@ def test_trajectories_match_dummy_vec_env() -> None:
         dummy.close()
 
 
+def test_group_steps_match_full_steps() -> None:
+    """One actor's envs at a time (what pipelined rollouts do) gives the full steps' trajectories."""
+    n_envs = 4
+    dummy = sb3_egonav.make_vec_env(n_envs, "noisy", "tiny", seed=6, vec_env_cls="dummy", **KW)
+    remote = sb3_egonav.make_vec_env(n_envs, "noisy", "tiny", seed=6, vec_env_cls="ray", workers=2, **KW)
+    try:
+        _assert_same_obs(remote.reset(), dummy.reset())
+        rng = np.random.default_rng(1)
+        for _ in range(40):
+            actions = _actions(rng, n_envs)
+            obs_d, rew_d, done_d, infos_d = dummy.step(actions)
+            remote.step_group_async(1, actions[2:])
+            remote.step_group_async(0, actions[:2])
+            parts = [remote.step_group_wait(g) for g in (0, 1)]
+            _assert_same_obs({k: np.concatenate([p[0][k] for p in parts]) for k in obs_d}, obs_d)
+            np.testing.assert_array_equal(np.concatenate([p[1] for p in parts]), rew_d)
+            np.testing.assert_array_equal(np.concatenate([p[2] for p in parts]), done_d)
+            for a, b in zip(parts[0][3] + parts[1][3], infos_d, strict=True):
+                _assert_same_info(a, b)
+    finally:
+        remote.close()
+        dummy.close()
+
+
 def test_attributes_methods_and_errors_reach_the_right_env() -> None:
     from sb3_egonav.wrappers import swap_odometer
 

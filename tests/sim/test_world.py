@@ -141,6 +141,36 @@ def test_scene_switching_does_not_leak():
     assert growth < 50.0, f"RSS grew by {growth:.1f} MB over 200 scene switches"
 
 
+def test_a_house_revisited_renders_as_on_its_first_load():
+    """A worker switching houses builds each house's triangles once (remembered per scene and
+    camera setting); a house loaded again, from the memory, renders the same images, and a new
+    world with another camera builds its own."""
+    from sb3_egonav.sim.world import _scene_shapes
+
+    a, b = get_scene("tiny_000"), get_scene("tiny_001")
+    poses = [(1.0, 1.0, 0.0), (1.5, 1.2, 2.0)]
+
+    def images(world, spec):
+        world.load_scene(spec)
+        return [world.render(*pose)[0].copy() for pose in poses]
+
+    _scene_shapes.cache_clear()
+    world = BulletWorld(CameraSpec(width=24, height=24))
+    first = images(world, a)
+    images(world, b)
+    hits = _scene_shapes.cache_info().hits
+    again = images(world, a)
+    assert _scene_shapes.cache_info().hits == hits + 1
+    for x, y in zip(first, again):
+        np.testing.assert_array_equal(x, y)
+    world.close()
+    tilted = BulletWorld(CameraSpec(width=24, height=24, tilt=-20.0))
+    misses = _scene_shapes.cache_info().misses
+    images(tilted, a)  # walls rasterised for a tilted camera: other shapes
+    assert _scene_shapes.cache_info().misses == misses + 1
+    tilted.close()
+
+
 def test_close_is_idempotent():
     w = BulletWorld(CameraSpec(width=16, height=16))
     w.load_scene(_hall())

@@ -555,6 +555,10 @@ def _add_collect_egomotion(p: argparse.ArgumentParser) -> None:
                    help="step gaps of the train pairs, each drawn uniformly from this list (e.g. 1 1 2 3 4: "
                    "half consecutive pairs, half multi-step ones for keyframe odometers); the val splits "
                    "keep consecutive pairs")
+    p.add_argument("--walk-share", type=float, default=0.0,
+                   help="share of the train trajectories that are a blind walk colliding often (forward runs "
+                   "with turns) instead of the expert's, for odometers that hold where the agent bumps into "
+                   "things (default 0); the val splits keep the expert's")
     p.set_defaults(func=_collect_egomotion)
 
 
@@ -566,7 +570,8 @@ def _collect_egomotion(args: argparse.Namespace) -> int:
                    val_pairs_per_scene=args.val_pairs_per_scene, splits=args.splits,
                    pairs_per_episode=args.pairs_per_episode, n_workers=args.workers,
                    exploration=args.exploration, seed=args.seed, depth_encoding=args.depth_encoding,
-                   train_gaps=args.gaps, backend="local" if args.ray is None else "ray",
+                   train_gaps=args.gaps, train_walk_share=args.walk_share,
+                   backend="local" if args.ray is None else "ray",
                    ray_address=None if args.ray in (None, "local") else args.ray, **overrides)
     return 0
 
@@ -626,8 +631,11 @@ def _add_evaluate_odometer(p: argparse.ArgumentParser) -> None:
     p.add_argument("dataset_dir", nargs="?", default=None, help="egomotion dataset for the per-step errors")
     p.add_argument("--plot", default=None, help="write error histograms to this image")
     p.add_argument("--drift-preset", default=None, choices=tuple(PRESETS), help="also measure drift in this preset")
-    p.add_argument("--drift-episodes", type=_positive, default=20, help="expert episodes of the drift")
+    p.add_argument("--drift-episodes", type=_positive, default=20, help="episodes of the drift")
     p.add_argument("--drift-steps", type=_positive, default=100, help="steps per drift episode")
+    p.add_argument("--drift-agent", default="expert",
+                   help="whose paths the drift follows: expert (shortest paths), walk (a blind walk that "
+                   "collides often), or pretrained:<policy> / a .zip (the policy's own paths, GT goal)")
     p.add_argument("--device", default="cpu", help="torch device")
     p.set_defaults(func=_evaluate_odometer)
 
@@ -643,7 +651,7 @@ def _evaluate_odometer(args: argparse.Namespace) -> int:
                                                device=args.device)
     if args.drift_preset:
         drift = odometry_drift(args.odometer, args.drift_preset, n_episodes=args.drift_episodes,
-                               steps=args.drift_steps, device=args.device)
+                               steps=args.drift_steps, device=args.device, agent=args.drift_agent)
         for k in ("ego", "dead_reckoning"):
             drift[k].pop("position_curve")
         report["drift"] = drift

@@ -1,13 +1,14 @@
-"""Non-learned agents: the shortest-path expert, a random agent, the classic mapping planner."""
+"""Non-learned agents: the shortest-path expert, a random agent, a blind collision walk, the classic
+mapping planner."""
 
 from __future__ import annotations
 
 from typing import Any
 
 from sb3_egonav.agents.classic import ClassicAgent
-from sb3_egonav.agents.expert import RandomAgent, ShortestPathExpert
+from sb3_egonav.agents.expert import CollisionWalker, RandomAgent, ShortestPathExpert
 
-__all__ = ["ShortestPathExpert", "RandomAgent", "ClassicAgent"]
+__all__ = ["ShortestPathExpert", "RandomAgent", "CollisionWalker", "ClassicAgent"]
 
 
 def __getattr__(name: str) -> Any:

@@ -1,4 +1,5 @@
-"""Non-learned reference agents: the shortest-path follower expert and a random agent."""
+"""Non-learned reference agents: the shortest-path follower expert, a random agent and a blind
+walker that bumps into things."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from sb3_egonav.actions import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
 from sb3_egonav.geometry import wrap_angle
 from sb3_egonav.sim.motion import move
 
-__all__ = ["ShortestPathExpert", "RandomAgent"]
+__all__ = ["ShortestPathExpert", "RandomAgent", "CollisionWalker"]
 
 
 class ShortestPathExpert:
@@ -138,3 +139,47 @@ class RandomAgent:
         if n is None:
             return np.array(self.act()), state
         return np.array([self.act() for _ in range(n)]), state
+
+
+class CollisionWalker:
+    """A blind scripted walk that collides often: runs of forward steps, each followed by a few
+    turns one way; never STOP. It ignores the goal and the observations, so it walks into walls
+    and furniture and keeps pushing against them until its run ends: a test of localization
+    where the agent bumps into things (sliding, blocked moves), as early learned policies do.
+
+    Args:
+        run: the inclusive range of forward steps per run.
+        turns: the inclusive range of turns after a run (left or right, drawn per run).
+        seed: seed of the random generator.
+    """
+
+    def __init__(self, run: tuple[int, int] = (4, 15), turns: tuple[int, int] = (1, 6),
+                 seed: int | None = None) -> None:
+        for name, (lo, hi) in (("run", run), ("turns", turns)):
+            if not 1 <= int(lo) <= int(hi):
+                raise ValueError(f"{name} must be a range (lo, hi) with 1 <= lo <= hi, got {(lo, hi)}")
+        self.run, self.turns = (int(run[0]), int(run[1])), (int(turns[0]), int(turns[1]))
+        self.seed(seed)
+
+    def seed(self, seed: int | None = None) -> None:
+        """Reseed the random generator and start a new run."""
+        self.rng = np.random.default_rng(seed)
+        self._plan: list[int] = []
+
+    def reset(self) -> None:
+        """Start a new episode with a new run (the random stream goes on)."""
+        self._plan = []
+
+    def act(self, observation: Any = None) -> int:
+        """The next action of the walk."""
+        if not self._plan:
+            forward = int(self.rng.integers(self.run[0], self.run[1] + 1))
+            n_turns = int(self.rng.integers(self.turns[0], self.turns[1] + 1))
+            turn = TURN_LEFT if self.rng.random() < 0.5 else TURN_RIGHT
+            self._plan = [MOVE_FORWARD] * forward + [turn] * n_turns
+        return self._plan.pop(0)
+
+    def predict(self, observation: Any = None, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, Any]:
+        """SB3-style ``predict`` for one (non-vectorized) env."""
+        return np.array(self.act()), state

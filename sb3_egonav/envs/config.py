@@ -58,6 +58,11 @@ class EnvConfig:
     success_reward: float = 1.0
     slack_reward: float = -0.01
     nav_resolution: float = 0.05
+    #: the radius within which STOP earns the success reward (None: ``success_distance``); a
+    #: smaller one trains a policy to stop nearer the goal than the metrics' success radius, a
+    #: margin for its localization error. Success, SPL and the episode metrics keep
+    #: ``success_distance``.
+    reward_success_distance: float | None = None
 
     def __post_init__(self) -> None:
         def need(cond: bool, msg: str) -> None:
@@ -92,10 +97,20 @@ class EnvConfig:
         need(0 < self.agent_radius <= 1.0, f"agent_radius must be in (0, 1] m, got {self.agent_radius}")
         need(0 < self.agent_height <= 3.0, f"agent_height must be in (0, 3] m, got {self.agent_height}")
         need(self.success_distance > 0, f"success_distance must be > 0, got {self.success_distance}")
+        r = self.reward_success_distance
+        need(r is None or (isinstance(r, (int, float)) and not isinstance(r, bool) and math.isfinite(r)
+                           and 0 < r <= self.success_distance),
+             f"reward_success_distance must be None or in (0, success_distance = {self.success_distance}] m, "
+             f"got {r!r}")
         need(self.max_episode_steps >= 1, f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
         need(0 < self.nav_resolution <= 0.1, f"nav_resolution must be in (0, 0.1] m, got {self.nav_resolution}")
         need(self.renderer in ("tiny", "egl"), f"unknown renderer {self.renderer!r}; choose 'tiny' or 'egl'")
         need(isinstance(self.rgb, bool) and isinstance(self.sliding, bool), "rgb and sliding must be bools")
+
+    @property
+    def stop_reward_radius(self) -> float:
+        """The radius within which STOP earns the success reward."""
+        return self.success_distance if self.reward_success_distance is None else float(self.reward_success_distance)
 
     def replace(self, **changes: Any) -> EnvConfig:
         """A copy with some fields changed (validated)."""

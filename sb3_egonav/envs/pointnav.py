@@ -64,7 +64,9 @@ class PointNavEnv(gym.Env):
     * ``prev_action``: ``Discrete(5)``, the previous action; 4 (NO_ACTION) at the episode start.
 
     **Reward** ``r_t = success_reward * 1[success] + (d_{t-1} - d_t) + slack_reward`` with ``d`` the
-    geodesic distance to the goal (paper: 1.0 and -0.01).
+    geodesic distance to the goal (paper: 1.0 and -0.01); with ``reward_success_distance`` set,
+    the success reward needs STOP within that smaller radius (the metrics keep
+    ``success_distance``).
 
     **Episode end**: terminated when the agent calls STOP (success when the geodesic distance is
     below ``success_distance``); truncated at ``max_episode_steps``.
@@ -343,8 +345,8 @@ class PointNavEnv(gym.Env):
         self._prev_action = a
         terminated = a == STOP
         truncated = (not terminated) and self._steps >= cfg.max_episode_steps
-        success = terminated and self._distance < cfg.success_distance
-        reward = pointnav_reward(prev_d, self._distance, success, cfg.success_reward, cfg.slack_reward)
+        rewarded = terminated and self._distance < cfg.stop_reward_radius
+        reward = pointnav_reward(prev_d, self._distance, rewarded, cfg.success_reward, cfg.slack_reward)
         obs = self._observe()
         info = self._info(np.asarray(ego, dtype=np.float64), collided)
         if terminated or truncated:

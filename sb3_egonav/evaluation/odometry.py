@@ -164,16 +164,31 @@ class _Drift:
             self.odo.reset()
         self.start_pose = np.asarray(info["pose"], dtype=np.float64)
         self.est = {"ego": (0.0, 0.0, 0.0), "dead_reckoning": (0.0, 0.0, 0.0)}
+        self.collisions = 0
 
     def step(self, step: Step) -> None:
         a, info, est = step.action, step.info, self.est
         est["ego"] = compose(est["ego"], self.odo.predict(step.obs, step.next_obs, a, info=info))
         est["dead_reckoning"] = compose(est["dead_reckoning"], self.dr.motion(a))
+        self.collisions += bool(info.get("collided", False))
         true_rel = egomotion(self.start_pose, info["pose"])
         for k, p in est.items():
             pos_err = math.hypot(p[0] - true_rel[0], p[1] - true_rel[1])
             self.curves[k][self.e, step.t + 1] = pos_err
             self.final[k][self.e] = (pos_err, abs(wrap_angle(p[2] - true_rel[3])))
+
+
+def _drift_runner(agent: Any, env: Any, exploration: float, seed: int, device: str) -> Any:
+    """The runner of :func:`odometry_drift`'s agent."""
+    from sb3_egonav.agents import CollisionWalker, ShortestPathExpert
+
+    if exploration and agent != "expert":
+        raise ValueError(f"exploration is the expert's; agent {agent!r} was given with exploration {exploration}")
+    if agent == "expert":
+        return make_runner(ShortestPathExpert(env, exploration=exploration, seed=seed), env)
+    if agent == "walk":
+        return make_runner(CollisionWalker(seed=seed), env)
+    return make_runner(agent, env, deterministic=False, device=device)
 
 
 def odometry_drift(
@@ -185,16 +200,17 @@ def odometry_drift(
     seed: int = 0,
     exploration: float = 0.0,
     device: str = "cpu",
+    agent: Any = "expert",
     **env_overrides: Any,
 ) -> dict[str, Any]:
-    """Integrated localization error along expert episodes, against dead reckoning.
+    """Integrated localization error along an agent's episodes, against dead reckoning.
 
-    Each episode is unrolled by the shortest-path expert (at most ``steps`` steps, never
-    STOP) in the rollout engine's episode loop; the odometer's and dead reckoning's estimates
-    are integrated from the start pose along the same trajectory. The episodes are one
-    sequential stream (the first is reset with ``seed``, the next ones continue the env's
-    random stream, and the expert's exploration stream runs on), so they are played in order in
-    this process.
+    Each episode is unrolled by ``agent`` (at most ``steps`` steps; it ends where the agent
+    calls STOP, which is not stepped) in the rollout engine's episode loop; the odometer's and
+    dead reckoning's estimates are integrated from the start pose along the same trajectory.
+    The episodes are one sequential stream (the first is reset with ``seed``, the next ones
+    continue the env's random stream, and the agent's random stream runs on), so they are
+    played in order in this process.
 
     Args:
         odometer: An odometer object, checkpoint path, ``"oracle"`` or ``"dead_reckoning"``.
@@ -203,18 +219,22 @@ def odometry_drift(
         n_episodes: Episodes (``episode_index`` 0 .. n-1 of the split, in order).
         steps: Maximum steps per episode.
         seed: Env seed (actuation noise, exploration).
-        exploration: Random-action probability of the expert.
-        device: Device for a checkpoint path.
+        exploration: Random-action probability of the expert (``agent="expert"`` only).
+        device: Device for a checkpoint path (the odometer's and a policy's).
+        agent: Whose paths: ``"expert"`` (the shortest-path expert, never STOP before the
+            goal), ``"walk"`` (:class:`~sb3_egonav.agents.CollisionWalker`, a blind walk that
+            collides often) or any agent form of :func:`~sb3_egonav.evaluation.evaluate`
+            (``"pretrained:<policy>"``, a ``.zip``, ``"classic"``; a policy acts on the env's
+            GT point goal, sampling its actions as evaluation does).
         **env_overrides: Env configuration overrides.
 
     Returns:
         ``{"ego": {...}, "dead_reckoning": {...}, "ratio_position": dr / ego, "episodes": n,
-        "mean_steps": ...}``, each with the final position error (m) and heading error (rad)
-        averaged over episodes (``position_error``, ``heading_error``) and the mean error at
-        every step (``position_curve``).
+        "mean_steps": ..., "collision_rate": ..., "agent": ...}``, each estimate with the final
+        position error (m) and heading error (rad) averaged over episodes (``position_error``,
+        ``heading_error``) and the mean error at every step (``position_curve``);
+        ``collision_rate`` is the share of the steps that collided.
     """
-    from sb3_egonav.agents import ShortestPathExpert
-
     if n_episodes < 1 or steps < 1:
         raise ValueError("n_episodes and steps must be >= 1")
     env = make_env(preset, split, seed=seed, **env_overrides)
@@ -223,24 +243,28 @@ def odometry_drift(
         if hasattr(odo, "check_compatible"):
             odo.check_compatible(env.unwrapped.sensor_contract())
         dr = DeadReckoningOdometer(*nominal_motion(env))
-        expert = make_runner(ShortestPathExpert(env, exploration=exploration, seed=seed), env)
+        expert = _drift_runner(agent, env, exploration, seed, device)
         n_eps = min(n_episodes, len(env.unwrapped.episodes))
         curves = {"ego": np.zeros((n_eps, steps + 1)), "dead_reckoning": np.zeros((n_eps, steps + 1))}
         final = {k: np.zeros((n_eps, 2)) for k in curves}
-        lengths = []
+        lengths, collisions = [], []
         for e in range(n_eps):
             drift = _Drift(odo, dr, curves, final, e)
             end = play_episode(
                 env, expert, seed=seed + e if e == 0 else None, options={"episode_index": e},
+                agent_seed=None if agent in ("expert", "walk") else seed + e,  # a policy's sampling
                 max_steps=steps, on_reset=drift.start, on_step=drift.step, stop_action=STOP,
             )
             t = end.steps  # the expert would STOP: the trajectory ends there, not stepped
             for k in curves:  # hold the last error after an early end
                 curves[k][e, t + 1 :] = curves[k][e, t]
             lengths.append(t)
+            collisions.append(drift.collisions)
     finally:
         env.close()
-    out: dict[str, Any] = {"episodes": n_eps, "mean_steps": float(np.mean(lengths)), "steps": steps}
+    out: dict[str, Any] = {"episodes": n_eps, "mean_steps": float(np.mean(lengths)), "steps": steps,
+                           "collision_rate": sum(collisions) / max(sum(lengths), 1),
+                           "agent": agent if isinstance(agent, str) else type(agent).__name__}
     for k in curves:
         out[k] = {
             "position_error": float(final[k][:, 0].mean()),

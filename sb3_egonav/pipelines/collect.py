@@ -101,16 +101,28 @@ def _make_agent(agent: Any, env: Any) -> Callable[[Any], int]:
 
 class _ExploringAgent:
     """The agent of a collected trajectory (an :class:`~sb3_egonav.rollout.agents.AgentRunner`):
-    with probability ``exploration`` a random motion action, else the policy's. It keeps no
-    per-episode state (``reset`` does nothing): the shard's random stream ``rng`` runs on."""
+    with probability ``exploration`` a random motion action, else the policy's; with
+    ``walk_share`` > 0, each trajectory is instead the blind collision walk with that
+    probability. The shard's random stream ``rng`` runs on across episodes."""
 
-    def __init__(self, policy: Callable[[Any], int], exploration: float, rng: np.random.Generator) -> None:
+    def __init__(self, policy: Callable[[Any], int], exploration: float, rng: np.random.Generator,
+                 walk_share: float = 0.0) -> None:
+        from sb3_egonav.agents import CollisionWalker
+
         self.policy, self.exploration, self.rng = policy, float(exploration), rng
+        self.walk_share, self.walking = float(walk_share), False
+        self.walker = CollisionWalker()
+        self.walker.rng = rng
 
     def reset(self, seed: int | None) -> None:
-        """Nothing to reset."""
+        """Draw whether this trajectory is a walk (only with ``walk_share`` > 0)."""
+        if self.walk_share > 0.0:
+            self.walking = bool(self.rng.random() < self.walk_share)
+            self.walker.reset()
 
     def act(self, obs: Any) -> int:
+        if self.walking:
+            return self.walker.act()
         if self.rng.random() < self.exploration:
             return int(self.rng.choice(_MOTION_ACTIONS, p=_EXPLORATION_PROBS))
         return self.policy(obs)
@@ -322,7 +334,7 @@ class _Collector:
         n_episodes, n_steps = 0, 0
         order = rng.permutation(len(eps))
         max_episodes = _MAX_EPISODES_PER_PAIR * n + 10
-        agent = _ExploringAgent(self.policy, float(task["exploration"]), rng)
+        agent = _ExploringAgent(self.policy, float(task["exploration"]), rng, float(task.get("walk_share", 0.0)))
         while pairs.filled < n:
             if n_episodes >= max_episodes:
                 raise RuntimeError(
@@ -389,6 +401,10 @@ class CollectionConfig:
             to weight it): ``1`` a consecutive pair, ``k > 1`` a pair ``(t, t+k)`` stored with
             action ``NO_ACTION`` and the composite egomotion (for keyframe odometers; needs a
             blind agent, ``None`` / ``"expert"`` / ``"random"``).
+        walk_share: Share of the trajectories that are a blind walk colliding often
+            (:class:`~sb3_egonav.agents.CollisionWalker`: forward runs with turns, never STOP)
+            instead of the agent's: pairs where moves are blocked or slide along walls, as in
+            early learned policies' paths (default 0: the agent's trajectories only).
         env_overrides: Env configuration overrides (``width``, ``height``, ``rgb``, ...).
         backend: ``"local"`` (this process, or ``n_workers`` local processes) or ``"ray"``
             (``n_workers`` Ray actors, at least one; the same shards). On a cluster ``out_dir``
@@ -417,6 +433,7 @@ class CollectionConfig:
     shard_size: int = 2000
     progress: bool = True
     gaps: Sequence[int] = (1,)
+    walk_share: float = 0.0
     env_overrides: dict[str, Any] = field(default_factory=dict)
     backend: str = "local"
     ray_address: str | None = None
@@ -426,6 +443,8 @@ class CollectionConfig:
             raise ValueError(f"unknown backend {self.backend!r}; choose one of {BACKENDS}")
         if self.ray_address is not None and self.backend != "ray":
             raise ValueError(f"ray_address is only used with backend='ray', not {self.backend!r}")
+        if not (isinstance(self.walk_share, (int, float)) and 0.0 <= self.walk_share <= 1.0):
+            raise ValueError(f"walk_share must be in [0, 1], got {self.walk_share!r}")
 
 
 def _backend(c: CollectionConfig) -> Backend:
@@ -491,6 +510,8 @@ def collect_egomotion(*args: Any, **kwargs: Any) -> Path:
     }
     if gap_list != [1]:  # absent for consecutive pairs, so older datasets still resume
         settings["gaps"] = gap_list
+    if c.walk_share:  # likewise absent without walks
+        settings["walk_share"] = float(c.walk_share)
     settings = json.loads(json.dumps(settings))
     # absolute shard paths: a Ray actor's working directory may be another one
     tasks = _shard_tasks(split, split_dir.absolute(), scene_list, settings, gap_list)
@@ -564,6 +585,7 @@ def _shard_tasks(
                 "path": str(split_dir / f"shard-{si:04d}-{part:02d}.npz"),
                 "key": {"scene_id": scene, "part": part, "settings": settings},
                 "gaps": tuple(gap_list),
+                "walk_share": settings.get("walk_share", 0.0),
             }
             tasks.append(Task.derived(settings["seed"], (_SPLIT_CODE[split], si, part), payload))
     return tasks
@@ -590,6 +612,7 @@ def collect_splits(
     val_pairs_per_scene: int | None = None,
     splits: Sequence[str] = SPLITS,
     train_gaps: Sequence[int] = (1,),
+    train_walk_share: float = 0.0,
     **kwargs: Any,
 ) -> Path:
     """Collect ``train``, ``val-seen`` and ``val-unseen`` (see :func:`collect_egomotion`).
@@ -602,6 +625,8 @@ def collect_splits(
         splits: Which splits to collect.
         train_gaps: ``gaps`` of the train split (the val splits keep consecutive pairs, so
             their per-step errors compare with any other odometer's).
+        train_walk_share: ``walk_share`` of the train split (the val splits keep the agent's
+            trajectories, for the same reason).
         **kwargs: Further :func:`collect_egomotion` arguments (shared by all splits, e.g.
             ``n_workers``, ``backend="ray"``, ``ray_address``; pass ``scenes`` / ``env_split``
             only when collecting a single split).
@@ -612,6 +637,7 @@ def collect_splits(
     val_n = val_pairs_per_scene or max(1, pairs_per_scene // 5)
     for split in splits:
         n = pairs_per_scene if split == "train" else val_n
-        gaps = train_gaps if split == "train" else (1,)
-        collect_egomotion(out_dir, preset=preset, split=split, pairs_per_scene=n, gaps=gaps, **kwargs)
+        train = split == "train"
+        collect_egomotion(out_dir, preset=preset, split=split, pairs_per_scene=n, gaps=train_gaps if train else (1,),
+                          walk_share=train_walk_share if train else 0.0, **kwargs)
     return Path(out_dir)

@@ -163,6 +163,27 @@ def test_success_needs_the_success_distance(tiny_env_factory):
         assert info["metrics"]["success"] == expect
 
 
+def test_a_smaller_reward_radius_pays_only_the_nearer_stop(tiny_env_factory):
+    """With reward_success_distance 0.1 m, a STOP 0.12-0.2 m from the goal is still a success in
+    the metrics but earns no success reward; a STOP within 0.1 m earns it."""
+    for margin, paid in ((0.2 - 0.2, False), (0.2 - 0.1, True)):
+        env = tiny_env_factory(reward_success_distance=0.1)
+        _, info = env.reset(seed=0, options={"episode_index": 0})
+        expert = ShortestPathExpert(env, stop_margin=margin)
+        d_prev, rewards = info["distance_to_goal"], []
+        while True:
+            _, r, term, trunc, info = env.step(expert.act())
+            step_shaping = d_prev - info["distance_to_goal"] + env.unwrapped.config.slack_reward
+            rewards.append(r - step_shaping)
+            d_prev = info["distance_to_goal"]
+            if term or trunc:
+                break
+        assert term and info["is_success"] == 1.0
+        assert (info["distance_to_goal"] < 0.1) == paid, info["distance_to_goal"]
+        assert rewards[-1] == pytest.approx(1.0 if paid else 0.0, abs=1e-9)
+        assert all(abs(x) < 1e-9 for x in rewards[:-1])
+
+
 def test_truncation_with_metrics(tiny_env_factory):
     env = tiny_env_factory(max_episode_steps=7)
     _, info = env.reset(seed=0)

@@ -49,6 +49,44 @@ def test_drift_oracle_is_exact_and_dead_reckoning_drifts_under_noise() -> None:
     assert same["ratio_position"] == pytest.approx(1.0)
 
 
+def test_drift_along_a_collision_walk_and_a_policys_own_paths() -> None:
+    """The blind walk collides far more often than the expert, and dead reckoning, blind to
+    blocked moves, drifts more there; a policy's own paths are measured the same way."""
+    kw = dict(n_episodes=3, steps=40, width=16, height=16)
+    expert = odometry_drift("dead_reckoning", "habitat2019", "tiny", **kw)
+    walk = odometry_drift("dead_reckoning", "habitat2019", "tiny", agent="walk", **kw)
+    oracle = odometry_drift("oracle", "habitat2019", "tiny", agent="walk", **kw)
+    assert walk["agent"] == "walk" and expert["agent"] == "expert"
+    assert walk["collision_rate"] > 0.2 > expert["collision_rate"], (walk["collision_rate"], expert["collision_rate"])
+    assert walk["mean_steps"] == 40  # the walk never stops
+    # the noiseless preset: dead reckoning errs only where a move was blocked or slid
+    assert walk["dead_reckoning"]["position_error"] > 5 * max(expert["dead_reckoning"]["position_error"], 1e-3)
+    assert oracle["ego"]["position_error"] < 1e-6
+    policy = odometry_drift("oracle", "habitat2019", "val", n_episodes=2, steps=15, width=64, height=64,
+                            agent="pretrained:gt_policy")
+    again = odometry_drift("oracle", "habitat2019", "val", n_episodes=2, steps=15, width=64, height=64,
+                           agent="pretrained:gt_policy")
+    assert policy["agent"] == "pretrained:gt_policy" and policy["ego"]["position_error"] < 1e-6
+    assert policy["dead_reckoning"]["position_curve"] == again["dead_reckoning"]["position_curve"]  # seeded
+    with pytest.raises(ValueError, match="unknown agent"):
+        odometry_drift("oracle", "habitat2019", "tiny", agent="wander", **kw)
+    with pytest.raises(ValueError, match="exploration is the expert's"):
+        odometry_drift("oracle", "habitat2019", "tiny", agent="walk", exploration=0.2, **kw)
+
+
+def test_the_collision_walker_runs_forward_then_turns_one_way() -> None:
+    from sb3_egonav.agents import CollisionWalker
+
+    walker = CollisionWalker(run=(3, 3), turns=(2, 2), seed=0)
+    acts = [walker.act() for _ in range(10)]
+    assert acts[:3] == [MOVE_FORWARD] * 3 and acts[3] == acts[4] in (TURN_LEFT, TURN_RIGHT)
+    assert acts[5:8] == [MOVE_FORWARD] * 3
+    walker.reset()
+    assert walker.act() == MOVE_FORWARD
+    with pytest.raises(ValueError, match="run must be a range"):
+        CollisionWalker(run=(0, 3))
+
+
 def test_depth_registration_drifts_far_less_than_dead_reckoning_under_noise() -> None:
     pytest.importorskip("small_gicp")
     res = odometry_drift("gicp", "noisy", "tiny", n_episodes=3, steps=40, width=32, height=32)

@@ -164,3 +164,24 @@ def test_the_collection_s_backend_is_checked(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="only used with backend='ray'"):
         collect_egomotion(tmp_path, ray_address="auto", **KW)
     assert not (tmp_path / "train").exists()
+
+
+def test_collision_walks_make_collision_rich_pairs(tmp_path: Path) -> None:
+    """With walk_share 0.5 about half the trajectories are the blind walk: far more pairs
+    collide than with the expert's trajectories alone, the manifest records the share, and a
+    dataset without walks keeps the settings it had (no "walk_share" entry)."""
+    kw = {**KW, "pairs_per_scene": 30, "pairs_per_episode": 5}
+    collect_egomotion(tmp_path / "plain", split="train", n_workers=0, seed=2, **kw)
+    collect_egomotion(tmp_path / "walks", split="train", n_workers=0, seed=2, walk_share=0.5, **kw)
+    plain = EgomotionDataset(tmp_path / "plain", "train")
+    walks = EgomotionDataset(tmp_path / "walks", "train", verify=True)
+    assert "walk_share" not in plain.manifest["collection"]
+    assert walks.manifest["collection"]["walk_share"] == 0.5
+    assert walks.collided.mean() > plain.collided.mean() + 0.1, (walks.collided.mean(), plain.collided.mean())
+    # noiseless: collided forward moves mostly made less than the nominal step (blocked, or
+    # sliding along the wall)
+    blocked = (walks.actions == MOVE_FORWARD) & walks.collided
+    moved = np.hypot(walks.egomotion[blocked, 0], walks.egomotion[blocked, 1])
+    assert blocked.sum() >= 10 and (moved < 0.25 - 1e-4).mean() > 0.8 and moved.mean() < 0.15, moved
+    with pytest.raises(ValueError, match="walk_share"):
+        collect_egomotion(tmp_path / "bad", split="train", walk_share=1.5, **KW)

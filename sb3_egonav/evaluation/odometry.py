@@ -27,6 +27,7 @@ from sb3_egonav.make import make_env
 from sb3_egonav.odometry.dataset import EgomotionDataset
 from sb3_egonav.odometry.odometer import DeadReckoningOdometer, Odometer
 from sb3_egonav.odometry.spec import nominal_motion, resolve_odometer
+from sb3_egonav.pretrained import resolve_spec
 from sb3_egonav.rollout.agents import make_runner
 from sb3_egonav.rollout.loop import Step, play_episode
 
@@ -52,6 +53,17 @@ def _stats(err: np.ndarray) -> dict[str, Any]:
     return out
 
 
+def _network_file(spec: str | Path) -> Path:
+    """The checkpoint file of a plain odometer network (a path or ``"pretrained:<name>"``)."""
+    text = str(spec)
+    if "+" in Path(text).name and not Path(text).is_file():
+        raise ValueError(
+            f"per-step errors need an odometer network, not the composite {text!r}: its corrections "
+            "(+gicp, +keyframe, +manhattan) need whole episodes; measure it by drift (--drift-preset)"
+        )
+    return resolve_spec(text, kind="odometer")
+
+
 def evaluate_odometer(
     odometer: Odometer | str | Path,
     dataset_dir: str | Path,
@@ -64,7 +76,9 @@ def evaluate_odometer(
     """Per-step accuracy of an odometer on egomotion dataset splits.
 
     Args:
-        odometer: An :class:`Odometer` or a checkpoint path.
+        odometer: An :class:`Odometer`, a checkpoint path or ``"pretrained:<name>"`` (a
+            network: composites such as ``"+manhattan"`` need whole episodes, see
+            :func:`odometry_drift`).
         dataset_dir: Egomotion dataset root.
         splits: Splits to evaluate (missing ones are skipped).
         batch_size: Inference batch size.
@@ -76,7 +90,7 @@ def evaluate_odometer(
         ``{split: {"smooth_l1", "n", "mae_x", ..., "collision": {...}, "dead_reckoning":
         {...}, "dead_reckoning_collision": {...}}}``; errors in metres and radians.
     """
-    odo = odometer if isinstance(odometer, Odometer) else Odometer.load(odometer, device=device)
+    odo = odometer if isinstance(odometer, Odometer) else Odometer.load(_network_file(odometer), device=device)
     channels = odo.channels
     results: dict[str, Any] = {}
     last_err = None

@@ -92,3 +92,18 @@ def test_depth_registration_drifts_far_less_than_dead_reckoning_under_noise() ->
     res = odometry_drift("gicp", "noisy", "tiny", n_episodes=3, steps=40, width=32, height=32)
     assert res["dead_reckoning"]["position_error"] > 0.05
     assert res["ratio_position"] > 3.0, res["ratio_position"]
+
+
+def test_per_step_errors_of_a_bundled_odometer_by_name(tmp_path: Path) -> None:
+    """``pretrained:<name>`` names a bundled network; a composite (its corrections need whole
+    episodes) and a bundled policy are refused with the reason."""
+    from sb3_egonav.pipelines.collect import collect_egomotion
+
+    collect_egomotion(tmp_path, preset="noisy", split="val-unseen", env_split="tiny", pairs_per_scene=4,
+                      pairs_per_episode=2, n_workers=0, progress=False)
+    res = evaluate_odometer("pretrained:noisy", tmp_path)
+    assert res["val-unseen"]["n"] == 12 and res["val-unseen"]["mae_translation"] < 0.05
+    with pytest.raises(ValueError, match="composite"):
+        evaluate_odometer("pretrained:noisy+manhattan", tmp_path)
+    with pytest.raises(ValueError, match="bundled policy"):
+        evaluate_odometer("pretrained:gt_policy", tmp_path)

@@ -436,7 +436,9 @@ class FastRecurrentPPO(RecurrentPPO):
         if update_threads is not None and int(update_threads) < 1:
             raise ValueError(f"update_threads must be >= 1 or None, got {update_threads}")
         self.update_threads = None if update_threads is None else int(update_threads)
-        self.pipelined_rollouts = bool(pipelined_rollouts)
+        if not isinstance(pipelined_rollouts, bool):
+            raise ValueError(f"pipelined_rollouts must be True or False, got {pipelined_rollouts!r}")
+        self.pipelined_rollouts = pipelined_rollouts
         super().__init__(*args, **kwargs)
 
     def _collector(self, env: VecEnv) -> Callable[..., bool]:

@@ -126,3 +126,12 @@ def test_only_an_env_that_itself_steps_in_groups_is_pipelined(vec_localization: 
         assert supports_group_steps(venv) is (not vec_localization)
     finally:
         venv.close()
+
+
+def test_the_option_must_be_a_bool() -> None:
+    """A command line's ``pipelined_rollouts=False`` (not JSON) arrives as a string: refused, not
+    read as true."""
+    venv = sb3_egonav.make_vec_env(2, "habitat2019", "tiny", seed=0, vec_env_cls="dummy", **KW)
+    with pytest.raises(ValueError, match="pipelined_rollouts must be True or False"):
+        FastRecurrentPPO(EgoNavLstmPolicy, venv, n_steps=8, batch_size=16, pipelined_rollouts="False")
+    venv.close()

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import math
 import os
+import signal
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -146,3 +148,17 @@ def local_ray():
     ray = connect(num_cpus=2)
     yield ray
     ray.shutdown()
+
+
+
+@pytest.fixture(autouse=True)
+def _sigint_handled(request):
+    """Every test starts with Python's Ctrl-C handler: a test process whose SIGINT was left
+    ignored would make the Ctrl-C tests' interrupts (and their children's, which inherit an
+    ignored SIGINT) vanish. A test that leaves it ignored is named in a warning."""
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        warnings.warn(f"{request.node.nodeid} left SIGINT ignored", RuntimeWarning, stacklevel=1)
+        signal.signal(signal.SIGINT, signal.default_int_handler)

@@ -684,7 +684,8 @@ def _add_train_policy(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--localization", default="gt", choices=LOCALIZATION_KINDS, help="the policy's goal source")
     p.add_argument("--preset", default="habitat2019", choices=tuple(PRESETS), help="env preset")
-    p.add_argument("--total-timesteps", type=_positive, default=1_000_000, help="env steps of PPO")
+    p.add_argument("--total-timesteps", type=_non_negative, default=1_000_000,
+                   help="env steps of PPO (0: behaviour cloning only, with --bc-episodes)")
     p.add_argument("--n-envs", type=_positive, default=2, help="parallel envs")
     p.add_argument("--odometer", default=None, help=_ODOMETER_HELP)
     p.add_argument("--aux", default=None, choices=AUX_KINDS, help="auxiliary loss")

@@ -163,3 +163,20 @@ def test_bundled_noisy_policy_navigates_under_noisy_actuation():
                    odometer="pretrained:noisy", n_episodes=2, progress=False, device="cpu")
     softspl = [r.metrics["softspl"] for r in res.records]
     assert np.mean(softspl) > 0.3, softspl
+
+
+def test_bundled_challenge_odometer_fits_the_challenge_camera_and_beats_dead_reckoning():
+    """The challenge2021 odometer (64x36 depth, 20° tilt, depth noise, 30° turns) refuses another
+    preset's camera and, along noisy expert steps in unseen houses, drifts far less than dead
+    reckoning (the measured ratio over 20 episodes of 100 steps is in MODELS.json)."""
+    from sb3_egonav.evaluation.odometry import odometry_drift
+
+    odo = load_pretrained("challenge2021")
+    assert odo.trained_on["preset"] == "challenge2021" and odo.flip_average
+    env = sb3_egonav.make_env("challenge2021", "tiny")
+    odo.check_compatible(env.unwrapped.sensor_contract())
+    env.close()
+    with pytest.raises(ValueError, match="tilt|64x36|height|hfov"):
+        sb3_egonav.make_env("challenge2020", "tiny", localization="ego", odometer="pretrained:challenge2021")
+    drift = odometry_drift("pretrained:challenge2021", preset="challenge2021", n_episodes=3, steps=60, seed=5)
+    assert drift["ego"]["position_error"] < drift["dead_reckoning"]["position_error"] / 3, drift

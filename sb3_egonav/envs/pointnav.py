@@ -336,6 +336,9 @@ class PointNavEnv(gym.Env):
             else:
                 delta = (0.0, 0.0, -self._turn)
             self.pose, collided = move(self.navgrid, old, delta, cfg.sliding)
+            if not all(map(math.isfinite, self.pose)):
+                raise RuntimeError(self._where(f"the move {tuple(map(float, delta))} from pose {old} "
+                                               f"gave the non-finite pose {self.pose}"))
             ego = geometry.egomotion(old, self.pose)
         self._steps += 1
         prev_d = self._distance
@@ -387,6 +390,10 @@ class PointNavEnv(gym.Env):
         depth_m, rgb = self.world.render(x, y, yaw)
         if self._depth_noise is not None:
             depth_m = self._depth_noise.apply(depth_m, self.np_random)
+        if not np.isfinite(depth_m).all():  # NaN survives np.clip and would reach the policy
+            bad = int(np.size(depth_m) - np.isfinite(depth_m).sum())
+            raise RuntimeError(self._where(f"{bad} depth pixels are not finite at pose {tuple(pose)}"
+                                           f"{' after depth noise' if self._depth_noise is not None else ''}"))
         self._last_depth_m = depth_m
         depth = (np.clip(depth_m, self._depth_lo, self.config.max_depth) - self._depth_lo) * self._depth_scale
         obs: dict[str, Any] = {
@@ -400,6 +407,13 @@ class PointNavEnv(gym.Env):
             self._last_rgb = rgb
             obs["rgb"] = np.ascontiguousarray(rgb.transpose(2, 0, 1))
         return obs
+
+    def _where(self, what: str) -> str:
+        ep = self.episode
+        if ep is None:
+            return what
+        return (f"{what} (scene {ep.scene_id!r}, episode {ep.episode_id}, step {self._steps}); "
+                "please report it with these numbers")
 
     def _info(self, ego: np.ndarray, collided: bool) -> dict[str, Any]:
         ep = self.episode

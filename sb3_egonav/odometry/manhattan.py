@@ -152,6 +152,12 @@ class ManhattanOdometer(BaseOdometer):
             step's large heading error; 0 <= reach < 45 - gate).
         reference_frames: Consecutive frames that must agree (within the gate) on the grid's
             direction before it is fixed (noisy depth can mislead one frame).
+        tangent_offset: Pixels between a tangent's middle point and its two end points along
+            an image row; default 3, or 8 where the camera's depth is noisy (``depth_noise`` > 0
+            in the contract, else in a learned odometer's ``trained_on``): a longer tangent
+            averages the noise.
+        planarity: Metres a tangent's middle point may lie off the line through its end points
+            (plus 1% of its distance); default 0.01, or 0.04 with depth noise.
         slip: Metres (one standard deviation) a step may have moved unseen along an axis when
             one of its two frames shows no surface across that axis (a wall filling the view):
             the planes' matching distance on that axis widens by three standard deviations of
@@ -182,6 +188,8 @@ class ManhattanOdometer(BaseOdometer):
         reach: float = 10.0,
         reference_frames: int = 2,
         slip: float = 0.035,
+        tangent_offset: int | None = None,
+        planarity: float | None = None,
     ) -> None:
         if not callable(getattr(odometer, "predict", None)):
             raise TypeError(f"odometer must have a predict() method, got {odometer!r}")
@@ -235,6 +243,18 @@ class ManhattanOdometer(BaseOdometer):
         if not 0.0 <= float(slip) <= 1.0:
             raise ValueError(f"slip must be in [0, 1] metres, got {slip}")
         self.slip = float(slip)
+        trained_on = getattr(odometer, "trained_on", None)
+        noise = contract.get("depth_noise", trained_on.get("depth_noise") if isinstance(trained_on, Mapping) else 0.0)
+        noisy = float(noise or 0.0) > 0.0
+        self.tangent_offset = (8 if noisy else 3) if tangent_offset is None else tangent_offset
+        if (isinstance(self.tangent_offset, bool) or int(self.tangent_offset) != self.tangent_offset
+                or not 1 <= int(self.tangent_offset) < self.width / 2):
+            raise ValueError(f"tangent_offset must be an integer in [1, width / 2 = {self.width / 2:g}), "
+                             f"got {tangent_offset!r}")
+        self.tangent_offset = int(self.tangent_offset)
+        self.planarity = (0.04 if noisy else 0.01) if planarity is None else float(planarity)
+        if not self.planarity > 0.0:
+            raise ValueError(f"planarity must be > 0 metres, got {planarity}")
         self.stats = {"corrected": 0, "ignored": 0, "reference": 0, "planes": 0}
         self.reset()
 
@@ -281,6 +301,14 @@ class ManhattanOdometer(BaseOdometer):
         """Folded wall-tangent directions (radians, agent frame) of one depth frame."""
         return np.asarray(fold90(self._frame_tangents(depth)[0]), dtype=np.float64)
 
+    def wall_direction(self, depth: np.ndarray) -> float | None:
+        """The dominant wall direction of one depth frame (radians, agent frame, folded by
+        :func:`fold90`), or None where the frame has too few tangents that agree on one
+        (``min_support`` in a ``gate``-wide bundle holding ``init_fraction`` of them): the test a
+        frame passes to fix the grid's direction."""
+        found = self._densest(self.directions(depth), math.pi / 4.0)
+        return None if found is None else found[0]
+
     def _frame_tangents(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Raw tangent directions and middle points (agent frame) of one depth frame."""
         d = np.asarray(depth, dtype=np.float64).reshape(-1)
@@ -294,7 +322,7 @@ class ManhattanOdometer(BaseOdometer):
             & (pts[:, 2] >= self.band[0]) & (pts[:, 2] <= self.band[1])
         )  # fmt: skip
         shape = (self.height, self.width)
-        return _tangents(pts.reshape(*shape, 3), valid.reshape(shape), 3, 0.01)
+        return _tangents(pts.reshape(*shape, 3), valid.reshape(shape), self.tangent_offset, self.planarity)
 
     def _densest(self, offsets: np.ndarray, reach: float) -> tuple[float, np.ndarray] | None:
         """The gate-wide window within ``reach`` holding most of the folded ``offsets``.

@@ -305,6 +305,31 @@ def test_step_before_reset_and_bad_actions(tiny_env_factory):
         env.unwrapped.step(MOVE_FORWARD)
 
 
+def test_non_finite_depth_or_pose_is_an_error_naming_the_episode(tiny_env_factory, monkeypatch):
+    """A NaN depth pixel (np.clip keeps it) or pose never reaches the policy silently."""
+    from sb3_egonav.envs import pointnav
+
+    env = tiny_env_factory()
+    base = env.unwrapped
+    base.reset(seed=0)
+    render = base.world.render
+
+    def nan_render(x, y, yaw):
+        depth, rgb = render(x, y, yaw)
+        depth = depth.copy()
+        depth[3, 5] = np.nan
+        return depth, rgb
+
+    monkeypatch.setattr(base.world, "render", nan_render)
+    with pytest.raises(RuntimeError, match=r"1 depth pixels are not finite .*episode .*step 1"):
+        base.step(TURN_LEFT)
+    monkeypatch.setattr(base.world, "render", render)
+    base.reset(seed=0)
+    monkeypatch.setattr(pointnav, "move", lambda grid, pose, delta, sliding: ((math.nan, 0.0, 0.0), False))
+    with pytest.raises(RuntimeError, match=r"non-finite pose .*scene"):
+        base.step(MOVE_FORWARD)
+
+
 def test_render(tiny_env_factory):
     env = tiny_env_factory(render_mode="rgb_array")
     env.reset(seed=0)

@@ -129,6 +129,8 @@ def test_settings_and_camera_are_checked():
         (dict(min_support=0), "min_support"), (dict(min_support=2.5), "min_support"),
         (dict(init_fraction=0.0), "init_fraction"), (dict(match_distance=0.0), "match_distance"),
         (dict(reference_frames=0), "reference_frames"), (dict(reference_frames=1.5), "reference_frames"),
+        (dict(tangent_offset=0), "tangent_offset"), (dict(tangent_offset=16), "tangent_offset"),
+        (dict(tangent_offset=2.5), "tangent_offset"), (dict(planarity=0.0), "planarity"),
     ):  # fmt: skip
         with pytest.raises(ValueError, match=match):
             ManhattanOdometer(inner, sensor_contract=CONTRACT, **kwargs)
@@ -286,3 +288,34 @@ def test_a_slide_along_a_wall_is_taken_back_when_the_walls_around_come_into_view
         assert sorted(round(v, 1) for v in odo._landmarks[(1, -1)]) == [1.5, 1.9], odo._landmarks
     with pytest.raises(ValueError, match="slip must be in"):
         ManhattanOdometer(_Blindfolded(), sensor_contract=CONTRACT, slip=-0.1)
+
+
+def test_noisy_depth_gets_longer_tangents_that_find_the_walls_in_most_challenge_frames():
+    """Under the challenge's depth noise, 3-pixel tangents agree on a wall direction in under half
+    of the frames; the defaults for a noisy camera (8 pixels, 4 cm) find it in most, near the true
+    direction (the val houses' walls lie on the world axes: fold90(-yaw))."""
+    import sb3_egonav
+    from sb3_egonav.agents import ShortestPathExpert
+    from sb3_egonav.odometry.base import DeadReckoningOdometer
+
+    env = sb3_egonav.make_env("challenge2021", "val")
+    noisy = ManhattanOdometer.from_env(env, DeadReckoningOdometer())
+    assert (noisy.tangent_offset, noisy.planarity) == (8, 0.04)
+    short = ManhattanOdometer.from_env(env, DeadReckoningOdometer(), tangent_offset=3, planarity=0.01)
+    plain = ManhattanOdometer(DeadReckoningOdometer(), sensor_contract=dict(CONTRACT, depth_noise=0.0))
+    assert (plain.tangent_offset, plain.planarity) == (3, 0.01)
+    expert = ShortestPathExpert(env, exploration=0.1, seed=0)
+    obs, _ = env.reset(seed=0)
+    found = {"noisy": [], "short": []}
+    for _ in range(150):
+        truth = fold90(-env.unwrapped.pose[2])
+        for name, walls in (("noisy", noisy), ("short", short)):
+            d = walls.wall_direction(obs["depth"])
+            if d is not None:
+                found[name].append(abs(math.degrees(fold90(d - truth))))
+        obs, _, term, trunc, _ = env.step(expert.act())
+        if term or trunc:
+            obs, _ = env.reset()
+    env.close()
+    assert len(found["noisy"]) > 0.75 * 150 and len(found["short"]) < 0.6 * 150, {k: len(v) for k, v in found.items()}
+    assert np.median(found["noisy"]) < 0.5 and np.median(found["noisy"]) < np.median(found["short"]), found

@@ -186,6 +186,9 @@ def test_train_policy_command_passes_the_vec_env_flags(monkeypatch) -> None:
     assert (seen["vec_env_cls"], seen["ray_address"]) == ("ray", None)
     cli.main(["train-policy", "--vec-localization", "--update-threads", "2", "--no-progress"])
     assert seen["vec_localization"] is True and seen["update_threads"] == 2
+    # behaviour cloning only, the bundled gt_policy's first command (the config checks the BC episodes)
+    cli.main(["train-policy", "--total-timesteps", "0", "--bc-episodes", "5", "--no-progress"])
+    assert (seen["total_timesteps"], seen["warm_start_bc_episodes"]) == (0, 5)
 
 
 def test_config_validates_and_collects_ppo_arguments(tmp_path) -> None:

@@ -37,6 +37,7 @@ __all__ = [
     "AGENT_HELP",
     "AGENT_SPEC",
     "AgentRunner",
+    "check_observation_space",
     "default_agent_name",
     "make_runner",
     "reset_agent",
@@ -267,6 +268,32 @@ def _instantiate(agent: Any, env: Any, device: str) -> Any:
     return agent
 
 
+def check_observation_space(model: Any, env: Any) -> None:
+    """Refuse a model whose observations differ from the env's (another camera, RGB or not),
+    naming the keys and shapes, before its network fails on a reshape deep inside.
+
+    Raises:
+        ValueError: A key the model reads is missing from the env, or has another shape or dtype.
+    """
+    want, have = getattr(model, "observation_space", None), getattr(env, "observation_space", None)
+    if want is None or have is None or want == have:
+        return
+    want_sp = getattr(want, "spaces", {"obs": want})
+    have_sp = getattr(have, "spaces", {"obs": have})
+    problems = []
+    for key, sp in want_sp.items():
+        got = have_sp.get(key)
+        if got is None:
+            problems.append(f"{key!r} is missing from the env")
+        elif getattr(sp, "shape", None) != getattr(got, "shape", None) or getattr(sp, "dtype", None) != getattr(got, "dtype", None):
+            problems.append(f"{key!r}: the model reads {sp.shape} {sp.dtype}, the env gives {got.shape} {got.dtype}")
+    if problems:
+        raise ValueError(
+            "the model was trained for other observations than this env's: " + "; ".join(problems)
+            + " (use the preset, camera size and RGB setting it was trained with)"
+        )
+
+
 def make_runner(
     agent: Any, env: Any, deterministic: bool = True, device: str = "auto"
 ) -> AgentRunner:
@@ -287,6 +314,8 @@ def make_runner(
         TypeError: an object that has neither ``predict`` nor ``act``.
     """
     agent = _instantiate(resolve_agent(agent), env, device)
+    if is_sb3_model(agent):
+        check_observation_space(agent, env)
     if _RecurrentRunner.applies_to(agent):
         return _RecurrentRunner(agent, deterministic)
     if hasattr(agent, "predict"):

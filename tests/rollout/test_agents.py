@@ -93,3 +93,20 @@ def test_names(tmp_path: Path) -> None:
     assert default_agent_name("pretrained:gt_policy") == "gt_policy"
     assert default_agent_name(zip_path) == "policy"
     assert default_agent_name(RandomAgent) == "RandomAgent"
+
+
+def test_a_model_for_another_camera_is_refused_naming_the_observation() -> None:
+    """A policy trained on 16x16 depth, bound to a 32x32 env, fails at once with the shapes, not
+    in a reshape inside its network; the env it was made for binds."""
+    from sb3_contrib import RecurrentPPO
+
+    import sb3_egonav
+
+    small = sb3_egonav.make_env("habitat2019", "tiny", width=16, height=16)
+    big = sb3_egonav.make_env("habitat2019", "tiny", width=32, height=32)
+    model = RecurrentPPO("MultiInputLstmPolicy", small, n_steps=8, policy_kwargs=dict(lstm_hidden_size=8))
+    make_runner(model, small)
+    with pytest.raises(ValueError, match=r"'depth': the model reads \(1, 16, 16\) float32, the env gives \(1, 32, 32\)"):
+        make_runner(model, big)
+    small.close()
+    big.close()

@@ -29,6 +29,7 @@ __all__ = [
     "success",
     "spl",
     "softspl",
+    "paired_ratio",
     "path_length",
     "episode_metrics",
     "EpisodeMetricsTracker",
@@ -427,3 +428,51 @@ def aggregate(
         }
         for j, key in enumerate(keys)
     }
+
+
+def _episode_key(record: Any) -> Any:
+    if isinstance(record, Mapping):
+        return record.get("scene_id"), record.get("episode_id")
+    return getattr(record, "scene_id", None), getattr(record, "episode_id", None)
+
+
+def paired_ratio(
+    records: Iterable[Any],
+    reference: Iterable[Any],
+    key: str = "success",
+    n_boot: int = 1000,
+    seed: int = 0,
+    confidence: float = 0.95,
+) -> dict[str, float]:
+    """Ratio of a metric's mean over ``records`` to its mean over ``reference`` on the same
+    episodes (e.g. ego-localization's success over GT's), with a paired percentile bootstrap
+    interval: each resample draws episodes, and both agents' results on them.
+
+    Records pair by position; where they carry ``scene_id`` / ``episode_id``, those must match.
+
+    Returns:
+        ``{"ratio", "low", "high", "n"}``.
+
+    Raises:
+        ValueError: different episode counts or episodes, no records, a zero reference mean, or
+            bad ``n_boot`` / ``confidence``.
+    """
+    a, b = list(records), list(reference)
+    if not a or len(a) != len(b):
+        raise ValueError(f"paired_ratio needs the same episodes on both sides, got {len(a)} and {len(b)} records")
+    for i, (ra, rb) in enumerate(zip(a, b)):
+        ka, kb = _episode_key(ra), _episode_key(rb)
+        if ka != (None, None) and kb != (None, None) and ka != kb:
+            raise ValueError(f"record {i}: episode {ka} is paired with another episode {kb}")
+    if int(n_boot) < 1 or not 0.0 < float(confidence) < 1.0:
+        raise ValueError(f"n_boot must be >= 1 and confidence in (0, 1), got {n_boot} and {confidence}")
+    values = np.array([[_record_value(ra, key, i), _record_value(rb, key, i)] for i, (ra, rb) in enumerate(zip(a, b))])
+    if values[:, 1].mean() == 0.0:
+        raise ValueError(f"the reference's mean {key} is 0: no ratio")
+    boot = _bootstrap_means(values, int(n_boot), np.random.default_rng(seed))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = boot[:, 0] / boot[:, 1]
+    alpha = (1.0 - float(confidence)) / 2.0
+    low, high = np.nanquantile(ratios, [alpha, 1.0 - alpha])
+    return {"ratio": float(values[:, 0].mean() / values[:, 1].mean()), "low": float(low), "high": float(high),
+            "n": float(len(a))}

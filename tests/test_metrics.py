@@ -223,3 +223,29 @@ def test_aggregate_large_n_blocks_match_unblocked() -> None:
     assert a.shape == (64, 2)
     # same generator, same draws in the same order -> identical resample means
     np.testing.assert_allclose(a, b)
+
+
+def test_paired_ratio_of_success_on_the_same_episodes() -> None:
+    from sb3_egonav.metrics import paired_ratio
+
+    rng = np.random.default_rng(3)
+    gt = (rng.random(400) < 0.8).astype(float)
+    ego = gt.copy()
+    ego[np.flatnonzero(gt)[:40]] = 0.0  # ego fails 40 of GT's successes, nothing else differs
+    recs = lambda v: [{"success": x, "scene_id": f"s{i % 7}", "episode_id": str(i)} for i, x in enumerate(v)]  # noqa: E731
+    r = paired_ratio(recs(ego), recs(gt))
+    assert r["ratio"] == pytest.approx(ego.mean() / gt.mean()) and r["n"] == 400.0
+    assert r["low"] < r["ratio"] < r["high"] < 1.0  # every resample has ego below GT
+    # an unpaired bootstrap (each side resampled on its own) is far wider: the pairing matters
+    unpaired = [rng.choice(ego, 400).mean() / rng.choice(gt, 400).mean() for _ in range(1000)]
+    lo, hi = np.quantile(unpaired, [0.025, 0.975])
+    assert (r["high"] - r["low"]) < 0.7 * (hi - lo)
+    same = paired_ratio(recs(gt), recs(gt))
+    assert (same["ratio"], same["low"], same["high"]) == (1.0, 1.0, 1.0)
+    with pytest.raises(ValueError, match="same episodes"):
+        paired_ratio(recs(ego), recs(gt)[:-1])
+    shuffled = recs(gt)[::-1]
+    with pytest.raises(ValueError, match="paired with another episode"):
+        paired_ratio(recs(ego), shuffled)
+    with pytest.raises(ValueError, match="mean success is 0"):
+        paired_ratio(recs(ego), recs(np.zeros(400)))

@@ -180,3 +180,19 @@ def test_bundled_challenge_odometer_fits_the_challenge_camera_and_beats_dead_rec
         sb3_egonav.make_env("challenge2020", "tiny", localization="ego", odometer="pretrained:challenge2021")
     drift = odometry_drift("pretrained:challenge2021", preset="challenge2021", n_episodes=3, steps=60, seed=5)
     assert drift["ego"]["position_error"] < drift["dead_reckoning"]["position_error"] / 3, drift
+
+
+def test_bundled_challenge_policy_navigates_in_its_setting_and_refuses_another_camera():
+    """The challenge2021 GT policy (64x36 depth) reaches goals in unseen houses with GT and with
+    the challenge odometer swapped in (measured figures: MODELS.json), and refuses the 64x64
+    camera of the paper's presets by name."""
+    from sb3_egonav.evaluation import evaluate
+
+    info = model_info("gt_policy_challenge2021")
+    assert info["kind"] == "policy" and "--preset challenge2021" in " ".join(info["commands"])
+    model = load_pretrained("gt_policy_challenge2021")
+    res = evaluate(model, preset="challenge2021", split="val", localization="ego", odometer="pretrained:challenge2021",
+                   n_episodes=3, progress=False, device="cpu")
+    assert np.mean([r.metrics["softspl"] for r in res.records]) > 0.3, [r.metrics for r in res.records]
+    with pytest.raises(ValueError, match="'depth': the model reads \\(1, 36, 64\\)"):
+        evaluate(model, preset="habitat2019", split="val", n_episodes=1, progress=False, device="cpu", n_workers=1)

@@ -360,6 +360,13 @@ def _bootstrap_means(
     return out
 
 
+def _check_bootstrap(n_boot: int, confidence: float) -> None:
+    if int(n_boot) < 1:
+        raise ValueError(f"n_boot must be >= 1, got {n_boot}")
+    if not (0.0 < float(confidence) < 1.0):
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+
+
 def aggregate(
     records: Iterable[Any],
     keys: Sequence[str] | None = None,
@@ -391,10 +398,7 @@ def aggregate(
     recs = list(records)
     if not recs:
         raise ValueError("aggregate needs at least one record")
-    if int(n_boot) < 1:
-        raise ValueError(f"n_boot must be >= 1, got {n_boot}")
-    if not (0.0 < float(confidence) < 1.0):
-        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    _check_bootstrap(n_boot, confidence)
     if isinstance(keys, str):
         raise TypeError("keys must be a sequence of metric names, not a single string")
     if keys is None:
@@ -464,8 +468,7 @@ def paired_ratio(
         ka, kb = _episode_key(ra), _episode_key(rb)
         if ka != (None, None) and kb != (None, None) and ka != kb:
             raise ValueError(f"record {i}: episode {ka} is paired with another episode {kb}")
-    if int(n_boot) < 1 or not 0.0 < float(confidence) < 1.0:
-        raise ValueError(f"n_boot must be >= 1 and confidence in (0, 1), got {n_boot} and {confidence}")
+    _check_bootstrap(n_boot, confidence)
     values = np.array([[_record_value(ra, key, i), _record_value(rb, key, i)] for i, (ra, rb) in enumerate(zip(a, b))])
     if values[:, 1].mean() == 0.0:
         raise ValueError(f"the reference's mean {key} is 0: no ratio")

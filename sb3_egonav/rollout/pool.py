@@ -39,6 +39,8 @@ from collections.abc import Callable, Hashable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from threadpoolctl import threadpool_limits
+
 from sb3_egonav.rollout.seeding import derive_seed
 
 __all__ = [
@@ -123,15 +125,26 @@ class InProcessBackend:
             return
         worker = make_worker()
         try:
-            for task in tasks:
-                try:
-                    result = worker(task)
-                except Exception as exc:
-                    exc.add_note(f"(in rollout task {task.key!r})")
-                    raise
-                on_result(task, result)
+            with threadpool_limits(limits=1, user_api="blas"):  # see _one_thread_per_process
+                for task in tasks:
+                    try:
+                        result = worker(task)
+                    except Exception as exc:
+                        exc.add_note(f"(in rollout task {task.key!r})")
+                        raise
+                    on_result(task, result)
         finally:
             _close(worker)
+
+
+def _one_thread_per_process() -> None:
+    """Every native thread pool of a worker process at one thread: torch's (once imported) and
+    the BLAS and OpenMP pools loaded so far. The workers share the cores, and a numpy BLAS pool
+    left spinning beside torch's OpenMP pool in one process slows both by an order of magnitude
+    (the classic agent with a learned odometer ran 30x slower)."""
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+    threadpool_limits(limits=1)
 
 
 @contextlib.contextmanager
@@ -160,10 +173,10 @@ def _worker_main(make_worker: WorkerFactory, tasks: Any, out: Any, stop: Any, ma
     index = None
     try:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-        if "torch" in sys.modules:  # one thread per worker process
-            sys.modules["torch"].set_num_threads(1)
+        _one_thread_per_process()
         parent = mp.parent_process()
         worker = make_worker()
+        _one_thread_per_process()  # again for what building the worker loaded (an odometer: torch)
         try:
             played = 0
             while (max_tasks is None or played < max_tasks) and (item := tasks.get()) is not None:

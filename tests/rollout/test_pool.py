@@ -17,7 +17,7 @@ from sb3_egonav.rollout.pool import (
     backend_for,
     run_tasks,
 )
-from tests.rollout.workers import Draws, ExpertEpisodes, WhoAmI, reference_draws
+from tests.rollout.workers import Draws, ExpertEpisodes, ThreadPools, WhoAmI, reference_draws
 
 SEED = 11
 KEYS = [(i, j) for i in range(4) for j in range(2)]
@@ -52,6 +52,21 @@ def test_real_episodes_are_the_same_on_every_backend() -> None:
     there = _by_key(tasks[::-1], LocalProcessBackend(2), ExpertEpisodes)
     assert here == there
     assert len({tuple(r["actions"]) for r in here.values()}) == 4
+
+
+def test_workers_run_every_thread_pool_on_one_thread() -> None:
+    """Worker processes share the cores: torch (imported while the worker is built, after the
+    process started) and numpy's BLAS run on one thread there; in this process the BLAS pools
+    are held to one thread while the tasks run, then given back."""
+    import numpy  # noqa: F401  (its BLAS pool loaded)
+    from threadpoolctl import threadpool_info
+
+    tasks = [Task((i,)) for i in range(2)]
+    for result in run_tasks(tasks, ThreadPools, LocalProcessBackend(2)):
+        assert result == {"torch": 1, "blas": [1]}
+    before = sorted({p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"})
+    assert [r["blas"] for r in run_tasks(tasks, ThreadPools, InProcessBackend())] == [[1], [1]]
+    assert sorted({p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}) == before
 
 
 def test_max_tasks_per_worker_starts_fresh_processes() -> None:

@@ -96,3 +96,18 @@ class CannotImport:
 
     def __call__(self, task: Task) -> None:  # pragma: no cover - never built
         return None
+
+
+class ThreadPools:
+    """A worker that imports torch while it is built (as an env with an odometer does) and
+    reports the thread counts its tasks run with: torch's and the BLAS pools'."""
+
+    def __init__(self) -> None:
+        import torch  # noqa: F401
+
+    def __call__(self, task: Task) -> dict[str, Any]:
+        import torch
+        from threadpoolctl import threadpool_info
+
+        return {"torch": torch.get_num_threads(),
+                "blas": sorted({p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"})}

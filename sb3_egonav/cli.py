@@ -764,8 +764,8 @@ def _add_reproduce(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("out_dir", nargs="?", default="egonav_reproduce", help="working folder")
     p.add_argument("--size", choices=sorted(SIZES), default="quick",
-                   help="quick: about an hour on 2 CPU cores; full: days on 2 cores; smoke: minutes, "
-                   "checks the pipeline only")
+                   help="quick: about an hour on 2 CPU cores; full: --estimate measures its time on this "
+                   "machine; smoke: minutes, checks the pipeline only")
     p.add_argument("--eval-episodes", type=_positive, default=None, help="val episodes per row (default: the size's)")
     p.add_argument("--workers", type=_positive, default=DEFAULT_WORKERS,
                    help="evaluation worker processes; with --ray the processes (and CPUs reserved) of "
@@ -778,12 +778,25 @@ def _add_reproduce(p: argparse.ArgumentParser) -> None:
     p.add_argument("--tables", nargs="+", choices=sorted(TABLES), default=["noiseless", "noisy"],
                    help="which tables to make")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--estimate", action="store_true",
+                   help="run no stage: time a little of each kind of work here (a few minutes) and print the "
+                   "size's expected time per stage")
+    p.add_argument("--device", default="auto", help="with --estimate: torch device of the timed training and "
+                   "evaluation (e.g. cuda on a GPU machine)")
     p.set_defaults(func=_reproduce)
 
 
 def _reproduce(args: argparse.Namespace) -> int:
     from sb3_egonav.pipelines.reproduce import reproduce
 
+    if args.estimate:
+        from sb3_egonav.pipelines import reproduce_estimate as est
+
+        work = est.stage_work(args.size, args.tables, args.eval_episodes)
+        print(f"timing each kind of work of --size {args.size} on this machine (a few minutes) ...", flush=True)
+        rates = est.measure_rates(args.size, n_workers=args.workers, device=args.device)
+        print(est.format_estimate(work, rates, args.size))
+        return 0
     reproduce(args.out_dir, args.size, args.eval_episodes, args.workers, args.tables, not args.no_progress,
               backend="local" if args.ray is None else "ray",
               ray_address=None if args.ray in (None, "local") else args.ray)

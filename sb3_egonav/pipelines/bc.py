@@ -17,6 +17,7 @@ from __future__ import annotations
 import functools
 import os
 import tempfile
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -58,6 +59,8 @@ class BCResult:
         expert_success: Success rate of the episodes of round 0 (pure expert).
         mixed_success: Success rate of every DAgger round's episodes (learner acting with
             probability ``beta``), in order: how the cloned policy improves.
+        seconds: Wall time of the expert episodes (``"expert"``), the DAgger rounds' episodes
+            (``"dagger"``) and the training epochs (``"train"``): where the time went.
     """
 
     n_episodes: int
@@ -66,6 +69,7 @@ class BCResult:
     accuracy: float = 0.0
     expert_success: float = 0.0
     mixed_success: list[float] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)
 
 
 def _default_expert(env: gym.Env) -> Any:
@@ -385,6 +389,20 @@ def _sequence_outputs(
     return logits, values, labels, returns, aux
 
 
+class _Clock:
+    """Calls a function and adds its wall time to ``seconds[key]``."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {"expert": 0.0, "dagger": 0.0, "train": 0.0}
+
+    def __call__(self, key: str, fn: Callable[..., Any], *args: Any) -> Any:
+        start = time.perf_counter()
+        try:
+            return fn(*args)
+        finally:
+            self.seconds[key] += time.perf_counter() - start
+
+
 def _train(
     policy: RecurrentActorCriticPolicy,
     data: list[_Episode],
@@ -545,9 +563,11 @@ def behaviour_cloning(model: RecurrentPPO, env_fn: Callable[[], gym.Env], *args:
 
         rng = np.random.default_rng(seed)
         optimizer = th.optim.Adam(policy.parameters(), lr=c.learning_rate)
-        data, succ = collect(n_episodes, seed, None, 0.0)
+        clock = _Clock()
+        data, succ = clock("expert", collect, n_episodes, seed, None, 0.0)
         expert_success = float(np.mean(succ)) if succ else float("nan")
-        losses = _train(policy, data, epochs, batch_episodes, optimizer, value_coef, max_grad_norm, rng)
+        losses = clock("train", _train, policy, data, epochs, batch_episodes, optimizer, value_coef,
+                       max_grad_norm, rng)
         if checkpoint_path is not None:
             model.save(checkpoint_path)
         if verbose:
@@ -556,13 +576,11 @@ def behaviour_cloning(model: RecurrentPPO, env_fn: Callable[[], gym.Env], *args:
         per_round = c.dagger_episodes or n_episodes
         mixed_success: list[float] = []
         for it in range(1, dagger_iters + 1):
-            new, succ = collect(per_round, seed + 100_003 * it, policy, beta)
+            new, succ = clock("dagger", collect, per_round, seed + 100_003 * it, policy, beta)
             mixed_success.append(float(np.mean(succ)) if succ else float("nan"))
             data += new
-            losses += _train(
-                policy, data, dagger_epochs or epochs, batch_episodes, optimizer, value_coef,
-                max_grad_norm, rng,
-            )
+            losses += clock("train", _train, policy, data, dagger_epochs or epochs, batch_episodes, optimizer,
+                            value_coef, max_grad_norm, rng)
             if checkpoint_path is not None:
                 model.save(checkpoint_path)
             if verbose:
@@ -578,6 +596,7 @@ def behaviour_cloning(model: RecurrentPPO, env_fn: Callable[[], gym.Env], *args:
         accuracy=accuracy,
         expert_success=expert_success,
         mixed_success=mixed_success,
+        seconds=clock.seconds,
     )
 
 

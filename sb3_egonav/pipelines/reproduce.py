@@ -48,7 +48,9 @@ every node sees. Resuming works the same with either backend (a run started loca
 with Ray, and back).
 
 ``quick`` finishes in about an hour on 2 CPU cores; ``full`` is the recipe at a size where the
-numbers settle (several days on 2 cores, a few hours on a GPU machine).
+numbers settle, its PPO on the fast path (16 batched envs); how long it takes on a machine is
+measured there by ``reproduce --size full --estimate``
+(:mod:`~sb3_egonav.pipelines.reproduce_estimate`).
 """
 
 from __future__ import annotations
@@ -90,11 +92,17 @@ class ReproduceSize:
     dagger_beta: float = 0.8
     dagger_max_steps: int | None = None
     resolution: int = 64
-    n_envs: int = 2
+    n_envs: int = 2  # the cloning's worker processes, and PPO's envs unless ppo_envs is set
     vo_scenes: int | None = None  # houses per split for the VO data (None: all)
     # PPO after cloning: steps with the actor frozen first, then these RecurrentPPO overrides
     critic_warmup_steps: int = 0
     ppo_overrides: tuple[tuple[str, Any], ...] = ()
+    # PPO's vector env: its envs (None: n_envs), kind and worker processes (batched: envs divided
+    # among them), and whether an odometer in the loop runs once per vector step for all envs
+    ppo_envs: int | None = None
+    vec_env: str = "subproc"
+    ppo_workers: int | None = None
+    vec_localization: bool = False
     train_split: str = "train"
     eval_split: str = "val"
 
@@ -109,11 +117,13 @@ SIZES = {
                            dagger_iters=1, dagger_episodes=2, ppo_timesteps=256, eval_episodes=2,
                            resolution=40, vo_scenes=2, train_split="tiny", eval_split="tiny",
                            bc_epochs=1, dagger_epochs=1),
-    # the bundled gt_policy's recipe (cloning, then PPO with a critic warm-up), longer
+    # the bundled gt_policy's recipe (cloning, then PPO with a critic warm-up), longer, PPO on the
+    # fast path (16 envs in 2 batched workers, the odometer batched over them)
     "full": ReproduceSize(pairs_per_scene=1000, val_pairs_per_scene=150, vo_epochs=30, bc_episodes=2000,
                           dagger_iters=4, dagger_episodes=800, ppo_timesteps=2_000_000, eval_episodes=994,
                           dagger_max_steps=300, critic_warmup_steps=30_000,
-                          ppo_overrides=(("learning_rate", 3e-5), ("clip_range", 0.1), ("ent_coef", 0.0))),
+                          ppo_overrides=(("learning_rate", 3e-5), ("clip_range", 0.1), ("ent_coef", 0.0)),
+                          ppo_envs=16, vec_env="batched", ppo_workers=2, vec_localization=True),
 }
 
 # (name, preset, localization, aux, odometer setting used while training)
@@ -264,7 +274,7 @@ def _train_policy(run_dir: Path, spec: tuple, size: ReproduceSize, odometers: di
         localization=localization,
         preset=preset,
         total_timesteps=size.ppo_timesteps,
-        n_envs=size.n_envs,
+        n_envs=size.ppo_envs or size.n_envs,
         odometer=str(odometers[odo]) if odo else None,
         aux=aux,
         warm_start_bc_episodes=size.bc_episodes,
@@ -280,6 +290,9 @@ def _train_policy(run_dir: Path, spec: tuple, size: ReproduceSize, odometers: di
         split=size.train_split,
         eval_split=size.eval_split,
         critic_warmup_steps=size.critic_warmup_steps,
+        vec_env_cls=size.vec_env,
+        workers=size.ppo_workers,
+        vec_localization=size.vec_localization and localization == "ego",
         **dict(size.ppo_overrides),
     )
 

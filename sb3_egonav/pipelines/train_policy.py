@@ -18,7 +18,7 @@ from __future__ import annotations
 import functools
 import json
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import KW_ONLY, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -259,6 +259,8 @@ class TrainPolicyConfig:
             ``update_threads`` (it too runs while the workers wait).
         ppo_kwargs: Overrides of :func:`~sb3_egonav.policies.paper_ppo_kwargs` / other
             ``RecurrentPPO`` arguments.
+        extra_callbacks: SB3 callbacks run after the run's own (:func:`callbacks`), e.g. to log
+            or time the training.
 
     Raises:
         ValueError: On an unknown localization/aux, bad counts, or ``"ego"`` without odometer.
@@ -296,6 +298,7 @@ class TrainPolicyConfig:
     ray_address: str | None = None
     vec_localization: bool = False
     ppo_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    extra_callbacks: Sequence[BaseCallback] = ()
 
     def __post_init__(self) -> None:
         if self.localization not in LOCALIZATIONS:
@@ -434,7 +437,8 @@ def warm_start(cfg: TrainPolicyConfig, model: RecurrentPPO) -> None:
 
 
 def callbacks(cfg: TrainPolicyConfig) -> list[BaseCallback]:
-    """The run's callbacks: critic warm-up, checkpoints, periodic evaluation (as configured)."""
+    """The run's callbacks: critic warm-up, checkpoints, periodic evaluation (as configured),
+    then ``cfg.extra_callbacks``."""
     out: list[BaseCallback] = []
     if cfg.critic_warmup_steps > 0:
         out.append(CriticWarmupCallback(cfg.critic_warmup_steps, verbose=cfg.verbose))
@@ -445,7 +449,7 @@ def callbacks(cfg: TrainPolicyConfig) -> list[BaseCallback]:
         eval_fn = _make_eval_fn(cfg.preset, cfg.localization, cfg.odometer, cfg.eval_episodes, cfg.env_kwargs,
                                 cfg.eval_split, cfg.seed)
         out.append(NavEvalCallback(eval_fn, cfg.eval_freq, cfg.run_dir, verbose=cfg.verbose))
-    return out
+    return out + list(cfg.extra_callbacks)
 
 
 def _init_policy(model: RecurrentPPO, source: str | Path) -> None:

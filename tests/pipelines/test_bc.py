@@ -173,6 +173,7 @@ def _dagger_weights(n_workers: int) -> dict[str, th.Tensor]:
     res = behaviour_cloning(model, env_fn, n_episodes=2, epochs=1, dagger_iters=1, dagger_episodes=3,
                             beta=0.8, dagger_max_steps=60, seed=0, n_workers=n_workers)
     assert res.n_episodes == 5 and len(res.mixed_success) == 1
+    assert set(res.seconds) == {"expert", "dagger", "train"} and all(t > 0 for t in res.seconds.values())
     return {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
 
 

@@ -20,6 +20,7 @@ def test_sizes_and_rows_are_consistent():
     for size in SIZES.values():
         assert size.critic_warmup_steps == 0 or size.critic_warmup_steps < size.ppo_timesteps
         assert {k for k, _ in size.ppo_overrides} <= ppo_args
+        assert size.vec_env in ("subproc", "dummy", "batched") and (size.ppo_envs or size.n_envs) >= 1
     policies = {p[0] for p in _POLICIES}
     for rows in _ROWS.values():
         for _, agent, loc, odo, _ in rows:

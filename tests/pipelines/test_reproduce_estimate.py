@@ -1,0 +1,93 @@
+"""The reproduction's time estimate: the work counted per stage (against the sizes' arithmetic
+done by hand), its pricing, the rates measured on this machine, and the command line."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+
+from sb3_egonav.pipelines import reproduce_estimate as est
+from sb3_egonav.pipelines.reproduce import _ROWS, SIZES
+
+# 2 houses per split; 10 train and 2 val pairs per house; cloning 5 episodes for 4 epochs, then
+# 2 DAgger rounds of 3 episodes, 2 epochs each over the aggregated data
+SIZE = replace(SIZES["smoke"], pairs_per_scene=10, val_pairs_per_scene=2, vo_scenes=2, vo_epochs=3, bc_episodes=5,
+               bc_epochs=4, dagger_iters=2, dagger_episodes=3, dagger_epochs=2, ppo_timesteps=1000, eval_episodes=7)
+
+
+def test_the_work_of_every_stage():
+    work = {w.stage: w.units for w in est.stage_work(SIZE)}
+    # 2 houses x 10 train pairs, (2 val-seen + 2 val-unseen houses) x 2 val pairs; 3 epochs of all
+    assert work["odometer noisy"] == {"collect_pairs": 28, "vo_pair_epochs": 84}
+    clone = 4 * 5 + 2 * (5 + 3) + 2 * (5 + 6)
+    assert work["policy gt"] == {"expert_episodes": 5, "dagger_episodes": 6, "clone_episode_epochs": clone,
+                                 "ppo_steps": 1000}
+    assert work["policy ego_noisy"]["ppo_steps_odometer"] == 1000 and "ppo_steps" not in work["policy ego_noisy"]
+    assert work["eval noisy: estimated, classic (re-trained odometer)"] == {"eval_episodes:classic": 7}
+    assert work["eval noiseless: GT-localization"] == {"eval_episodes:policy": 7}
+    assert work["eval noisy: estimated, re-trained odometer + policy"] == {"eval_episodes:odometer": 7}
+    rows = [w for w in work if w.startswith("eval")]
+    assert len(rows) == sum(len(r) for r in _ROWS.values())
+    assert sum("eval_episodes:gicp" in work[r] for r in rows) == 2
+    # one table: its policies only; the row count follows eval_episodes
+    noisy = {w.stage: w.units for w in est.stage_work(SIZE, ["noisy"], eval_episodes=3)}
+    assert "policy aux_goal" not in noisy and "policy gt_noisy" in noisy
+    assert noisy["eval noisy: GT-localization, old policy"] == {"eval_episodes:policy": 3}
+    with pytest.raises(ValueError, match="unknown size 'huge'"):
+        est.stage_work("huge")
+    with pytest.raises(ValueError, match="unknown table"):
+        est.stage_work(SIZE, ["challenge"])
+
+
+def test_the_work_is_priced_by_the_rates():
+    rates = est.Rates({"collect_pairs": 0.5, "vo_pair_epochs": 0.01, "ppo_steps": 0.002, "eval_step:policy": 0.004},
+                      expert_steps=50.0, max_steps=500)
+    work = [est.StageWork("odometer x", {"collect_pairs": 28, "vo_pair_epochs": 84}),
+            est.StageWork("policy x", {"ppo_steps": 1000, "expert_episodes": 0}),
+            est.StageWork("eval t: row", {"eval_episodes:policy": 7})]
+    rows = est.estimate(work, rates)
+    assert rows[0] == ("odometer x", pytest.approx(14.84), pytest.approx(14.84))
+    assert rows[1] == ("policy x", pytest.approx(2.0), pytest.approx(2.0))  # no price needed for no work
+    assert rows[2] == ("eval t: row", pytest.approx(7 * 50 * 0.004), pytest.approx(7 * 500 * 0.004))
+    table = est.format_estimate(work, rates, "smoke")
+    assert "| eval t |" in table and "**total**" in table
+    assert f"{(14.84 + 2 + 1.4) / 3600:.2f}-{(14.84 + 2 + 14) / 3600:.2f}" in table
+    assert "| PPO | 1,000 steps | 2.00 ms/step |" in table and "| egomotion collection | 28 pairs | 500.00 ms/pair |" in table
+    with pytest.raises(KeyError, match="eval_step:classic"):
+        est.estimate([est.StageWork("eval t: c", {"eval_episodes:classic": 1})], rates)
+    assert est.Rates.from_json(rates.to_json()) == rates
+
+
+def test_rates_measured_on_this_machine_price_every_stage(tmp_path):
+    """Every kind of work the stages do is timed (a tiny probe), at a positive, finite rate."""
+    size = replace(SIZES["smoke"], resolution=40, n_envs=1, dagger_max_steps=20)
+    rates = est.measure_rates(size, n_workers=1, device="cpu", work_dir=tmp_path, scale=0.01)
+    units = {u.replace("eval_episodes:", "eval_step:") for w in est.stage_work(size) for u in w.units}
+    assert units <= set(rates.seconds_per), sorted(units - set(rates.seconds_per))
+    assert all(0 < v < 60 and math.isfinite(v) for v in rates.seconds_per.values()), rates.seconds_per
+    assert 5 < rates.expert_steps < rates.max_steps == 500
+    rows = est.estimate(est.stage_work(size), rates)
+    assert all(0 < low <= high for _, low, high in rows)
+    with pytest.raises(ValueError, match="scale"):
+        est.measure_rates(size, scale=0)
+
+
+def test_the_command_line_prints_the_estimate_without_running_a_stage(tmp_path, monkeypatch, capsys):
+    from sb3_egonav import cli
+
+    seen = {}
+
+    def fake_rates(size, n_workers, device):
+        seen.update(size=size, n_workers=n_workers, device=device)
+        return est.Rates({k: 1e-3 for k in ("collect_pairs", "vo_pair_epochs", "expert_episodes", "dagger_episodes",
+                                            "clone_episode_epochs", "ppo_steps", "ppo_steps_odometer")}
+                         | {f"eval_step:{k}": 1e-3 for k in est.EVAL_KINDS}, 60.0, 500, "a test machine", 1.0)
+
+    monkeypatch.setattr(est, "measure_rates", fake_rates)
+    assert cli.main(["reproduce", str(tmp_path / "out"), "--size", "full", "--estimate", "--device", "cpu"]) == 0
+    out = capsys.readouterr().out
+    assert "reproduce --size full" in out and "a test machine" in out and "| policy gt |" in out
+    assert seen == {"size": "full", "n_workers": 2, "device": "cpu"}
+    assert not (tmp_path / "out").exists()

@@ -544,8 +544,11 @@ def _add_collect_egomotion(p: argparse.ArgumentParser) -> None:
                    help="collect the shards on --workers Ray actors: of a new local Ray instance, or of the "
                    "cluster at ADDRESS (HOST:PORT or auto; OUT_DIR on a filesystem every node sees); "
                    "needs the ray extra")
+    p.add_argument("--agent", default="expert",
+                   help="whose trajectories: expert (default), random, classic, pretrained:<policy> or a "
+                   "policy .zip (acting on the GT point goal, sampling as in evaluation)")
     p.add_argument("--exploration", type=float, default=0.1,
-                   help="probability of a random motion action instead of the expert's")
+                   help="probability of a random motion action instead of the agent's")
     p.add_argument("--seed", type=_non_negative, default=0, help="base seed")
     p.add_argument("--width", type=_positive, default=None, help="camera width (default: the preset's)")
     p.add_argument("--height", type=_positive, default=None, help="camera height (default: the preset's)")
@@ -569,7 +572,7 @@ def _collect_egomotion(args: argparse.Namespace) -> int:
     collect_splits(args.out_dir, preset=args.preset, pairs_per_scene=args.pairs_per_scene,
                    val_pairs_per_scene=args.val_pairs_per_scene, splits=args.splits,
                    pairs_per_episode=args.pairs_per_episode, n_workers=args.workers,
-                   exploration=args.exploration, seed=args.seed, depth_encoding=args.depth_encoding,
+                   agent=None if args.agent == "expert" else args.agent, exploration=args.exploration, seed=args.seed, depth_encoding=args.depth_encoding,
                    train_gaps=args.gaps, train_walk_share=args.walk_share,
                    backend="local" if args.ray is None else "ray",
                    ray_address=None if args.ray in (None, "local") else args.ray, **overrides)

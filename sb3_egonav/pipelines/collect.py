@@ -60,6 +60,7 @@ from sb3_egonav.odometry.dataset import (
     encode_depth,
     write_shard,
 )
+from sb3_egonav.rollout.agents import make_runner, resolve_agent
 from sb3_egonav.rollout.loop import Step, play_episode
 from sb3_egonav.rollout.pool import Backend, Task, backend_for
 from sb3_egonav.scenes import scene_ids
@@ -79,24 +80,47 @@ _EXPLORATION_PROBS = np.array([0.7, 0.15, 0.15])
 _MAX_EPISODES_PER_PAIR = 4
 
 
-def _make_agent(agent: Any, env: Any) -> Callable[[Any], int]:
-    """A function ``obs -> action`` for the agent specification."""
+class _CallRunner:
+    """An :class:`~sb3_egonav.rollout.agents.AgentRunner` around a memoryless ``obs -> action``."""
+
+    stateful = False
+
+    def __init__(self, fn: Callable[[Any], int]) -> None:
+        self.fn = fn
+
+    def reset(self, seed: int | None) -> None:
+        """Nothing to reset."""
+
+    def act(self, obs: Any) -> int:
+        return int(self.fn(obs))
+
+
+def _make_agent(agent: Any, env: Any) -> Any:
+    """The :class:`~sb3_egonav.rollout.agents.AgentRunner` of the agent specification: the
+    expert and the random agent as functions of nothing but the env; models, model files,
+    ``"pretrained:<policy>"`` and ``"classic"`` through the rollout engine's
+    :func:`~sb3_egonav.rollout.agents.make_runner` (a recurrent policy keeps its memory across
+    the episode and samples its actions, as in evaluation)."""
     if agent is None or agent == "expert":
         from sb3_egonav.agents import ShortestPathExpert
 
         expert = ShortestPathExpert(env)
-        return lambda obs: int(expert.act())
+        return _CallRunner(lambda obs: int(expert.act()))
     if agent == "random":
         rng = np.random.default_rng(0)
-        return lambda obs: int(rng.choice(_MOTION_ACTIONS))
-    if callable(getattr(agent, "predict", None)):
-        return lambda obs: int(np.asarray(agent.predict(obs, deterministic=False)[0]).reshape(()))
-    if callable(agent):
-        return lambda obs: int(agent(obs))
-    raise ValueError(
-        f"unknown agent {agent!r}: use None/'expert', 'random', an SB3 model (has .predict) "
-        "or a callable obs -> action"
-    )
+        return _CallRunner(lambda obs: int(rng.choice(_MOTION_ACTIONS)))
+    if callable(agent) and not isinstance(agent, type) and not hasattr(agent, "predict") \
+            and not hasattr(agent, "act"):
+        return _CallRunner(agent)
+    try:
+        runner = make_runner(agent, env, deterministic=False)
+    except TypeError:
+        raise ValueError(
+            f"unknown agent {agent!r}: use None/'expert', 'random', 'classic', 'pretrained:<policy>', "
+            "a policy .zip, an SB3 model or a callable obs -> action"
+        ) from None
+    runner.stateful = True
+    return runner
 
 
 class _ExploringAgent:
@@ -105,7 +129,7 @@ class _ExploringAgent:
     ``walk_share`` > 0, each trajectory is instead the blind collision walk with that
     probability. The shard's random stream ``rng`` runs on across episodes."""
 
-    def __init__(self, policy: Callable[[Any], int], exploration: float, rng: np.random.Generator,
+    def __init__(self, policy: Any, exploration: float, rng: np.random.Generator,
                  walk_share: float = 0.0) -> None:
         from sb3_egonav.agents import CollisionWalker
 
@@ -115,17 +139,20 @@ class _ExploringAgent:
         self.walker.rng = rng
 
     def reset(self, seed: int | None) -> None:
-        """Draw whether this trajectory is a walk (only with ``walk_share`` > 0)."""
+        """Draw whether this trajectory is a walk (only with ``walk_share`` > 0); reset the agent."""
         if self.walk_share > 0.0:
             self.walking = bool(self.rng.random() < self.walk_share)
             self.walker.reset()
+        self.policy.reset(seed)
 
     def act(self, obs: Any) -> int:
         if self.walking:
             return self.walker.act()
         if self.rng.random() < self.exploration:
+            if self.policy.stateful:  # a policy with memory still sees every step
+                self.policy.act(obs)
             return int(self.rng.choice(_MOTION_ACTIONS, p=_EXPLORATION_PROBS))
-        return self.policy(obs)
+        return self.policy.act(obs)
 
 
 class _RenderSwitch:
@@ -343,6 +370,8 @@ class _Collector:
                 )
             ep = eps[order[n_episodes % len(eps)]]
             reset = {"seed": int(rng.integers(2**31)) if n_episodes == 0 else None, "options": {"episode": ep}}
+            if getattr(self.policy, "stateful", False):  # a sampling policy: its draws from the shard's stream
+                reset["agent_seed"] = int(rng.integers(2**31))
             n_episodes += 1
             want = min(k, n - pairs.filled)
             if self.fast:
@@ -385,9 +414,10 @@ class CollectionConfig:
         pairs_per_scene: Pairs per house.
         n_workers: Worker processes (``0`` or ``1``: collect in this process), or Ray actors.
         exploration: Probability of a uniformly random motion action instead of the agent's.
-        agent: ``None`` / ``"expert"`` (shortest-path expert), ``"random"``, an SB3 model (its
-            ``predict`` is called on the env observation) or a callable ``obs -> action``;
-            with several workers it must be picklable.
+        agent: ``None`` / ``"expert"`` (shortest-path expert), ``"random"``, ``"classic"``,
+            ``"pretrained:<policy>"``, a policy ``.zip`` (it acts on the env's GT point goal
+            with its memory and sampled actions, as in evaluation), an SB3 model or a callable
+            ``obs -> action``; with several workers it must be picklable (names and paths are).
         seed: Base seed (each shard's stream is derived from it, the split and the house).
         pairs_per_episode: Pairs sampled from each trajectory (the paper: ~8).
         scenes: House ids to use, or an int ``n`` for the first ``n`` houses of the env split
@@ -558,6 +588,8 @@ def _check_arguments(
         raise ValueError(f"gaps must be a non-empty list of integers >= 1, got {list(gaps)!r}")
     if max(gap_list) > 1 and not (agent is None or agent in ("expert", "random")):
         raise ValueError("multi-step pairs (gaps > 1) need a blind agent: None, 'expert' or 'random'")
+    if isinstance(agent, (str, os.PathLike)):
+        resolve_agent(agent)  # an unknown name or a missing file, before anything is written
     for bad in ("localization", "odometer", "seed", "split"):
         if bad in env_overrides:
             raise ValueError(f"{bad!r} is not an env override for collection")

@@ -185,3 +185,56 @@ def test_collision_walks_make_collision_rich_pairs(tmp_path: Path) -> None:
     assert blocked.sum() >= 10 and (moved < 0.25 - 1e-4).mean() > 0.8 and moved.mean() < 0.15, moved
     with pytest.raises(ValueError, match="walk_share"):
         collect_egomotion(tmp_path / "bad", split="train", walk_share=1.5, **KW)
+
+
+class _CountingPolicy:
+    """An SB3-style ``predict`` whose recurrent state counts the steps since the episode start,
+    recording the state and episode start it is given (the protocol of SB3's recurrent models)."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[int | None, bool]] = []
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=False):
+        start = bool(np.asarray(episode_start).reshape(-1)[0])
+        self.calls.append((None if state is None else int(state), start))
+        count = 0 if (state is None or start) else int(state) + 1
+        return np.array([MOVE_FORWARD if count % 4 else TURN_LEFT]), count
+
+
+def test_a_policy_keeps_its_memory_through_a_trajectory(tmp_path: Path) -> None:
+    """A model agent is driven as in evaluation: its state is passed back at every step and the
+    episode start is flagged only at each trajectory's first step, exploration steps included."""
+    policy = _CountingPolicy()
+    collect_egomotion(tmp_path, split="train", n_workers=0, seed=1, agent=policy, exploration=0.3,
+                      **{**KW, "scenes": 1})
+    starts = [i for i, (_state, start) in enumerate(policy.calls) if start]
+    assert len(starts) >= 2 and starts[0] == 0  # one start per trajectory
+    for i, (state, start) in enumerate(policy.calls):
+        if not start:  # the step before's state, counted from the trajectory's start
+            assert state == i - 1 - max(s for s in starts if s < i)
+    assert len(EgomotionDataset(tmp_path, "train")) == KW["pairs_per_scene"]
+
+
+def test_a_policy_file_is_an_agent(tmp_path: Path) -> None:
+    """A saved recurrent policy collects in worker processes as in this process; an unknown agent
+    name is refused before anything is written."""
+    torch = pytest.importorskip("torch")
+    from sb3_egonav.policies import EgoNavLstmPolicy, FastRecurrentPPO
+
+    torch.set_num_threads(1)
+    env = sb3_egonav.make_env("habitat2019", "tiny", width=16, height=16)
+    model = FastRecurrentPPO(EgoNavLstmPolicy, env, n_steps=8, batch_size=8, seed=0, device="cpu",
+                             policy_kwargs={"lstm_hidden_size": 16})
+    model.save(tmp_path / "policy.zip")
+    env.close()
+    kw = {**KW, "scenes": 2, "max_episode_steps": 40}
+    for workers, out in ((0, "here"), (2, "workers")):
+        collect_egomotion(tmp_path / out, split="train", n_workers=workers, seed=2,
+                          agent=str(tmp_path / "policy.zip"), **kw)
+    here, there = (EgomotionDataset(tmp_path / o, "train") for o in ("here", "workers"))
+    np.testing.assert_array_equal(here.actions, there.actions)
+    np.testing.assert_allclose(here.egomotion, there.egomotion)
+    assert here.manifest["collection"]["agent"] == str(tmp_path / "policy.zip")
+    with pytest.raises(ValueError, match="unknown agent 'no-such-policy'"):
+        collect_egomotion(tmp_path / "bad", split="train", agent="no-such-policy", **KW)
+    assert not (tmp_path / "bad").exists()

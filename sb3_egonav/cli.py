@@ -793,12 +793,16 @@ def _reproduce(args: argparse.Namespace) -> int:
     from sb3_egonav.pipelines.reproduce import reproduce
 
     if args.estimate:
-        from sb3_egonav.pipelines import reproduce_estimate as est
+        from sb3_egonav.pipelines.reproduce_estimate import (
+            format_estimate,
+            measure_rates,
+            stage_work,
+        )
 
-        work = est.stage_work(args.size, args.tables, args.eval_episodes)
+        work = stage_work(args.size, args.tables, args.eval_episodes)
         print(f"timing each kind of work of --size {args.size} on this machine (a few minutes) ...", flush=True)
-        rates = est.measure_rates(args.size, n_workers=args.workers, device=args.device)
-        print(est.format_estimate(work, rates, args.size))
+        rates = measure_rates(args.size, n_workers=args.workers, device=args.device)
+        print(format_estimate(work, rates, args.size))
         return 0
     reproduce(args.out_dir, args.size, args.eval_episodes, args.workers, args.tables, not args.no_progress,
               backend="local" if args.ray is None else "ray",

@@ -516,6 +516,7 @@ def collect_egomotion(*args: Any, **kwargs: Any) -> Path:
                                 exploration, gaps, agent, env_overrides)
     env_split = env_split or ENV_SPLIT_OF[split]
     cfg = resolve_config(preset, **env_overrides)
+    _check_agent_fits(agent, preset, env_split, env_overrides)
     if scenes is None or isinstance(scenes, int):
         scene_list = list(scene_ids(env_split, scenes))
     else:
@@ -568,6 +569,19 @@ def collect_egomotion(*args: Any, **kwargs: Any) -> Path:
     if progress:
         _print_summary(split, manifest, len(scene_list), elapsed)
     return split_dir
+
+
+def _check_agent_fits(agent: Any, preset: str, env_split: str, env_overrides: dict[str, Any]) -> None:
+    """Bind a policy named by a path or ``pretrained:<policy>`` to one env here, so that a policy
+    for another camera is refused (:func:`~sb3_egonav.rollout.agents.check_observation_space`)
+    before any worker starts or anything is written."""
+    if not isinstance(agent, (str, os.PathLike)) or agent in ("expert", "random", "classic"):
+        return
+    env = make_env(preset, env_split, **env_overrides)
+    try:
+        make_runner(agent, env, deterministic=False, device="cpu")
+    finally:
+        env.close()
 
 
 def _check_arguments(

@@ -238,3 +238,17 @@ def test_a_policy_file_is_an_agent(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="unknown agent 'no-such-policy'"):
         collect_egomotion(tmp_path / "bad", split="train", agent="no-such-policy", **KW)
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_policy_for_another_camera_is_refused_before_anything_is_written(tmp_path: Path) -> None:
+    torch = pytest.importorskip("torch")
+    from sb3_egonav.policies import EgoNavLstmPolicy, FastRecurrentPPO
+
+    torch.set_num_threads(1)
+    env = sb3_egonav.make_env("habitat2019", "tiny", width=24, height=24)
+    FastRecurrentPPO(EgoNavLstmPolicy, env, n_steps=8, batch_size=8, seed=0, device="cpu",
+                     policy_kwargs={"lstm_hidden_size": 16}).save(tmp_path / "policy24.zip")
+    env.close()
+    with pytest.raises(ValueError, match=r"'depth': the model reads \(1, 24, 24\).*the env gives \(1, 16, 16\)"):
+        collect_egomotion(tmp_path / "out", split="train", n_workers=2, agent=str(tmp_path / "policy24.zip"), **KW)
+    assert not (tmp_path / "out").exists()

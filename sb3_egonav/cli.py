@@ -572,7 +572,8 @@ def _collect_egomotion(args: argparse.Namespace) -> int:
     collect_splits(args.out_dir, preset=args.preset, pairs_per_scene=args.pairs_per_scene,
                    val_pairs_per_scene=args.val_pairs_per_scene, splits=args.splits,
                    pairs_per_episode=args.pairs_per_episode, n_workers=args.workers,
-                   agent=None if args.agent == "expert" else args.agent, exploration=args.exploration, seed=args.seed, depth_encoding=args.depth_encoding,
+                   agent=None if args.agent == "expert" else args.agent, exploration=args.exploration,
+                   seed=args.seed, depth_encoding=args.depth_encoding,
                    train_gaps=args.gaps, train_walk_share=args.walk_share,
                    backend="local" if args.ray is None else "ray",
                    ray_address=None if args.ray in (None, "local") else args.ray, **overrides)

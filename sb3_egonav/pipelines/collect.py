@@ -60,7 +60,7 @@ from sb3_egonav.odometry.dataset import (
     encode_depth,
     write_shard,
 )
-from sb3_egonav.rollout.agents import make_runner, resolve_agent
+from sb3_egonav.rollout.agents import is_model_path, make_runner, resolve_agent
 from sb3_egonav.rollout.loop import Step, play_episode
 from sb3_egonav.rollout.pool import Backend, Task, backend_for
 from sb3_egonav.scenes import scene_ids
@@ -370,7 +370,7 @@ class _Collector:
                 )
             ep = eps[order[n_episodes % len(eps)]]
             reset = {"seed": int(rng.integers(2**31)) if n_episodes == 0 else None, "options": {"episode": ep}}
-            if getattr(self.policy, "stateful", False):  # a sampling policy: its draws from the shard's stream
+            if self.policy.stateful:  # a sampling policy: its draws from the shard's stream
                 reset["agent_seed"] = int(rng.integers(2**31))
             n_episodes += 1
             want = min(k, n - pairs.filled)
@@ -572,10 +572,12 @@ def collect_egomotion(*args: Any, **kwargs: Any) -> Path:
 
 
 def _check_agent_fits(agent: Any, preset: str, env_split: str, env_overrides: dict[str, Any]) -> None:
-    """Bind a policy named by a path or ``pretrained:<policy>`` to one env here, so that a policy
-    for another camera is refused (:func:`~sb3_egonav.rollout.agents.check_observation_space`)
+    """Refuse an agent named by a string that is unknown, a missing file or a policy for another
+    camera (:func:`~sb3_egonav.rollout.agents.check_observation_space`, on one env bound here)
     before any worker starts or anything is written."""
-    if not isinstance(agent, (str, os.PathLike)) or agent in ("expert", "random", "classic"):
+    if not isinstance(agent, (str, os.PathLike)) or agent in ("expert", "random"):
+        return
+    if not is_model_path(resolve_agent(agent)):  # "classic": its libraries are there
         return
     env = make_env(preset, env_split, **env_overrides)
     try:
@@ -602,8 +604,6 @@ def _check_arguments(
         raise ValueError(f"gaps must be a non-empty list of integers >= 1, got {list(gaps)!r}")
     if max(gap_list) > 1 and not (agent is None or agent in ("expert", "random")):
         raise ValueError("multi-step pairs (gaps > 1) need a blind agent: None, 'expert' or 'random'")
-    if isinstance(agent, (str, os.PathLike)):
-        resolve_agent(agent)  # an unknown name or a missing file, before anything is written
     for bad in ("localization", "odometer", "seed", "split"):
         if bad in env_overrides:
             raise ValueError(f"{bad!r} is not an env override for collection")

@@ -321,6 +321,27 @@ def _evaluate_row(out: Path, table: str, row: tuple, sz: ReproduceSize, n_eval: 
     return res.aggregate
 
 
+
+def _resolve_size(size: str | ReproduceSize) -> ReproduceSize:
+    """The :class:`ReproduceSize` of a size name (or the size itself).
+
+    Raises:
+        ValueError: an unknown size name.
+    """
+    if isinstance(size, ReproduceSize):
+        return size
+    if size not in SIZES:
+        raise ValueError(f"unknown size {size!r}; choose one of {sorted(SIZES)}")
+    return SIZES[size]
+
+
+def _check_tables(tables: Sequence[str]) -> None:
+    """Raise ``ValueError`` naming the tables that are not among :data:`TABLES`."""
+    unknown = set(tables) - set(_ROWS)
+    if unknown:
+        raise ValueError(f"unknown table(s) {sorted(unknown)}; choose from {sorted(_ROWS)}")
+
+
 def reproduce(
     out_dir: str | Path = "egonav_reproduce",
     size: str = "quick",
@@ -351,16 +372,12 @@ def reproduce(
         StageError: with ``"ray"``: stages failed (the finished ones stay in ``out_dir``).
     """
 
-    if size not in SIZES:
-        raise ValueError(f"unknown size {size!r}; choose one of {sorted(SIZES)}")
-    unknown = set(tables) - set(_ROWS)
-    if unknown:
-        raise ValueError(f"unknown table(s) {sorted(unknown)}; choose from {sorted(_ROWS)}")
+    sz = _resolve_size(size)
+    _check_tables(tables)
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
     if ray_address is not None and backend != "ray":
         raise ValueError(f"ray_address is only used with backend='ray', not {backend!r}")
-    sz = SIZES[size]
     n_eval = sz.eval_episodes if eval_episodes is None else int(eval_episodes)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

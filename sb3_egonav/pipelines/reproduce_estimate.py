@@ -33,7 +33,15 @@ from sb3_egonav.envs.config import resolve_config
 from sb3_egonav.evaluation.evaluate import evaluate
 from sb3_egonav.odometry.dataset import SPLITS as DATA_SPLITS
 from sb3_egonav.pipelines.collect import ENV_SPLIT_OF, collect_egomotion
-from sb3_egonav.pipelines.reproduce import _POLICIES, _ROWS, _SETTINGS, SIZES, TABLES, ReproduceSize
+from sb3_egonav.pipelines.reproduce import (
+    _POLICIES,
+    _ROWS,
+    _SETTINGS,
+    TABLES,
+    ReproduceSize,
+    _check_tables,
+    _resolve_size,
+)
 from sb3_egonav.pipelines.train_odometer import train_odometer
 from sb3_egonav.pipelines.train_policy import train_policy
 from sb3_egonav.scenes import scene_ids
@@ -76,14 +84,6 @@ class Rates:
         return cls(**json.loads(text))
 
 
-def _size(size: str | ReproduceSize) -> ReproduceSize:
-    if isinstance(size, ReproduceSize):
-        return size
-    if size not in SIZES:
-        raise ValueError(f"unknown size {size!r}; choose one of {sorted(SIZES)}")
-    return SIZES[size]
-
-
 def _pairs(size: ReproduceSize) -> tuple[int, int]:
     """Train and val egomotion pairs of one setting's dataset."""
     houses = {s: len(scene_ids(ENV_SPLIT_OF[s], size.vo_scenes)) for s in DATA_SPLITS}
@@ -106,10 +106,8 @@ def stage_work(size: str | ReproduceSize, tables: Sequence[str] = TABLES, eval_e
     Raises:
         ValueError: an unknown size or table.
     """
-    sz = _size(size)
-    unknown = set(tables) - set(_ROWS)
-    if unknown:
-        raise ValueError(f"unknown table(s) {sorted(unknown)}; choose from {sorted(_ROWS)}")
+    sz = _resolve_size(size)
+    _check_tables(tables)
     train, val = _pairs(sz)
     work = [StageWork(f"odometer {s}", {"collect_pairs": train + val, "vo_pair_epochs": (train + val) * sz.vo_epochs})
             for s in _SETTINGS]
@@ -139,17 +137,21 @@ def estimate(work: Sequence[StageWork], rates: Rates) -> list[tuple[str, float, 
     for stage in work:
         low = high = 0.0
         for unit, amount in stage.units.items():
-            if not amount:
-                continue
-            if unit.startswith("eval_episodes:"):
-                per_step = rates.seconds_per[f"eval_step:{unit.partition(':')[2]}"]
-                low += amount * rates.expert_steps * per_step
-                high += amount * rates.max_steps * per_step
-            else:
-                cost = amount * rates.seconds_per[unit]
-                low, high = low + cost, high + cost
+            if amount:
+                lo, hi = _price(unit, amount, rates)
+                low, high = low + lo, high + hi
         out.append((stage.stage, low, high))
     return out
+
+
+def _price(unit: str, amount: float, rates: Rates) -> tuple[float, float]:
+    """``(low, high)`` seconds of ``amount`` units: evaluation episodes from the expert's length
+    to the step limit, any other unit at its one rate."""
+    if unit.startswith("eval_episodes:"):
+        per_step = rates.seconds_per[f"eval_step:{unit.partition(':')[2]}"]
+        return amount * rates.expert_steps * per_step, amount * rates.max_steps * per_step
+    cost = amount * rates.seconds_per[unit]
+    return cost, cost
 
 
 _UNIT_NAMES = {
@@ -191,13 +193,13 @@ def format_estimate(work: Sequence[StageWork], rates: Rates, size: str) -> str:
         if unit.startswith("eval_episodes:"):
             kind = unit.partition(":")[2]
             per_step = rates.seconds_per[f"eval_step:{kind}"]
-            span = _hours(amount * rates.expert_steps * per_step, amount * rates.max_steps * per_step)
+            span = _hours(*_price(unit, amount, rates))
             lines.append(f"| evaluation ({kind}) | {amount:,.0f} episodes | {per_step * 1e3:.2f} ms/step | {span} |")
         else:
             name, what, per = _UNIT_NAMES[unit]
             sec = rates.seconds_per[unit]
             rate = f"{sec * 1e3:.2f} ms/{what[:-1]}" if per > 1 else f"{sec:.2f} s/{what[:-1]}"
-            lines.append(f"| {name} | {amount:,.0f} {what} | {rate} | {_hours(amount * sec, amount * sec)} |")
+            lines.append(f"| {name} | {amount:,.0f} {what} | {rate} | {_hours(*_price(unit, amount, rates))} |")
     lines.append(f"\nEvaluation: from episodes of the expert's mean length ({rates.expert_steps:.0f} steps) to "
                  f"episodes that all run to the step limit ({rates.max_steps}).")
     return "\n".join(lines) + "\n"
@@ -355,7 +357,7 @@ def measure_rates(size: str | ReproduceSize = "full", preset: str = "noisy", n_w
         work_dir: where the probes write (default: a temporary folder, removed after).
         scale: multiplies every probe's length (more is steadier, and slower).
     """
-    sz = _size(size)
+    sz = _resolve_size(size)
     if not scale > 0:
         raise ValueError(f"scale must be > 0, got {scale}")
     start = time.perf_counter()

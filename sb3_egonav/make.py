@@ -18,7 +18,7 @@ from sb3_egonav.wrappers import make_localization
 from sb3_egonav.wrappers.localization import LOCALIZATION_KINDS
 from sb3_egonav.wrappers.privileged import PrivilegedTargets
 
-__all__ = ["make_env", "make_vec_env", "register_envs", "LOCALIZATION_CHOICES", "VEC_ENV_CHOICES"]
+__all__ = ["make_env", "make_vec_env", "with_odometer_camera", "register_envs", "LOCALIZATION_CHOICES", "VEC_ENV_CHOICES"]
 
 LOCALIZATION_CHOICES = LOCALIZATION_KINDS
 #: The ``vec_env_cls`` values of :func:`make_vec_env`.
@@ -48,7 +48,9 @@ def make_env(
             ``"none"`` (the goal at the start, held fixed), ``"dead_reckoning"`` (nominal motion
             integrated) or ``"ego"`` (a visual odometer integrated, needs ``odometer``).
         odometer: for ``"ego"``: an odometer object, a checkpoint path, ``"pretrained:<name>"``,
-            ``"oracle"`` or ``"dead_reckoning"``.
+            ``"oracle"`` or ``"dead_reckoning"``. A checkpoint trained at another resolution
+            than the policy's camera gets a camera of its own at its resolution
+            (``odometer_width`` / ``odometer_height``, unless given).
         seed: seeds the env's random generator (and its action space) without resetting it.
         render_mode: ``None`` or ``"rgb_array"``.
         expose_pose: add the estimated pose (start frame) as observation ``pose_estimate``.
@@ -69,6 +71,7 @@ def make_env(
         ValueError: unknown preset, split, localization or keyword (the message lists the choices).
     """
     _check_localization(localization, odometer)
+    overrides = with_odometer_camera(preset, localization, odometer, overrides)
     from sb3_egonav.envs.pointnav import PointNavEnv  # pybullet: not at ``import sb3_egonav``
 
     env: gym.Env = PointNavEnv(
@@ -136,6 +139,7 @@ def make_vec_env(
         layer = {k: kwargs.pop(k) for k in ("localization", "odometer", "expose_pose") if k in kwargs}
         kind, odometer = layer.get("localization", "gt"), layer.get("odometer")
         _check_localization(kind, odometer, require_odometer=True)
+        kwargs = with_odometer_camera(preset, kind, odometer, kwargs)
         venv = make_vec_env(n_envs, preset, split, seed=seed, vec_env_cls=vec_env_cls, monitor=monitor,
                             workers=workers, ray_address=ray_address, egl_devices=egl_devices, **kwargs)
         from sb3_egonav.wrappers.vec_localization import VecLocalization  # stable-baselines3
@@ -192,6 +196,23 @@ def make_vec_env(
     if vec_env_cls == "dummy" or n_envs == 1:
         return DummyVecEnv(fns)
     return SubprocVecEnv(fns, start_method="forkserver")
+
+
+def with_odometer_camera(preset: str, localization: str, odometer: Any, overrides: dict[str, Any]) -> dict[str, Any]:
+    """``overrides`` plus the odometer camera (``odometer_width`` / ``odometer_height``) that an
+    ego odometer's checkpoint needs when it reads another resolution than the env's camera and
+    no odometer camera was asked for; ``overrides`` itself otherwise."""
+    if localization != "ego" or odometer is None or {"odometer_width", "odometer_height"} & set(overrides):
+        return overrides
+    from sb3_egonav.odometry.spec import input_size  # a checkpoint: torch
+
+    size = input_size(odometer)
+    if size is None:
+        return overrides
+    cfg = resolve_config(preset, **{k: v for k, v in overrides.items() if k not in _MAKE_ENV_KEYS})
+    if size == (cfg.width, cfg.height):
+        return overrides
+    return {**overrides, "odometer_width": size[0], "odometer_height": size[1]}
 
 
 _MAKE_ENV_KEYS = {"localization", "odometer", "render_mode", "expose_pose", "privileged", "episodes",

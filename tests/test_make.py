@@ -142,3 +142,17 @@ def test_make_env_builds_a_refined_bundled_odometer() -> None:
         env.step(1)
     finally:
         env.close()
+
+
+def test_with_odometer_camera_gives_a_checkpoint_its_own_size_only_when_needed() -> None:
+    from sb3_egonav.make import with_odometer_camera
+
+    need = with_odometer_camera("noisy", "ego", "pretrained:noisy+manhattan", {"width": 32, "height": 32})
+    assert need == {"width": 32, "height": 32, "odometer_width": 64, "odometer_height": 64}
+    assert with_odometer_camera("noisy", "ego", "pretrained:noisy", {}) == {}  # the policy's size already
+    assert with_odometer_camera("noisy", "ego", "oracle", {"width": 32, "height": 32}) == {"width": 32, "height": 32}
+    assert with_odometer_camera("noisy", "gt", None, {"width": 32, "height": 32}) == {"width": 32, "height": 32}
+    given = {"width": 32, "height": 32, "odometer_width": 48, "odometer_height": 48}
+    assert with_odometer_camera("noisy", "ego", "pretrained:noisy", given) is given  # the user's choice
+    with pytest.raises(FileNotFoundError):
+        with_odometer_camera("noisy", "ego", "/no/such/odometer.pt", {})

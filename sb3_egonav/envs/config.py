@@ -21,9 +21,13 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
-__all__ = ["EnvConfig", "SensorContract", "Preset", "PRESET_TABLE", "PRESETS", "PRESET_DESCRIPTIONS", "resolve_config", "CONTROLLER_CHOICES"]
+__all__ = ["EnvConfig", "SensorContract", "Preset", "PRESET_TABLE", "PRESETS", "PRESET_DESCRIPTIONS", "resolve_config", "CONTROLLER_CHOICES",
+           "ODOMETER_FRAME_KEY"]
 
 CONTROLLER_CHOICES = ("none", "ilqr", "proportional", "movebase")
+#: The ``info`` key of the odometer camera's frame (``{"depth": ..., "rgb": ...}``, shaped as the
+#: observation's), present when :attr:`EnvConfig.odometer_resolution` is set.
+ODOMETER_FRAME_KEY = "odometer_frame"
 
 
 @dataclass(frozen=True)
@@ -41,6 +45,11 @@ class EnvConfig:
     min_depth: float = 0.0
     max_depth: float = 10.0
     renderer: str = "tiny"
+    #: a camera of the odometer's own: the same mounting and field of view at another
+    #: resolution (None: the odometer reads the policy's frames); its frames, with their own
+    #: sensor noise drawn from a stream apart from the env's, come in ``info["odometer_frame"]``
+    odometer_width: int | None = None
+    odometer_height: int | None = None
     # actuation
     turn_angle: float = 10.0
     forward_step: float = 0.25
@@ -82,6 +91,11 @@ class EnvConfig:
             need(isinstance(v, int) and not isinstance(v, bool), f"{name} must be an int, got {v!r}")
         need(8 <= self.width <= 2048 and 8 <= self.height <= 2048,
              f"resolution {self.width}x{self.height}: each side must be in [8, 2048]")
+        ow, oh = self.odometer_width, self.odometer_height
+        need((ow is None) == (oh is None),
+             f"give odometer_width and odometer_height together, got {ow!r} and {oh!r}")
+        need(ow is None or all(isinstance(v, int) and not isinstance(v, bool) and 8 <= v <= 2048 for v in (ow, oh)),
+             f"odometer camera {ow!r}x{oh!r}: each side must be an int in [8, 2048]")
         need(0 < self.hfov < 180, f"hfov must be in (0, 180) degrees, got {self.hfov}")
         need(-90 < self.camera_tilt < 90, f"camera_tilt must be in (-90, 90) degrees, got {self.camera_tilt}")
         need(self.camera_height > 0, f"camera_height must be > 0, got {self.camera_height}")
@@ -111,6 +125,13 @@ class EnvConfig:
     def stop_reward_radius(self) -> float:
         """The radius within which STOP earns the success reward."""
         return self.success_distance if self.reward_success_distance is None else float(self.reward_success_distance)
+
+    @property
+    def odometer_resolution(self) -> tuple[int, int] | None:
+        """``(width, height)`` of the odometer's own camera, or None when it reads the policy's."""
+        if self.odometer_width is None or (self.odometer_width, self.odometer_height) == (self.width, self.height):
+            return None
+        return int(self.odometer_width), int(self.odometer_height)
 
     def replace(self, **changes: Any) -> EnvConfig:
         """A copy with some fields changed (validated)."""
@@ -209,6 +230,13 @@ class SensorContract(Mapping[str, Any]):
             actuation_noise=cfg.actuation_noise, noise_multiplier=float(cfg.noise_multiplier),
             forward_step=float(cfg.forward_step), turn_angle=float(cfg.turn_angle),
         )
+
+    @classmethod
+    def odometer_of(cls, cfg: EnvConfig) -> SensorContract:
+        """The contract of the frames an odometer reads: the odometer's own camera, if any."""
+        contract = cls.from_config(cfg)
+        size = cfg.odometer_resolution
+        return contract if size is None else dataclasses.replace(contract, width=size[0], height=size[1])
 
     @classmethod
     def camera_of(cls, contract: Any, who: str) -> dict[str, Any]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import operator
 from collections.abc import Sequence
@@ -13,7 +14,7 @@ from gymnasium import spaces
 
 from sb3_egonav import geometry
 from sb3_egonav.actions import MOVE_FORWARD, NO_ACTION, STOP, TURN_LEFT
-from sb3_egonav.envs.config import EnvConfig, SensorContract, resolve_config
+from sb3_egonav.envs.config import ODOMETER_FRAME_KEY, EnvConfig, SensorContract, resolve_config
 from sb3_egonav.envs.topdown import compose_frame
 from sb3_egonav.metrics import EpisodeMetricsTracker
 from sb3_egonav.scenes import get_scene, scene_set
@@ -75,7 +76,10 @@ class PointNavEnv(gym.Env):
     step in the previous agent frame), ``collided``, ``distance_to_goal``, ``scene_id``,
     ``episode_id``, ``goal``, ``start_pose``, and ``metrics`` / ``is_success`` of the episode as if
     it ended at this step (final at the episode end; so they are right even when an outer
-    ``TimeLimit`` truncates the episode).
+    ``TimeLimit`` truncates the episode). With an odometer camera (``odometer_width`` /
+    ``odometer_height``), ``odometer_frame``: that camera's ``depth`` (and ``rgb``) at this pose,
+    shaped as the observation's, its noise drawn from a stream of its own so that the policy's
+    frames and the motion are those of the same env without it.
 
     Args:
         preset: one of ``sb3_egonav.presets`` (``habitat2019``, ``noisy``, ``challenge2020``,
@@ -134,6 +138,11 @@ class PointNavEnv(gym.Env):
             near=0.01,
             far=max(cfg.max_depth * 1.05, 1.0),
         )
+        size = cfg.odometer_resolution
+        #: the odometer's own camera (None: the odometer reads the policy's frames)
+        self.odometer_camera = None if size is None else dataclasses.replace(self.camera, width=size[0], height=size[1])
+        self._odometer_world = None
+        self._odometer_rng: np.random.Generator | None = None
         self._turn = math.radians(cfg.turn_angle)
         self._depth_lo = float(cfg.min_depth)
         self._depth_scale = 1.0 / float(cfg.max_depth - cfg.min_depth)
@@ -227,8 +236,13 @@ class PointNavEnv(gym.Env):
         return self._distance
 
     def sensor_contract(self) -> SensorContract:
-        """What the sensors deliver; odometer checkpoints are checked against this."""
+        """What the policy's sensors deliver; datasets are recorded under this."""
         return SensorContract.from_config(self.config)
+
+    def odometer_contract(self) -> SensorContract:
+        """What the frames an odometer reads deliver (the odometer camera's, if there is one);
+        odometer checkpoints are checked against this."""
+        return SensorContract.odometer_of(self.config)
 
     # ------------------------------------------------------------------ scene / episode
     def _load_scene(self, scene_id: str) -> None:
@@ -243,6 +257,11 @@ class PointNavEnv(gym.Env):
             spec, self.navgrid = scene_and_grid(scene_id, self.scenes, cfg.agent_radius, cfg.agent_height,
                                                 cfg.nav_resolution)
         self.world.load_scene(spec)
+        if self.odometer_camera is not None:
+            if self._odometer_world is None:
+                self._odometer_world = BulletWorld(self.odometer_camera, renderer=self.config.renderer,
+                                                   rgb=self.config.rgb)
+            self._odometer_world.load_scene(spec)
         self.scene = spec
 
     def _pick_episode(self, options: dict | None) -> Episode:
@@ -287,6 +306,9 @@ class PointNavEnv(gym.Env):
         super().reset(seed=seed)
         if seed is not None:  # a seeded reset does not depend on the previous episodes
             self._scene_resets = self.episodes_per_scene
+        if self.odometer_camera is not None and (seed is not None or self._odometer_rng is None):
+            # a stream far from the env's own, which the odometer frames' noise never touches
+            self._odometer_rng = np.random.Generator(self.np_random.bit_generator.jumped())
         ep = self._pick_episode(options)
         self._load_scene(ep.scene_id)
         self.episode = ep
@@ -311,6 +333,7 @@ class PointNavEnv(gym.Env):
         self._prev_action = NO_ACTION
         obs = self._observe()
         info = self._info(np.zeros(4), False)
+        self._add_odometer_frame(info)
         return obs, info
 
     # ------------------------------------------------------------------ step
@@ -352,6 +375,7 @@ class PointNavEnv(gym.Env):
         reward = pointnav_reward(prev_d, self._distance, rewarded, cfg.success_reward, cfg.slack_reward)
         obs = self._observe()
         info = self._info(np.asarray(ego, dtype=np.float64), collided)
+        self._add_odometer_frame(info)
         if terminated or truncated:
             self._done = True
         # metrics of the episode as if it ended now: final at the episode end, and also right
@@ -386,27 +410,42 @@ class PointNavEnv(gym.Env):
             obs["pointgoal"] = self.pointgoal(pose)
             obs["prev_action"] = self._prev_action
             return obs
+        frame, depth_m, rgb = self._frame(self.world, pose, self.np_random)
+        self._last_depth_m = depth_m
+        self._last_rgb = rgb
+        return {**frame, "pointgoal": self.pointgoal(pose), "prev_action": self._prev_action}
+
+    def _frame(self, world: Any, pose: Sequence[float], rng: np.random.Generator) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray | None]:
+        """``({"depth", "rgb"?} as observed, noisy metric depth, noisy RGB)`` of ``world``'s camera
+        at ``pose``, the sensor noise drawn from ``rng``."""
         x, y, yaw = pose
-        depth_m, rgb = self.world.render(x, y, yaw)
+        depth_m, rgb = world.render(x, y, yaw)
         if self._depth_noise is not None:
-            depth_m = self._depth_noise.apply(depth_m, self.np_random)
+            depth_m = self._depth_noise.apply(depth_m, rng)
         if not np.isfinite(depth_m).all():  # NaN survives np.clip and would reach the policy
             bad = int(np.size(depth_m) - np.isfinite(depth_m).sum())
             raise RuntimeError(self._where(f"{bad} depth pixels are not finite at pose {tuple(pose)}"
                                            f"{' after depth noise' if self._depth_noise is not None else ''}"))
-        self._last_depth_m = depth_m
         depth = (np.clip(depth_m, self._depth_lo, self.config.max_depth) - self._depth_lo) * self._depth_scale
-        obs: dict[str, Any] = {
-            "depth": depth.astype(np.float32, copy=False).reshape(1, *depth.shape),
-            "pointgoal": self.pointgoal(pose),
-            "prev_action": self._prev_action,
-        }
+        frame = {"depth": depth.astype(np.float32, copy=False).reshape(1, *depth.shape)}
         if rgb is not None:
             if self._rgb_noise is not None:
-                rgb = self._rgb_noise.apply(rgb, self.np_random)
-            self._last_rgb = rgb
-            obs["rgb"] = np.ascontiguousarray(rgb.transpose(2, 0, 1))
-        return obs
+                rgb = self._rgb_noise.apply(rgb, rng)
+            frame["rgb"] = np.ascontiguousarray(rgb.transpose(2, 0, 1))
+        return frame, depth_m, rgb
+
+    def _add_odometer_frame(self, info: dict[str, Any]) -> None:
+        """Put the odometer camera's frame at the current pose into ``info`` (when there is one)."""
+        if self.odometer_camera is None:
+            return
+        if self.render_observations:
+            frame = self._frame(self._odometer_world, self.pose, self._odometer_rng)[0]
+        else:
+            cam = self.odometer_camera
+            frame = {"depth": np.zeros((1, cam.height, cam.width), np.float32)}
+            if self.config.rgb:
+                frame["rgb"] = np.zeros((3, cam.height, cam.width), np.uint8)
+        info[ODOMETER_FRAME_KEY] = frame
 
     def _where(self, what: str) -> str:
         ep = self.episode
@@ -450,9 +489,10 @@ class PointNavEnv(gym.Env):
 
     def close(self) -> None:
         """Release the pybullet client."""
-        if self._world is not None:
-            self._world.close()
-            self._world = None
+        for world in (self._world, self._odometer_world):
+            if world is not None:
+                world.close()
+        self._world = self._odometer_world = None
         self.scene = None
 
 

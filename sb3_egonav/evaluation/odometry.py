@@ -24,6 +24,7 @@ import numpy as np
 from sb3_egonav.actions import STOP
 from sb3_egonav.geometry import compose, egomotion, wrap_angle
 from sb3_egonav.make import make_env
+from sb3_egonav.odometry.base import odometer_contract, odometer_view
 from sb3_egonav.odometry.dataset import EgomotionDataset
 from sb3_egonav.odometry.odometer import DeadReckoningOdometer, Odometer
 from sb3_egonav.odometry.spec import nominal_motion, resolve_odometer
@@ -177,12 +178,15 @@ class _Drift:
         if callable(getattr(self.odo, "reset", None)):
             self.odo.reset()
         self.start_pose = np.asarray(info["pose"], dtype=np.float64)
+        self.seen = odometer_view(obs, info)
         self.est = {"ego": (0.0, 0.0, 0.0), "dead_reckoning": (0.0, 0.0, 0.0)}
         self.collisions = 0
 
     def step(self, step: Step) -> None:
         a, info, est = step.action, step.info, self.est
-        est["ego"] = compose(est["ego"], self.odo.predict(step.obs, step.next_obs, a, info=info))
+        seen = odometer_view(step.next_obs, info)
+        est["ego"] = compose(est["ego"], self.odo.predict(self.seen, seen, a, info=info))
+        self.seen = seen
         est["dead_reckoning"] = compose(est["dead_reckoning"], self.dr.motion(a))
         self.collisions += bool(info.get("collided", False))
         true_rel = egomotion(self.start_pose, info["pose"])
@@ -255,7 +259,7 @@ def odometry_drift(
     try:
         odo = resolve_odometer(odometer, env, device=device)
         if hasattr(odo, "check_compatible"):
-            odo.check_compatible(env.unwrapped.sensor_contract())
+            odo.check_compatible(odometer_contract(env))
         dr = DeadReckoningOdometer(*nominal_motion(env))
         expert = _drift_runner(agent, env, exploration, seed, device)
         n_eps = min(n_episodes, len(env.unwrapped.episodes))

@@ -9,8 +9,24 @@ from typing import Any
 import numpy as np
 
 from sb3_egonav.actions import lookup_motion, nominal_motion_table
+from sb3_egonav.envs.config import ODOMETER_FRAME_KEY
 
-__all__ = ["BaseOdometer", "OracleOdometer", "DeadReckoningOdometer"]
+__all__ = ["BaseOdometer", "OracleOdometer", "DeadReckoningOdometer", "odometer_view", "odometer_contract"]
+
+
+def odometer_view(obs: Mapping[str, Any], info: Mapping[str, Any] | None) -> Mapping[str, Any]:
+    """The observation an odometer reads: ``obs`` with its frames replaced by the odometer
+    camera's (``info["odometer_frame"]``) when the env has one, else ``obs`` itself."""
+    frame = None if info is None else info.get(ODOMETER_FRAME_KEY)
+    return obs if frame is None else {**obs, **frame}
+
+
+def odometer_contract(env: Any) -> Any:
+    """The sensor contract of the frames an env's odometer reads: ``odometer_contract()`` of the
+    base env where it has one (the odometer camera's), else its ``sensor_contract()``."""
+    base = getattr(env, "unwrapped", env)
+    fn = getattr(base, "odometer_contract", None)
+    return fn() if callable(fn) else base.sensor_contract()
 
 
 class BaseOdometer:

@@ -27,6 +27,7 @@ import numpy as np
 
 from sb3_egonav.actions import STOP, lookup_motion, nominal_motion_table
 from sb3_egonav.envs.config import SensorContract
+from sb3_egonav.odometry.base import odometer_contract
 from sb3_egonav.sim.camera import camera_rays, depth_to_points
 
 __all__ = ["GeometricOdometer", "require_small_gicp"]
@@ -126,8 +127,8 @@ class GeometricOdometer:
         """Build the odometer from an env's sensor contract, intrinsics and motion settings."""
         base = getattr(env, "unwrapped", env)
         params: dict[str, Any] = {
-            "sensor_contract": base.sensor_contract(),
-            "intrinsics": base.camera.intrinsics(),
+            "sensor_contract": odometer_contract(base),
+            "intrinsics": (getattr(base, "odometer_camera", None) or base.camera).intrinsics(),
         }
         for name in ("forward_step", "turn_angle"):
             for holder in (base, getattr(base, "config", None)):

@@ -85,7 +85,9 @@ def check_contract(contract: Mapping[str, Any], sensor_contract: Mapping[str, An
     env_res = (int(sensor_contract["width"]), int(sensor_contract["height"]))
     if ck_res != env_res:
         problems.append(
-            f"checkpoint expects {ck_res[0]}x{ck_res[1]} depth, env gives {env_res[0]}x{env_res[1]}"
+            f"checkpoint expects {ck_res[0]}x{ck_res[1]} depth, env gives {env_res[0]}x{env_res[1]} (an env "
+            f"built with odometer_width={ck_res[0]}, odometer_height={ck_res[1]} gives the odometer a camera "
+            "of its own at its size)"
         )
     for key, (label, unit, tol) in _FLOAT_FIELDS.items():
         if key not in contract or key not in sensor_contract:

@@ -21,7 +21,7 @@ The suffixes and names are two small tables, :data:`SUFFIXES` and :data:`NAMES`.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from sb3_egonav.odometry.base import DeadReckoningOdometer, OracleOdometer
@@ -30,7 +30,7 @@ from sb3_egonav.odometry.keyframe import KeyframeOdometer
 from sb3_egonav.odometry.manhattan import ManhattanOdometer
 from sb3_egonav.pretrained import resolve_spec
 
-__all__ = ["resolve_odometer", "nominal_motion", "SUFFIXES", "NAMES"]
+__all__ = ["resolve_odometer", "input_size", "nominal_motion", "SUFFIXES", "NAMES"]
 
 _PRETRAINED = "pretrained:"
 
@@ -131,3 +131,31 @@ def resolve_odometer(odometer: Any, env: Any | None = None, device: str = "cpu")
         f"checkpoint path, pretrained:<name>, {', '.join(NAMES)}, each optionally followed by "
         f"{', '.join(SUFFIXES)}"
     )
+
+
+def input_size(odometer: Any) -> tuple[int, int] | None:
+    """``(width, height)`` of the depth a specification's checkpoint reads (the network under
+    its suffixes), or None when it has none (``oracle``, ``dead_reckoning``, ``gicp``) or is an
+    object without a ``contract``. Lets :func:`sb3_egonav.make_env` give the odometer a camera of
+    its own.
+
+    Raises:
+        FileNotFoundError: A checkpoint path that does not exist.
+        ValueError: An unknown pretrained name.
+    """
+    if isinstance(odometer, str):
+        for suffix in SUFFIXES:
+            if odometer.endswith(suffix):
+                return input_size(odometer[: -len(suffix)]) if len(odometer) > len(suffix) else None
+        if odometer in NAMES:
+            return None
+        if odometer.startswith(_PRETRAINED):
+            odometer = str(resolve_spec(odometer, kind="odometer"))
+    if isinstance(odometer, (bytes, bytearray, str, os.PathLike)):
+        from sb3_egonav.odometry.odometer import Odometer
+
+        odometer = Odometer.load(odometer)
+    contract = getattr(odometer, "contract", None)
+    if not isinstance(contract, Mapping) or "width" not in contract or "height" not in contract:
+        return None
+    return int(contract["width"]), int(contract["height"])

@@ -41,6 +41,7 @@ from sb3_egonav.geometry import (
     egomotion,
     polar_to_cartesian,
 )
+from sb3_egonav.odometry.base import odometer_contract, odometer_view
 from sb3_egonav.odometry.spec import nominal_motion, resolve_odometer
 
 __all__ = [
@@ -178,7 +179,8 @@ class LocalizationWrapper(gym.Wrapper):
     def estimate_egomotion(
         self, src_obs: Any, tgt_obs: Any, action: int, info: Mapping[str, Any]
     ) -> np.ndarray:
-        """Estimated egomotion ``(dx, dy, dz, dyaw)`` of the step just taken."""
+        """Estimated egomotion ``(dx, dy, dz, dyaw)`` of the step just taken; the observations
+        are what an odometer reads (:func:`~sb3_egonav.odometry.base.odometer_view`)."""
         raise NotImplementedError
 
     def on_reset(self, obs: Any, info: Mapping[str, Any]) -> None:  # noqa: B027
@@ -191,7 +193,7 @@ class LocalizationWrapper(gym.Wrapper):
         """Reset the env; the estimate starts at the (known) start pose and true goal."""
         obs, info = self.env.reset(seed=seed, options=options)
         self._estimate.reset(obs, info)
-        self._prev_obs = obs
+        self._prev_obs = odometer_view(obs, info)
         self.on_reset(obs, info)
         return self._estimate.observe(obs, info), info
 
@@ -201,11 +203,12 @@ class LocalizationWrapper(gym.Wrapper):
             raise RuntimeError("call reset() before step()")
         obs, reward, terminated, truncated, info = self.env.step(action)
         a = int(np.asarray(action).reshape(()))
+        seen = odometer_view(obs, info)
         if self.passthrough_goal:
             self._estimate.follow_env(obs, info)
         else:
-            self._estimate.integrate(self.estimate_egomotion(self._prev_obs, obs, a, info))
-        self._prev_obs = obs
+            self._estimate.integrate(self.estimate_egomotion(self._prev_obs, seen, a, info))
+        self._prev_obs = seen
         return self._estimate.observe(obs, info), reward, terminated, truncated, info
 
     # -- helpers --------------------------------------------------------------------
@@ -295,7 +298,8 @@ class EgoLocalization(LocalizationWrapper):
         odometer: An odometer (see :func:`resolve_odometer` for the accepted forms).
         expose_pose: Add the observation key ``"pose_estimate"``.
         device: Device of an odometer loaded from a checkpoint.
-        check: Check the odometer's input contract against ``env.unwrapped.sensor_contract()``.
+        check: Check the odometer's input contract against the env's odometer frames
+            (``env.unwrapped.odometer_contract()``: the odometer camera's when the env has one).
 
     Raises:
         ValueError: No odometer, or one whose checkpoint does not match the env's sensors.
@@ -323,10 +327,9 @@ class EgoLocalization(LocalizationWrapper):
             check: Check its input contract against the env's sensors.
         """
         odo = resolve_odometer(odometer, self.env, device=self.device)
-        if check and hasattr(odo, "check_compatible"):
-            contract_fn = getattr(self.env.unwrapped, "sensor_contract", None)
-            if callable(contract_fn):
-                odo.check_compatible(contract_fn())
+        base = self.env.unwrapped
+        if check and hasattr(odo, "check_compatible") and callable(getattr(base, "sensor_contract", None)):
+            odo.check_compatible(odometer_contract(base))
         self.odometer = odo
 
     def on_reset(self, obs: Any, info: Mapping[str, Any]) -> None:

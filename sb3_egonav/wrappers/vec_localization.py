@@ -30,7 +30,7 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvWrapper,
 )
 
-from sb3_egonav.odometry.base import DeadReckoningOdometer
+from sb3_egonav.odometry.base import DeadReckoningOdometer, odometer_view
 from sb3_egonav.odometry.spec import nominal_motion, resolve_odometer
 from sb3_egonav.wrappers.localization import (
     LOCALIZATION_KINDS,
@@ -42,13 +42,16 @@ __all__ = ["VecLocalization", "network_of"]
 
 
 class _EnvView:
-    """What the odometer grammar reads from an env (its configuration, camera and sensor
-    contract), fetched once from env 0 of a VecEnv."""
+    """What the odometer grammar reads from an env (its configuration, cameras and sensor
+    contracts), fetched once from env 0 of a VecEnv."""
 
     def __init__(self, venv: VecEnv) -> None:
         self.config = venv.get_attr("config", indices=[0])[0]
         self.camera = venv.get_attr("camera", indices=[0])[0]
+        self.odometer_camera = venv.get_attr("odometer_camera", indices=[0])[0] if venv.has_attr("odometer_camera") else None
         self._contract = venv.env_method("sensor_contract", indices=[0])[0]
+        self._odometer_contract = (venv.env_method("odometer_contract", indices=[0])[0]
+                                   if venv.has_attr("odometer_contract") else self._contract)
 
     @property
     def unwrapped(self) -> _EnvView:
@@ -56,6 +59,9 @@ class _EnvView:
 
     def sensor_contract(self) -> Any:
         return self._contract
+
+    def odometer_contract(self) -> Any:
+        return self._odometer_contract
 
 
 def network_of(odometer: Any, depth: int = 4) -> Any | None:
@@ -170,7 +176,7 @@ class VecLocalization(VecEnvWrapper):
             raise ValueError(f"set_odometer needs an 'ego' localization layer, this one is {self.kind!r}")
         odo = resolve_odometer(odometer, self._view, device=self.device)
         if check and hasattr(odo, "check_compatible"):
-            odo.check_compatible(self._view.sensor_contract())
+            odo.check_compatible(self._view.odometer_contract())
         targets = range(self.num_envs) if indices is None else ([indices] if isinstance(indices, int) else indices)
         self._assign(odo, targets)
 
@@ -193,7 +199,7 @@ class VecLocalization(VecEnvWrapper):
         """Reset every env; each estimate starts at its start pose and true goal."""
         obs = self.venv.reset()
         infos = self._reset_infos()
-        self._prev = [self._row(obs, i) for i in range(self.num_envs)]
+        self._prev = [odometer_view(self._row(obs, i), infos[i]) for i in range(self.num_envs)]
         for i in range(self.num_envs):
             self._start(i, self._prev[i], infos[i])
         return self._observe(obs, infos)
@@ -224,7 +230,7 @@ class VecLocalization(VecEnvWrapper):
             info["terminal_observation"] = self._estimates[i].observe(info["terminal_observation"], info)
         for i in range(self.num_envs):
             # a continuing env's target is already its copied row; a finished one's is terminal
-            self._prev[i] = self._row(obs, i) if dones[i] else targets[i]
+            self._prev[i] = odometer_view(self._row(obs, i), reset_infos[i]) if dones[i] else targets[i]
             if dones[i]:
                 self._start(i, self._prev[i], reset_infos[i])
         return self._observe(obs, infos, dones), rewards, dones, infos
@@ -249,9 +255,11 @@ class VecLocalization(VecEnvWrapper):
         """Env ``i``'s observation, copied (vector envs reuse their buffers)."""
         return {k: np.array(v[i], copy=True) for k, v in obs.items()}
 
-    def _target(self, obs: Any, infos: list[dict[str, Any]], dones: np.ndarray, i: int) -> dict[str, Any]:
-        """The observation env ``i``'s step ended on (the terminal one for a finished episode)."""
-        return dict(infos[i]["terminal_observation"]) if dones[i] else self._row(obs, i)
+    def _target(self, obs: Any, infos: list[dict[str, Any]], dones: np.ndarray, i: int) -> Mapping[str, Any]:
+        """What the odometer reads of the observation env ``i``'s step ended on (the terminal one
+        for a finished episode)."""
+        row = dict(infos[i]["terminal_observation"]) if dones[i] else self._row(obs, i)
+        return odometer_view(row, infos[i])
 
     def _egomotion(self, targets: list[dict[str, Any]], infos: list[dict[str, Any]]) -> list[np.ndarray]:
         """Each env's egomotion estimate of this step: the networks' rows for all envs in one

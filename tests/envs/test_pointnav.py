@@ -14,6 +14,7 @@ import sb3_egonav
 from sb3_egonav import geometry
 from sb3_egonav.actions import MOVE_FORWARD, NO_ACTION, STOP, TURN_LEFT, TURN_RIGHT
 from sb3_egonav.agents import ShortestPathExpert
+from sb3_egonav.envs.pointnav import PointNavEnv
 
 INFO_KEYS = {"pose", "egomotion", "collided", "distance_to_goal", "scene_id", "episode_id", "goal", "start_pose"}
 METRIC_KEYS = {"success", "spl", "softspl", "distance_to_goal", "path_length", "collisions", "geodesic_start"}
@@ -416,3 +417,62 @@ def test_version_1_episodes_stay_loadable_by_name():
     assert {e.geodesic_version for e in old} == {1} and {e.geodesic_version for e in new} == {2}
     with pytest.raises(ValueError, match="version"):
         split_episodes("tiny", version=3)
+
+
+def _walk(env, seed: int, n: int = 25):
+    """Reset with ``seed`` and take ``n`` scripted moves; returns every (obs, info)."""
+    out = [env.reset(seed=seed, options={"episode_index": 0})]
+    for a in ([1, 1, 2, 1, 3] * n)[:n]:
+        obs, _, term, trunc, info = env.step(a)
+        out.append((obs, info))
+        if term or trunc:
+            break
+    return out
+
+
+def test_odometer_camera_leaves_the_policy_frames_and_motion_unchanged():
+    """The odometer's own camera: its noise draws from another stream, so the policy's frames and
+    the noisy motion equal those of the same env without it; its frames are that camera's."""
+    plain = PointNavEnv("challenge2021", "tiny")
+    both = PointNavEnv("challenge2021", "tiny", odometer_width=96, odometer_height=54)
+    for (oa, ia), (ob, ib) in zip(_walk(plain, 5), _walk(both, 5)):
+        np.testing.assert_array_equal(oa["depth"], ob["depth"])
+        np.testing.assert_array_equal(ia["pose"], ib["pose"])
+        assert "odometer_frame" not in ia and set(ob) == set(oa)
+        frame = ib["odometer_frame"]["depth"]
+        assert frame.shape == (1, 54, 96) and frame.dtype == np.float32 and 0 <= frame.min() <= frame.max() <= 1
+    assert both.observation_space == plain.observation_space
+    assert (both.odometer_contract()["width"], both.odometer_contract()["height"]) == (96, 54)
+    assert both.sensor_contract() == plain.sensor_contract()
+    assert plain.odometer_contract() == plain.sensor_contract()
+    plain.close()
+    both.close()
+
+
+def test_odometer_camera_frames_are_those_of_an_env_at_that_size():
+    """Noiseless: the odometer frame at every pose is the frame an env rendering at that size
+    observes on the same path (the independent reference)."""
+    both = PointNavEnv("habitat2019", "tiny", odometer_width=40, odometer_height=24)
+    small = PointNavEnv("habitat2019", "tiny", width=40, height=24)
+    for (_, ib), (os_, is_) in zip(_walk(both, 2), _walk(small, 2)):
+        np.testing.assert_array_equal(ib["pose"], is_["pose"])
+        np.testing.assert_array_equal(ib["odometer_frame"]["depth"], os_["depth"])
+    both.close()
+    small.close()
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    (dict(odometer_width=128), "together"),
+    (dict(odometer_width=4, odometer_height=72), "odometer camera"),
+    (dict(odometer_width=128.0, odometer_height=72), "odometer camera"),
+])
+def test_odometer_camera_errors_name_the_problem(kwargs, needle):
+    with pytest.raises(ValueError, match=needle):
+        PointNavEnv("challenge2021", "tiny", **kwargs)
+
+
+def test_odometer_camera_of_the_policy_size_is_no_second_camera():
+    env = PointNavEnv("challenge2021", "tiny", odometer_width=64, odometer_height=36)
+    _, info = env.reset(seed=0)
+    assert env.odometer_camera is None and "odometer_frame" not in info
+    env.close()

@@ -156,9 +156,12 @@ def test_ego_checks_the_checkpoint_contract(tmp_path) -> None:
     contract = {"width": 40, "height": 40, "hfov": 90.0, "camera_height": 1.25, "camera_tilt": 0.0,
                 "min_depth": 0.0, "max_depth": 10.0, "channels": "depth", "action_conditioning": True}
     path = Odometer(build_model(cfg), cfg, contract, [0.1, 0.01, 1e-4, 0.1]).save(tmp_path / "vo.pt")
-    with pytest.raises(ValueError, match="checkpoint expects 40x40 depth, env gives 16x16"):
+    with pytest.raises(ValueError, match="checkpoint expects 40x40 depth, env gives 24x24"):
         sb3_egonav.make_env("habitat2019", "tiny", localization="ego", odometer=str(path),
-                            width=16, height=16)
+                            width=16, height=16, odometer_width=24, odometer_height=24)
+    with pytest.raises(ValueError, match="expects hfov 90"):  # its own camera changes only the size
+        sb3_egonav.make_env("habitat2019", "tiny", localization="ego", odometer=str(path),
+                            width=16, height=16, hfov=70.0)
     env = sb3_egonav.make_env("habitat2019", "tiny", localization="ego", odometer=str(path),
                               width=40, height=40)
     obs, _ = env.reset(seed=0)
@@ -190,3 +193,34 @@ def test_gicp_odometer_specs() -> None:
         assert ego.odometer.stats["registered"] >= 1
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("odometer", ["pretrained:noisy", "pretrained:noisy+manhattan"])
+def test_an_odometer_camera_of_its_own(odometer: str) -> None:
+    """A 64x64 odometer on an env whose policy sees 32x32: through the odometer camera it is
+    accepted and integrates exactly what it does on a 64x64 env along the same noisy path (the
+    reference: no depth noise in ``noisy``, and the actuation noise keeps its stream)."""
+    kw = dict(split="tiny", seed=4, localization="ego", odometer=odometer)
+    own = sb3_egonav.make_env("noisy", width=32, height=32, odometer_width=64, odometer_height=64, **kw)
+    ref = sb3_egonav.make_env("noisy", **kw)
+    auto = sb3_egonav.make_env("noisy", width=32, height=32, **kw)  # make_env gives it one
+    assert auto.unwrapped.odometer_camera == own.unwrapped.odometer_camera
+    auto.close()
+    from sb3_egonav.envs.pointnav import PointNavEnv
+
+    bare = PointNavEnv("noisy", "tiny", width=32, height=32)
+    with pytest.raises(ValueError, match="odometer_width=64, odometer_height=64"):  # 32x32 refused
+        make_localization(bare, "ego", odometer=odometer)
+    bare.close()
+    (oa, ia), (ob, ib) = own.reset(seed=4), ref.reset(seed=4)
+    assert oa["depth"].shape == (1, 32, 32) and "odometer_frame" in ia
+    moves = [MOVE_FORWARD, MOVE_FORWARD, TURN_LEFT, MOVE_FORWARD] * 8
+    for a in moves:
+        oa, _, ta, _, ia = own.step(a)
+        ob, _, tb, _, ib = ref.step(a)
+        np.testing.assert_allclose(ia["pose"], ib["pose"])
+        np.testing.assert_allclose(ia["pose_estimate"], ib["pose_estimate"], atol=1e-5)
+        np.testing.assert_allclose(oa["pointgoal"], ob["pointgoal"], atol=1e-5)
+    assert not np.allclose(ia["pose_estimate"], ia["pose"], atol=1e-4)  # a real, imperfect estimate
+    own.close()
+    ref.close()

@@ -135,3 +135,12 @@ def test_batched_workers() -> None:
     finally:
         ref.close()
         batched.close()
+
+
+@pytest.mark.parametrize("odometer", ["pretrained:noisy", "pretrained:noisy+manhattan"])
+def test_odometer_camera_feeds_the_batched_network(odometer) -> None:
+    """With an odometer camera of its own (64x64 beside the policy's 32x32), the vector layer
+    batches that camera's frames and gives the per-env wrapper's estimates, terminal steps too."""
+    per_env, vec = _pair("ego", odometer, width=32, height=32, odometer_width=64, odometer_height=64)
+    assert vec.observation_space["depth"].shape == (1, 32, 32)
+    assert _compare(per_env, vec, 40, atol=2e-4) >= 1

@@ -14,6 +14,7 @@ from gymnasium.utils import seeding
 
 from sb3_egonav.envs import ENV_IDS
 from sb3_egonav.envs.config import resolve_config
+from sb3_egonav.odometry.spec import input_size
 from sb3_egonav.wrappers import make_localization
 from sb3_egonav.wrappers.localization import LOCALIZATION_KINDS
 from sb3_egonav.wrappers.privileged import PrivilegedTargets
@@ -204,8 +205,6 @@ def with_odometer_camera(preset: str, localization: str, odometer: Any, override
     no odometer camera was asked for; ``overrides`` itself otherwise."""
     if localization != "ego" or odometer is None or {"odometer_width", "odometer_height"} & set(overrides):
         return overrides
-    from sb3_egonav.odometry.spec import input_size  # a checkpoint: torch
-
     size = input_size(odometer)
     if size is None:
         return overrides

@@ -162,18 +162,7 @@ class PointNavEnv(gym.Env):
         if cfg.rgb and cfg.rgb_noise > 0:
             self._rgb_noise = GaussianRGBNoise(cfg.rgb_noise)
 
-        obs = {
-            "depth": spaces.Box(0.0, 1.0, (1, cfg.height, cfg.width), np.float32),
-            "pointgoal": spaces.Box(
-                np.array([0.0, -math.pi], np.float32),
-                np.array([_MAX_GOAL_DISTANCE, math.pi], np.float32),
-                dtype=np.float32,
-            ),
-            "prev_action": spaces.Discrete(5),
-        }
-        if cfg.rgb:
-            obs["rgb"] = spaces.Box(0, 255, (3, cfg.height, cfg.width), np.uint8)
-        self.observation_space = spaces.Dict(obs)
+        self.observation_space = _observation_space(cfg)
         self.action_space = spaces.Discrete(4)
 
         #: Random resets (no ``options``) stay in the current scene for this many episodes.
@@ -494,6 +483,22 @@ class PointNavEnv(gym.Env):
                 world.close()
         self._world = self._odometer_world = None
         self.scene = None
+
+
+def _observation_space(cfg: EnvConfig) -> spaces.Dict:
+    """The observation space of a configuration (see :class:`PointNavEnv`)."""
+    obs = {
+        "depth": spaces.Box(0.0, 1.0, (1, cfg.height, cfg.width), np.float32),
+        "pointgoal": spaces.Box(
+            np.array([0.0, -math.pi], np.float32),
+            np.array([_MAX_GOAL_DISTANCE, math.pi], np.float32),
+            dtype=np.float32,
+        ),
+        "prev_action": spaces.Discrete(5),
+    }
+    if cfg.rgb:
+        obs["rgb"] = spaces.Box(0, 255, (3, cfg.height, cfg.width), np.uint8)
+    return spaces.Dict(obs)
 
 
 #: An episode's stored geodesic may differ from the scene's by this much (m, and relative).

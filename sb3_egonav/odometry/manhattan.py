@@ -143,9 +143,7 @@ class ManhattanOdometer(BaseOdometer):
         band: Height band ``(low, high)`` in metres above the floor whose points are used:
             above the floor and below the ceiling, where the walls are.
         depth_range: Depth band in metres whose pixels are used.
-        min_support: Tangents a frame needs within the gate to count; default 40 up to 64 pixels
-            wide, and for a wider image scaled by the square of the width over 64 (the same
-            share of the image).
+        min_support: Tangents a frame needs within the gate to count.
         init_fraction: A frame counts when its densest gate-wide bundle holds this fraction of
             the tangents near it (walls, not clutter).
         planes: Also correct the position from wall planes seen again.
@@ -157,8 +155,7 @@ class ManhattanOdometer(BaseOdometer):
         tangent_offset: Pixels between a tangent's middle point and its two end points along
             an image row; default 3, or 8 where the camera's depth is noisy (``depth_noise`` > 0
             in the contract, else in a learned odometer's ``trained_on``): a longer tangent
-            averages the noise. Both up to 64 pixels wide; a wider image scales them
-            with its width (the same angle).
+            averages the noise.
         planarity: Metres a tangent's middle point may lie off the line through its end points
             (plus 1% of its distance); default 0.01, or 0.04 with depth noise.
         slip: Metres (one standard deviation) a step may have moved unseen along an axis when
@@ -184,7 +181,7 @@ class ManhattanOdometer(BaseOdometer):
         gate: float = 3.0,
         band: tuple[float, float] = (0.3, 2.3),
         depth_range: tuple[float, float] = (0.2, 6.0),
-        min_support: int | None = None,
+        min_support: int = 40,
         init_fraction: float = 0.6,
         planes: bool = True,
         match_distance: float = 0.15,
@@ -214,9 +211,6 @@ class ManhattanOdometer(BaseOdometer):
         dlo, dhi = (float(v) for v in depth_range)
         if not 0.0 <= dlo < dhi:
             raise ValueError(f"depth_range must be (near, far) with 0 <= near < far metres, got {depth_range}")
-        scale = max(1.0, int(contract["width"]) / 64.0)  # the defaults are set at 64 pixels wide
-        if min_support is None:
-            min_support = max(1, round(40 * scale**2))
         if isinstance(min_support, bool) or int(min_support) != min_support or int(min_support) < 1:
             raise ValueError(f"min_support must be an integer >= 1, got {min_support!r}")
         if not 0.0 < float(init_fraction) <= 1.0:
@@ -252,7 +246,7 @@ class ManhattanOdometer(BaseOdometer):
         trained_on = getattr(odometer, "trained_on", None)
         noise = contract.get("depth_noise", trained_on.get("depth_noise") if isinstance(trained_on, Mapping) else 0.0)
         noisy = float(noise or 0.0) > 0.0
-        self.tangent_offset = max(1, round((8 if noisy else 3) * scale)) if tangent_offset is None else tangent_offset
+        self.tangent_offset = (8 if noisy else 3) if tangent_offset is None else tangent_offset
         if (isinstance(self.tangent_offset, bool) or int(self.tangent_offset) != self.tangent_offset
                 or not 1 <= int(self.tangent_offset) < self.width / 2):
             raise ValueError(f"tangent_offset must be an integer in [1, width / 2 = {self.width / 2:g}), "

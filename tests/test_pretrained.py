@@ -196,3 +196,19 @@ def test_bundled_challenge_policy_navigates_in_its_setting_and_refuses_another_c
     assert np.mean([r.metrics["softspl"] for r in res.records]) > 0.3, [r.metrics for r in res.records]
     with pytest.raises(ValueError, match="'depth': the model reads \\(1, 36, 64\\)"):
         evaluate(model, preset="habitat2019", split="val", n_episodes=1, progress=False, device="cpu", n_workers=1)
+
+
+def test_bundled_128x72_challenge_odometer_reads_a_camera_of_its_own():
+    """The challenge2021 odometer at 128x72: make_env gives it that camera beside the policy's
+    64x36, and along noisy expert steps in unseen houses it drifts far less than dead reckoning."""
+    from sb3_egonav.evaluation.odometry import odometry_drift
+
+    odo = load_pretrained("challenge2021_128x72")
+    assert (odo.contract["width"], odo.contract["height"]) == (128, 72)
+    env = sb3_egonav.make_env("challenge2021", "tiny", localization="ego", odometer="pretrained:challenge2021_128x72")
+    obs, info = env.reset(seed=0)
+    assert obs["depth"].shape == (1, 36, 64) and info["odometer_frame"]["depth"].shape == (1, 72, 128)
+    env.close()
+    drift = odometry_drift("pretrained:challenge2021_128x72", preset="challenge2021", n_episodes=3, steps=60, seed=5,
+                           odometer_width=128, odometer_height=72)
+    assert drift["ego"]["position_error"] < drift["dead_reckoning"]["position_error"] / 3, drift

@@ -57,9 +57,15 @@ def test_bundled_noiseless_odometer_matches_its_env_and_rejects_others():
     env = sb3_egonav.make_env("habitat2019", "tiny")
     odo.check_compatible(env.unwrapped.sensor_contract())
     env.close()
-    with pytest.raises(ValueError, match="64x64|width|height"):
+    with pytest.raises(ValueError, match="64x64 depth, env gives 32x32"):  # its camera at another size
         sb3_egonav.make_env("habitat2019", "tiny", localization="ego", odometer="pretrained:noiseless",
-                            width=32, height=32)
+                            width=48, height=48, odometer_width=32, odometer_height=32)
+    with pytest.raises(ValueError, match="hfov 90 deg, env gives 70 deg"):
+        sb3_egonav.make_env("habitat2019", "tiny", localization="ego", odometer="pretrained:noiseless", hfov=70.0)
+    own = sb3_egonav.make_env("habitat2019", "tiny", localization="ego", odometer="pretrained:noiseless",
+                              width=32, height=32)  # a policy camera of another size: the odometer gets its own
+    assert (own.unwrapped.odometer_camera.width, own.unwrapped.odometer_camera.height) == (64, 64)
+    own.close()
 
 
 def test_bundled_noiseless_odometer_is_accurate_on_unseen_houses():

@@ -52,6 +52,7 @@ __all__ = [
     "OracleOdometer",
     "DeadReckoningOdometer",
     "check_contract",
+    "read_checkpoint",
 ]
 
 CHECKPOINT_FORMAT = "sb3_egonav.odometer"
@@ -98,6 +99,29 @@ def check_contract(contract: Mapping[str, Any], sensor_contract: Mapping[str, An
     if contract.get("channels") == "rgbd" and not sensor_contract.get("rgb", False):
         problems.append("checkpoint expects RGB-D input, env gives depth only (rgb=False)")
     return problems
+
+
+def read_checkpoint(path: str | os.PathLike[str] | bytes) -> tuple[Any, str]:
+    """The object saved in a checkpoint file (or bytes), and the name to use for it in errors.
+
+    Raises:
+        FileNotFoundError: No such file.
+        ValueError: Not a readable torch file.
+    """
+    if isinstance(path, (bytes, bytearray)):
+        source, fileobj = "<bytes>", io.BytesIO(path)
+    else:
+        source = str(path)
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"odometer checkpoint {source} does not exist")
+        fileobj = open(path, "rb")  # noqa: SIM115
+    try:
+        state = torch.load(fileobj, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types on garbage input
+        raise ValueError(f"{source} is not a readable odometer checkpoint: {exc}") from exc
+    finally:
+        fileobj.close()
+    return state, source
 
 
 class Odometer(BaseOdometer):
@@ -299,6 +323,22 @@ class Odometer(BaseOdometer):
         except (KeyError, RuntimeError, TypeError) as exc:
             raise ValueError(f"{source}: corrupted odometer checkpoint ({exc})") from exc
 
+    @staticmethod
+    def read_contract(path: str | os.PathLike[str] | bytes) -> Mapping[str, Any]:
+        """The input contract of a checkpoint file (or bytes), read without building its network.
+
+        Raises:
+            FileNotFoundError: No such file.
+            ValueError: Not an odometer checkpoint, or one without a contract.
+        """
+        state, source = read_checkpoint(path)
+        if not isinstance(state, Mapping) or state.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"{source} is not an sb3_egonav odometer checkpoint")
+        contract = state.get("contract")
+        if not isinstance(contract, Mapping):
+            raise ValueError(f"{source}: corrupted odometer checkpoint (contract is {contract!r})")
+        return contract
+
     @classmethod
     def load(
         cls,
@@ -320,19 +360,7 @@ class Odometer(BaseOdometer):
             FileNotFoundError: No such file.
             ValueError: Not an odometer checkpoint, or corrupted (the message names the file).
         """
-        if isinstance(path, (bytes, bytearray)):
-            source, fileobj = "<bytes>", io.BytesIO(path)
-        else:
-            source = str(path)
-            if not Path(path).is_file():
-                raise FileNotFoundError(f"odometer checkpoint {source} does not exist")
-            fileobj = open(path, "rb")  # noqa: SIM115
-        try:
-            state = torch.load(fileobj, map_location="cpu", weights_only=True)
-        except Exception as exc:  # torch raises many types on garbage input
-            raise ValueError(f"{source} is not a readable odometer checkpoint: {exc}") from exc
-        finally:
-            fileobj.close()
+        state, source = read_checkpoint(path)
         return cls.from_state(
             state, device=device, flip_average=flip_average, source=source, refine_iterations=refine_iterations
         )

@@ -30,7 +30,7 @@ from sb3_egonav.odometry.keyframe import KeyframeOdometer
 from sb3_egonav.odometry.manhattan import ManhattanOdometer
 from sb3_egonav.pretrained import resolve_spec
 
-__all__ = ["resolve_odometer", "input_size", "nominal_motion", "SUFFIXES", "NAMES"]
+__all__ = ["resolve_odometer", "input_size", "split_suffixes", "nominal_motion", "SUFFIXES", "NAMES"]
 
 _PRETRAINED = "pretrained:"
 
@@ -85,6 +85,45 @@ def _check_env(spec: str, needs_env: bool, env: Any | None) -> None:
         raise ValueError(f"odometer {spec!r} needs the env (its camera) to be built")
 
 
+def split_suffixes(spec: str) -> tuple[str, list[str]]:
+    """``spec`` as its base and its suffixes in the order they apply (left to right).
+
+    Raises:
+        ValueError: A suffix with no odometer before it.
+    """
+    suffixes: list[str] = []
+    base = spec
+    while (suffix := next((s for s in SUFFIXES if base.endswith(s)), None)) is not None:
+        base = base[: -len(suffix)]
+        suffixes.insert(0, suffix)
+        if not base:
+            raise ValueError(f"{suffix!r} needs an odometer before it, e.g. 'pretrained:noisy{suffix}'")
+    return base, suffixes
+
+
+def _checkpoint(base: str) -> str | None:
+    """The checkpoint path a base specification names, or None for a named odometer."""
+    if base in NAMES:
+        return None
+    return str(resolve_spec(base, kind="odometer")) if base.startswith(_PRETRAINED) else base
+
+
+def _load(checkpoint: Any, device: str) -> Any:
+    from sb3_egonav.odometry.odometer import Odometer  # torch
+
+    return Odometer.load(checkpoint, device=device)
+
+
+def _resolve_base(base: str, env: Any | None, device: str) -> Any:
+    """The odometer a base specification (no suffixes) names."""
+    checkpoint = _checkpoint(base)
+    if checkpoint is not None:
+        return _load(checkpoint, device)
+    build_named, needs_env = NAMES[base]
+    _check_env(base, needs_env, env)
+    return build_named(env)
+
+
 def resolve_odometer(odometer: Any, env: Any | None = None, device: str = "cpu") -> Any:
     """Turn an odometer specification (see the module docstring) into an odometer object.
 
@@ -105,25 +144,15 @@ def resolve_odometer(odometer: Any, env: Any | None = None, device: str = "cpu")
             "'oracle' or 'dead_reckoning'"
         )
     if isinstance(odometer, str):
-        for suffix, (build, needs_env) in SUFFIXES.items():
-            if odometer.endswith(suffix):
-                _check_env(odometer, needs_env, env)
-                inner_spec = odometer[: -len(suffix)]
-                if not inner_spec:
-                    raise ValueError(
-                        f"{suffix!r} needs an odometer before it, e.g. 'pretrained:noisy{suffix}'"
-                    )
-                return build(resolve_odometer(inner_spec, env, device=device), env, odometer)
-        if odometer in NAMES:
-            build_named, needs_env = NAMES[odometer]
-            _check_env(odometer, needs_env, env)
-            return build_named(env)
-        if odometer.startswith(_PRETRAINED):
-            odometer = str(resolve_spec(odometer, kind="odometer"))
-    if isinstance(odometer, (bytes, bytearray, str, os.PathLike)):
-        from sb3_egonav.odometry.odometer import Odometer
-
-        return Odometer.load(odometer, device=device)
+        base, suffixes = split_suffixes(odometer)
+        for suffix in suffixes:
+            _check_env(odometer, SUFFIXES[suffix][1], env)
+        built = _resolve_base(base, env, device)
+        for i, suffix in enumerate(suffixes):
+            built = SUFFIXES[suffix][0](built, env, base + "".join(suffixes[: i + 1]))
+        return built
+    if isinstance(odometer, (bytes, bytearray, os.PathLike)):
+        return _load(odometer, device)
     if callable(getattr(odometer, "predict", None)):
         return odometer
     raise ValueError(
@@ -144,18 +173,18 @@ def input_size(odometer: Any) -> tuple[int, int] | None:
         ValueError: An unknown pretrained name.
     """
     if isinstance(odometer, str):
-        for suffix in SUFFIXES:
-            if odometer.endswith(suffix):
-                return input_size(odometer[: -len(suffix)]) if len(odometer) > len(suffix) else None
-        if odometer in NAMES:
+        checkpoint = _checkpoint(split_suffixes(odometer)[0])
+        if checkpoint is None:
             return None
-        if odometer.startswith(_PRETRAINED):
-            odometer = str(resolve_spec(odometer, kind="odometer"))
+        odometer = checkpoint
     if isinstance(odometer, (bytes, bytearray, str, os.PathLike)):
-        from sb3_egonav.odometry.odometer import Odometer
+        from sb3_egonav.odometry.odometer import Odometer  # torch
 
-        odometer = Odometer.load(odometer)
-    contract = getattr(odometer, "contract", None)
+        return _size(Odometer.read_contract(odometer))
+    return _size(getattr(odometer, "contract", None))
+
+
+def _size(contract: Any) -> tuple[int, int] | None:
     if not isinstance(contract, Mapping) or "width" not in contract or "height" not in contract:
         return None
     return int(contract["width"]), int(contract["height"])

@@ -213,6 +213,22 @@ def test_corrupted_and_foreign_files(tmp_path: Path) -> None:
         Odometer.load(tmp_path / "broken.pt")
     with pytest.raises(FileNotFoundError, match="missing.pt"):
         Odometer.load(tmp_path / "missing.pt")
+    for bad, message in ((garbage, "garbage.pt"), (foreign, "foreign.pt is not an sb3_egonav"),
+                         (tmp_path / "missing.pt", "missing.pt")):
+        with pytest.raises((ValueError, FileNotFoundError), match=message):
+            Odometer.read_contract(bad)
+    no_contract = _odometer().state()
+    no_contract.pop("contract")
+    torch.save(no_contract, tmp_path / "no_contract.pt")
+    with pytest.raises(ValueError, match="no_contract.pt: corrupted odometer checkpoint \\(contract"):
+        Odometer.read_contract(tmp_path / "no_contract.pt")
+
+
+def test_read_contract_equals_the_loaded_odometers(tmp_path: Path) -> None:
+    odo = _odometer()
+    (tmp_path / "vo.pt").write_bytes(odo.to_bytes())
+    assert dict(Odometer.read_contract(tmp_path / "vo.pt")) == dict(Odometer.load(tmp_path / "vo.pt").contract)
+    assert dict(Odometer.read_contract(odo.to_bytes())) == dict(odo.contract)
 
 
 def test_oracle_and_dead_reckoning() -> None:

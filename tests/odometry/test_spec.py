@@ -11,7 +11,7 @@ from sb3_egonav.odometry import (
     OracleOdometer,
     resolve_odometer,
 )
-from sb3_egonav.odometry.spec import NAMES, SUFFIXES
+from sb3_egonav.odometry.spec import NAMES, SUFFIXES, input_size, split_suffixes
 
 
 def test_names_build_their_odometers() -> None:
@@ -65,3 +65,19 @@ def test_objects_pass_through_and_bad_specs_are_named() -> None:
         resolve_odometer("/nonexistent/vo.pt")
     with pytest.raises(ValueError, match="cannot use 3 as an odometer"):
         resolve_odometer(3)
+
+
+def test_split_suffixes_and_input_size() -> None:
+    assert split_suffixes("pretrained:noisy_keyframe+keyframe+manhattan") == (
+        "pretrained:noisy_keyframe", ["+keyframe", "+manhattan"])
+    assert split_suffixes("oracle") == ("oracle", [])
+    with pytest.raises(ValueError, match="'\\+gicp' needs an odometer before it"):
+        split_suffixes("+gicp+manhattan")
+    from sb3_egonav.pretrained import pretrained_path
+
+    expected = resolve_odometer("pretrained:challenge2021_128x72").contract  # the loaded network's
+    assert input_size("pretrained:challenge2021_128x72+manhattan") == (expected["width"], expected["height"]) == (128, 72)
+    assert input_size(pretrained_path("challenge2021_128x72")) == (128, 72)
+    assert input_size("dead_reckoning+gicp") is None and input_size(OracleOdometer()) is None
+    with pytest.raises(FileNotFoundError):
+        input_size("/nonexistent/vo.pt+manhattan")

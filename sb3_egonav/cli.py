@@ -38,7 +38,7 @@ from sb3_egonav.pipelines.collect import collect_splits
 from sb3_egonav.pretrained import available, model_info, pretrained_path
 from sb3_egonav.scenes import MeshScenes, scene_set
 from sb3_egonav.sim.world import import_pybullet
-from sb3_egonav.wrappers.localization import LOCALIZATION_KINDS
+from sb3_egonav.wrappers.localization import LOCALIZATION_KINDS, check_goal_margin
 
 __all__ = ["main", "COMMANDS", "UsageError", "DEFAULT_WORKERS"]
 
@@ -72,6 +72,13 @@ def _non_negative(text: str) -> int:
     if value < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
     return value
+
+
+def _goal_margin(text: str) -> float:
+    try:
+        return check_goal_margin(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _integer(text: str) -> int:
@@ -299,11 +306,14 @@ def _evaluate(args: argparse.Namespace) -> int:
     env_kwargs: dict[str, Any] = _scene_kwargs(args)
     if args.size:
         env_kwargs.update(width=args.size, height=args.size)
+    if args.goal_margin:
+        env_kwargs["goal_margin"] = args.goal_margin
     agent_label = args.agent if resolved == args.agent or args.agent == "classic" else f"{args.agent} ({resolved})"
     _print_config("evaluate", agent=agent_label, split=source_label(env_kwargs, args.split), preset=args.preset,
                   localization=args.localization, odometer=args.odometer,
                   episodes=args.episodes or "all", seed=args.seed,
                   actions="argmax" if args.deterministic else "sampled", size=args.size or "preset",
+                  goal_margin=args.goal_margin,
                   workers=args.workers, records=args.records, backend="ray" if args.ray else "local",
                   **_scene_labels(args))
     res = evaluate(args.agent, preset=args.preset, split=args.split, localization=args.localization,
@@ -449,6 +459,9 @@ def _add_evaluate(sub: Any) -> argparse.ArgumentParser:
                    help="where the policy's goal vector comes from: gt (GPS+Compass), none (the goal at "
                    "the start), dead_reckoning (nominal motion integrated), ego (an odometer, --odometer)")
     e.add_argument("--odometer", default=None, help=_ODOMETER_HELP)
+    e.add_argument("--goal-margin", type=_goal_margin, default=0.0, metavar="METRES",
+                   help="add this to the goal distance the agent observes, so that it stops closer to "
+                   "where it believes the goal is: a margin for its localization error")
     e.add_argument("--episodes", type=_positive, default=None,
                    help="number of episodes, from the start of the split (default: all of them)")
     e.add_argument("--size", type=_positive, default=None,

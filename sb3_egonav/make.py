@@ -35,6 +35,7 @@ def make_env(
     seed: int | None = None,
     render_mode: str | None = None,
     expose_pose: bool = False,
+    goal_margin: float = 0.0,
     privileged: str | None = None,
     episodes: Any = None,
     episodes_per_scene: int = 8,
@@ -55,6 +56,8 @@ def make_env(
         seed: seeds the env's random generator (and its action space) without resetting it.
         render_mode: ``None`` or ``"rgb_array"``.
         expose_pose: add the estimated pose (start frame) as observation ``pose_estimate``.
+        goal_margin: metres added to the observed goal distance, so that a policy stops closer
+            to where it believes the goal is (a margin for localization error; 0: none).
         privileged: ``"goal"`` or ``"ego"`` adds the aux-loss target observation ``privileged``.
         episodes: replaces the split's episodes: an episode file (this package's format or
             Habitat's PointNav format), a list of episodes, or an
@@ -83,7 +86,7 @@ def make_env(
         env.np_random, _ = seeding.np_random(int(seed))
         env.action_space.seed(int(seed))
 
-    env = make_localization(env, localization, odometer=odometer, expose_pose=expose_pose)
+    env = make_localization(env, localization, odometer=odometer, expose_pose=expose_pose, goal_margin=goal_margin)
     if privileged is not None:
         env = PrivilegedTargets(env, kind=privileged)
     return env
@@ -118,7 +121,7 @@ def make_vec_env(
             Ray instance of this process, else a new local one).
         vec_localization: localize at the vector level
             (:class:`~sb3_egonav.wrappers.vec_localization.VecLocalization`): the envs run with
-            ground-truth localization and the ``localization`` / ``odometer`` / ``expose_pose``
+            ground-truth localization and the ``localization`` / ``odometer`` / ``expose_pose`` / ``goal_margin``
             given here are applied to all of them in this process, one batched odometer call per
             vector step, instead of one odometer per env inside each env's process.
         egl_devices: with ``renderer="egl"``: the EGL devices (GPUs) to render on, spread over the
@@ -137,7 +140,7 @@ def make_vec_env(
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     if vec_localization:  # ground-truth envs, localized here by one layer over all of them
-        layer = {k: kwargs.pop(k) for k in ("localization", "odometer", "expose_pose") if k in kwargs}
+        layer = {k: kwargs.pop(k) for k in ("localization", "odometer", "expose_pose", "goal_margin") if k in kwargs}
         kind, odometer = layer.get("localization", "gt"), layer.get("odometer")
         _check_localization(kind, odometer, require_odometer=True)
         kwargs = with_odometer_camera(preset, kind, odometer, kwargs)
@@ -146,7 +149,8 @@ def make_vec_env(
         from sb3_egonav.wrappers.vec_localization import VecLocalization  # stable-baselines3
 
         try:
-            return VecLocalization(venv, kind, odometer, expose_pose=layer.get("expose_pose", False))
+            return VecLocalization(venv, kind, odometer, expose_pose=layer.get("expose_pose", False),
+                                   goal_margin=layer.get("goal_margin", 0.0))
         except BaseException:
             venv.close()
             raise
@@ -214,7 +218,7 @@ def with_odometer_camera(preset: str, localization: str, odometer: Any, override
     return {**overrides, "odometer_width": size[0], "odometer_height": size[1]}
 
 
-_MAKE_ENV_KEYS = {"localization", "odometer", "render_mode", "expose_pose", "privileged", "episodes",
+_MAKE_ENV_KEYS = {"localization", "odometer", "render_mode", "expose_pose", "goal_margin", "privileged", "episodes",
                   "episodes_per_scene", "scenes"}
 
 

@@ -144,6 +144,19 @@ def test_evaluate_prints_its_configuration(tmp_path, capsys) -> None:
         assert field in first, first
 
 
+def test_evaluate_goal_margin_is_recorded_and_checked(tmp_path, capsys) -> None:
+    records = tmp_path / "m.jsonl"
+    assert main(["evaluate", "expert", "--split", "tiny", "--size", "16", "--episodes", "1", "--workers", "1",
+                 "--quiet", "--goal-margin", "0.1", "--records", str(records)]) == 0
+    assert "goal_margin=0.1" in capsys.readouterr().out.splitlines()[0]
+    (record,) = read_records(records)
+    assert record.extra["evaluation"]["env"]["goal_margin"] == 0.1  # so that another margin is not resumed
+    assert main(["evaluate", "expert", "--split", "tiny", "--size", "16", "--episodes", "1", "--workers", "1",
+                 "--quiet", "--records", str(records)]) == 1
+    assert "another evaluation" in capsys.readouterr().err
+    _usage_error(capsys, ["evaluate", "expert", "--goal-margin", "-0.2"], "goal_margin must be a distance in [0, 2]")
+
+
 def test_render_labels_its_panels(tmp_path, capsys) -> None:
     from PIL import Image
 

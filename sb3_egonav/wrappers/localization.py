@@ -23,6 +23,12 @@ Each wrapper keeps, in ``info`` of every reset and step:
 
 With ``expose_pose=True`` the observation also gets ``"pose_estimate"``: float32 ``(3,)``, the
 estimated pose relative to the episode's start frame (for map-building agents).
+
+With ``goal_margin=m`` the observed goal distance is the estimate plus ``m`` metres (the angle and
+``info["pointgoal_estimate"]`` unchanged). A policy that learned to stop once its goal reading is
+within the success radius then stops ``m`` closer to where it believes the goal is: a margin for
+the localization error accumulated by the time it stops, which otherwise puts many stops just
+outside the radius (see the docs' localization page for the measured trade of success and SPL).
 """
 
 from __future__ import annotations
@@ -49,6 +55,7 @@ __all__ = [
     "LocalizationWrapper",
     "LocalizationEstimate",
     "localization_space",
+    "check_goal_margin",
     "GTLocalization",
     "NoLocalization",
     "DeadReckoning",
@@ -72,11 +79,16 @@ class LocalizationEstimate:
     Args:
         passthrough_goal: Take the goal and pose from the env (ground-truth localization).
         expose_pose: Add the observation key ``"pose_estimate"`` (pose relative to the start).
+        goal_margin: Metres added to the observed goal distance (see the module docstring).
+
+    Raises:
+        ValueError: ``goal_margin`` is not a finite number in [0, 2].
     """
 
-    def __init__(self, passthrough_goal: bool = False, expose_pose: bool = False) -> None:
+    def __init__(self, passthrough_goal: bool = False, expose_pose: bool = False, goal_margin: float = 0.0) -> None:
         self.passthrough_goal = bool(passthrough_goal)
         self.expose_pose = bool(expose_pose)
+        self.goal_margin = check_goal_margin(goal_margin)
         self.start_pose = np.zeros(3)
         self.rel_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.goal: tuple[float, float] = (0.0, 0.0)
@@ -125,8 +137,9 @@ class LocalizationEstimate:
         """``obs`` with the estimated goal (and pose); the estimates written into ``info``."""
         out = dict(obs)
         goal = self.goal_estimate
-        if not self.passthrough_goal:
-            out["pointgoal"] = goal.astype(np.float32)
+        if not self.passthrough_goal or self.goal_margin:
+            seen = np.asarray(obs["pointgoal"], dtype=np.float64) if self.passthrough_goal else goal
+            out["pointgoal"] = np.array([seen[0] + self.goal_margin, seen[1]], dtype=np.float32)
         if self.expose_pose:
             out[POSE_KEY] = self.relative_pose_estimate.astype(np.float32)
         info["pose_estimate"] = self.pose_estimate
@@ -134,6 +147,21 @@ class LocalizationEstimate:
             np.asarray(obs["pointgoal"], dtype=np.float64) if self.passthrough_goal else goal
         )
         return out
+
+
+def check_goal_margin(goal_margin: Any) -> float:
+    """``goal_margin`` as a float, checked to be a finite number of metres in [0, 2].
+
+    Raises:
+        ValueError: Not such a number.
+    """
+    try:
+        m = float(goal_margin)
+    except (TypeError, ValueError):
+        raise ValueError(f"goal_margin must be a number of metres, got {goal_margin!r}") from None
+    if not np.isfinite(m) or not 0.0 <= m <= 2.0:
+        raise ValueError(f"goal_margin must be a distance in [0, 2] metres, got {goal_margin!r}")
+    return m
 
 
 def localization_space(space: gym.Space, expose_pose: bool, owner: str) -> spaces.Dict:
@@ -161,18 +189,20 @@ class LocalizationWrapper(gym.Wrapper):
         env: A PointNav env (or wrapper stack) with a ``Dict`` observation holding
             ``"pointgoal"``, and ``info["pose"]`` (plus ``info["start_pose"]`` at reset).
         expose_pose: Add the observation key ``"pose_estimate"`` (pose relative to the start).
+        goal_margin: Metres added to the observed goal distance (see the module docstring).
     """
 
     #: Pass the env's pointgoal through unchanged (ground-truth localization).
     passthrough_goal = False
 
-    def __init__(self, env: gym.Env, expose_pose: bool = False) -> None:
+    def __init__(self, env: gym.Env, expose_pose: bool = False, goal_margin: float = 0.0) -> None:
         super().__init__(env)
         space = localization_space(env.observation_space, expose_pose, type(self).__name__)
         self.expose_pose = bool(expose_pose)
         if self.expose_pose:
             self.observation_space = space
-        self._estimate = LocalizationEstimate(self.passthrough_goal, self.expose_pose)
+        self._estimate = LocalizationEstimate(self.passthrough_goal, self.expose_pose, goal_margin)
+        self.goal_margin = self._estimate.goal_margin
         self._prev_obs: Any = None
 
     # -- to implement -------------------------------------------------------------
@@ -262,6 +292,7 @@ class DeadReckoning(LocalizationWrapper):
         forward_step: MOVE_FORWARD displacement in metres (default: the env's configuration).
         turn_angle: Turn angle in degrees (default: the env's configuration).
         expose_pose: Add the observation key ``"pose_estimate"``.
+        goal_margin: Metres added to the observed goal distance.
     """
 
     def __init__(
@@ -270,8 +301,9 @@ class DeadReckoning(LocalizationWrapper):
         forward_step: float | None = None,
         turn_angle: float | None = None,
         expose_pose: bool = False,
+        goal_margin: float = 0.0,
     ) -> None:
-        super().__init__(env, expose_pose=expose_pose)
+        super().__init__(env, expose_pose=expose_pose, goal_margin=goal_margin)
         from sb3_egonav.odometry.odometer import (
             DeadReckoningOdometer,  # torch (moves to a light module)
         )
@@ -300,6 +332,7 @@ class EgoLocalization(LocalizationWrapper):
         device: Device of an odometer loaded from a checkpoint.
         check: Check the odometer's input contract against the env's odometer frames
             (``env.unwrapped.odometer_contract()``: the odometer camera's when the env has one).
+        goal_margin: Metres added to the observed goal distance.
 
     Raises:
         ValueError: No odometer, or one whose checkpoint does not match the env's sensors.
@@ -312,8 +345,9 @@ class EgoLocalization(LocalizationWrapper):
         expose_pose: bool = False,
         device: str = "cpu",
         check: bool = True,
+        goal_margin: float = 0.0,
     ) -> None:
-        super().__init__(env, expose_pose=expose_pose)
+        super().__init__(env, expose_pose=expose_pose, goal_margin=goal_margin)
         self.device = device
         self.odometer: Any = None
         self.set_odometer(odometer, check=check)
@@ -350,6 +384,7 @@ def make_localization(
     kind: str = "gt",
     odometer: Any = None,
     expose_pose: bool = False,
+    goal_margin: float = 0.0,
     **kwargs: Any,
 ) -> LocalizationWrapper:
     """Wrap an env with a localization layer.
@@ -360,6 +395,8 @@ def make_localization(
         odometer: For ``"ego"``: an Odometer, a checkpoint path, checkpoint bytes, ``"oracle"``
             or ``"dead_reckoning"`` (required).
         expose_pose: Add the observation key ``"pose_estimate"``.
+        goal_margin: Metres added to the observed goal distance, so that the policy stops
+            closer to the estimated goal (a margin for the localization error; 0: none).
         **kwargs: Further arguments of the wrapper class (e.g. ``device`` for ``"ego"``,
             ``forward_step`` / ``turn_angle`` for ``"dead_reckoning"``).
 
@@ -376,8 +413,8 @@ def make_localization(
                 "bundled odometer, e.g. 'pretrained:noiseless'), an Odometer, 'oracle' or "
                 "'dead_reckoning' (on the command line: --localization ego --odometer ...)"
             )
-        return EgoLocalization(env, odometer, expose_pose=expose_pose, **kwargs)
+        return EgoLocalization(env, odometer, expose_pose=expose_pose, goal_margin=goal_margin, **kwargs)
     if odometer is not None:
         raise ValueError(f"odometer is only used with localization='ego', not {kind!r}")
     cls = {"gt": GTLocalization, "none": NoLocalization, "dead_reckoning": DeadReckoning}[kind]
-    return cls(env, expose_pose=expose_pose, **kwargs)
+    return cls(env, expose_pose=expose_pose, goal_margin=goal_margin, **kwargs)

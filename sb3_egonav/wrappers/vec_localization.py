@@ -126,6 +126,8 @@ class VecLocalization(VecEnvWrapper):
         threads: Torch threads of the batched network call on the CPU (None: the process's
             setting). The env workers wait while it runs, so it may use every core; on a machine
             busy with other work keep it at 1.
+        goal_margin: Metres added to every env's observed goal distance (see
+            :mod:`sb3_egonav.wrappers.localization`).
 
     Raises:
         ValueError: An unknown ``kind``, ``"ego"`` without an odometer (or another kind with one),
@@ -141,6 +143,7 @@ class VecLocalization(VecEnvWrapper):
         device: str = "cpu",
         check: bool = True,
         threads: int | None = None,
+        goal_margin: float = 0.0,
     ) -> None:
         if threads is not None and int(threads) < 1:
             raise ValueError(f"threads must be >= 1 or None, got {threads}")
@@ -154,7 +157,7 @@ class VecLocalization(VecEnvWrapper):
         super().__init__(venv, observation_space=space)
         self.kind, self.device = kind, device
         self._view = _EnvView(venv)
-        self._estimates = [LocalizationEstimate(kind == "gt", expose_pose) for _ in range(self.num_envs)]
+        self._estimates = [LocalizationEstimate(kind == "gt", expose_pose, goal_margin) for _ in range(self.num_envs)]
         self._odometers: list[Any] = [None] * self.num_envs
         self._networks: list[Any] = [None] * self.num_envs
         self._prev: list[dict[str, np.ndarray]] = []

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import sb3_egonav
-from sb3_egonav.actions import MOVE_FORWARD, TURN_LEFT
+from sb3_egonav.actions import MOVE_FORWARD, STOP, TURN_LEFT
 from sb3_egonav.agents import ShortestPathExpert
 from sb3_egonav.geometry import (
     apply_egomotion_to_goal,
@@ -224,3 +224,51 @@ def test_an_odometer_camera_of_its_own(odometer: str) -> None:
     assert not np.allclose(ia["pose_estimate"], ia["pose"], atol=1e-4)  # a real, imperfect estimate
     own.close()
     ref.close()
+
+
+@pytest.mark.parametrize("kind, odometer", [("gt", None), ("ego", "oracle"), ("dead_reckoning", None)])
+def test_goal_margin_adds_to_the_observed_distance_only(kind: str, odometer) -> None:
+    plain = sb3_egonav.make_env("habitat2019", "tiny", localization=kind, odometer=odometer, width=16, height=16)
+    margin = sb3_egonav.make_env("habitat2019", "tiny", localization=kind, odometer=odometer, width=16, height=16,
+                                 goal_margin=0.25)
+    assert margin.goal_margin == 0.25
+    n = 0
+    for (oa, ia), (ob, ib) in zip(_unroll(plain, steps=60), _unroll(margin, steps=60)):
+        assert ob["pointgoal"][0] == pytest.approx(oa["pointgoal"][0] + 0.25, abs=1e-6)
+        assert ob["pointgoal"][1] == oa["pointgoal"][1]
+        np.testing.assert_array_equal(ib["pointgoal_estimate"], ia["pointgoal_estimate"])  # the estimate itself
+        np.testing.assert_array_equal(ib["pose"], ia["pose"])
+        if kind == "gt":  # against the true goal
+            assert ob["pointgoal"][0] == pytest.approx(_gt_pointgoal(ib)[0] + 0.25, abs=1e-5)
+        n += 1
+    assert n > 10
+    plain.close()
+    margin.close()
+
+
+def test_goal_margin_makes_a_radius_stopper_stop_closer() -> None:
+    """An agent that stops once its goal reading is within the success radius (as a trained
+    policy does) ends at least ``margin`` closer to the goal with the margin."""
+    finals = {}
+    for m in (0.0, 0.2):
+        env = sb3_egonav.make_env("habitat2019", "tiny", width=16, height=16, success_distance=0.5, goal_margin=m)
+        ends = []
+        for ep in range(3):
+            obs, info = env.reset(seed=ep, options={"episode_index": ep})
+            expert = ShortestPathExpert(env, stop_margin=1.0)  # the expert itself never stops
+            for _ in range(300):
+                obs, _r, term, trunc, info = env.step(STOP if obs["pointgoal"][0] < 0.5 else expert.act())
+                if term or trunc:
+                    break
+            assert info["is_success"] == 1.0
+            ends.append(info["distance_to_goal"])
+        finals[m] = ends
+        env.close()
+    assert max(finals[0.2]) < 0.3, finals
+    assert max(finals[0.0]) > 0.3, finals  # without the margin it stops as soon as it may
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), 2.5, "near"])
+def test_goal_margin_errors(bad) -> None:
+    with pytest.raises(ValueError, match="goal_margin"):
+        sb3_egonav.make_env("habitat2019", "tiny", width=16, height=16, goal_margin=bad)

@@ -144,3 +144,9 @@ def test_odometer_camera_feeds_the_batched_network(odometer) -> None:
     per_env, vec = _pair("ego", odometer, width=32, height=32, odometer_width=64, odometer_height=64)
     assert vec.observation_space["depth"].shape == (1, 32, 32)
     assert _compare(per_env, vec, 40, atol=2e-4) >= 1
+
+
+def test_goal_margin_on_the_vector_layer_equals_the_per_env_wrappers() -> None:
+    per_env, vec = _pair("ego", "oracle", width=16, height=16, goal_margin=0.3)
+    assert all(m == 0.3 for m in per_env.get_attr("goal_margin"))
+    assert _compare(per_env, vec, 60, atol=1e-6) >= 1

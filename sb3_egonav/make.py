@@ -35,7 +35,6 @@ def make_env(
     seed: int | None = None,
     render_mode: str | None = None,
     expose_pose: bool = False,
-    goal_margin: float = 0.0,
     privileged: str | None = None,
     episodes: Any = None,
     episodes_per_scene: int = 8,
@@ -56,14 +55,14 @@ def make_env(
         seed: seeds the env's random generator (and its action space) without resetting it.
         render_mode: ``None`` or ``"rgb_array"``.
         expose_pose: add the estimated pose (start frame) as observation ``pose_estimate``.
-        goal_margin: metres added to the observed goal distance, so that a policy stops closer
-            to where it believes the goal is (a margin for localization error; 0: none).
         privileged: ``"goal"`` or ``"ego"`` adds the aux-loss target observation ``privileged``.
         episodes: replaces the split's episodes: an episode file (this package's format or
             Habitat's PointNav format), a list of episodes, or an
             :class:`~sb3_egonav.tasks.EpisodeSampling` (how episodes are sampled in ``scenes``).
         episodes_per_scene: random resets stay in one scene for this many episodes.
-        **overrides: any :class:`~sb3_egonav.envs.config.EnvConfig` field, and ``scenes``: your
+        **overrides: any :class:`~sb3_egonav.envs.config.EnvConfig` field; ``goal_margin``: metres
+            added to the observed goal distance, so that a policy stops closer to where it
+            believes the goal is (a margin for localization error; default 0); and ``scenes``: your
             own scenes: a mesh file, a folder of mesh files, a
             :class:`~sb3_egonav.scenes.SceneSpec`, a :class:`~sb3_egonav.scenes.MeshScenes`
             (files with a ``scale`` / ``z_up``), or a list of these. Without ``episodes``, episodes
@@ -75,6 +74,7 @@ def make_env(
         ValueError: unknown preset, split, localization or keyword (the message lists the choices).
     """
     _check_localization(localization, odometer)
+    goal_margin = overrides.pop("goal_margin", 0.0)
     overrides = with_odometer_camera(preset, localization, odometer, overrides)
     from sb3_egonav.envs.pointnav import PointNavEnv  # pybullet: not at ``import sb3_egonav``
 

@@ -171,6 +171,18 @@ def test_bundled_noisy_policy_navigates_under_noisy_actuation():
     assert np.mean(softspl) > 0.3, softspl
 
 
+def test_bundled_noisy_gt_policy_reaches_goals_under_noisy_actuation():
+    """The GT policy fine-tuned in the noisy preset reaches goals in unseen houses under LoCoBot
+    noise (4 of these 6 val episodes when measured; 994 episodes: MODELS.json)."""
+    from sb3_egonav.evaluation import evaluate
+
+    info = model_info("gt_policy_noisy")
+    assert info["kind"] == "policy" and "--preset noisy" in info["commands"][0]
+    res = evaluate("pretrained:gt_policy_noisy", preset="noisy", split="val", n_episodes=6, progress=False,
+                   device="cpu")
+    assert sum(r.metrics["success"] for r in res.records) >= 3, [r.metrics for r in res.records]
+
+
 def test_bundled_challenge_odometer_fits_the_challenge_camera_and_beats_dead_reckoning():
     """The challenge2021 odometer (64x36 depth, 20° tilt, depth noise, 30° turns) refuses another
     preset's camera and, along noisy expert steps in unseen houses, drifts far less than dead

@@ -16,7 +16,7 @@ from sb3_egonav.envs import ENV_IDS
 from sb3_egonav.envs.config import resolve_config
 from sb3_egonav.odometry.spec import input_size
 from sb3_egonav.wrappers import make_localization
-from sb3_egonav.wrappers.localization import LOCALIZATION_KINDS
+from sb3_egonav.wrappers.localization import LOCALIZATION_KINDS, check_goal_margin
 from sb3_egonav.wrappers.privileged import PrivilegedTargets
 
 __all__ = ["make_env", "make_vec_env", "with_odometer_camera", "register_envs", "LOCALIZATION_CHOICES", "VEC_ENV_CHOICES"]
@@ -165,6 +165,8 @@ def make_vec_env(
     # validate the arguments once here, so errors surface in this process
 
     resolve_config(preset, **{k: v for k, v in kwargs.items() if k not in _MAKE_ENV_KEYS})
+    if "goal_margin" in kwargs:
+        check_goal_margin(kwargs["goal_margin"])
 
     if vec_env_cls in ("batched", "ray"):
         from sb3_egonav.envs.batched import check_workers

@@ -124,6 +124,18 @@ def read_checkpoint(path: str | os.PathLike[str] | bytes) -> tuple[Any, str]:
     return state, source
 
 
+def _check_format(state: Any, source: str) -> None:
+    """Raise ValueError unless ``state`` is an odometer checkpoint of a version this library reads."""
+    if not isinstance(state, Mapping) or state.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{source} is not an sb3_egonav odometer checkpoint")
+    version = int(state.get("format_version", -1))
+    if version > CHECKPOINT_VERSION or version < 1:
+        raise ValueError(
+            f"{source}: unsupported odometer checkpoint version {version} "
+            f"(this library reads version {CHECKPOINT_VERSION})"
+        )
+
+
 class Odometer(BaseOdometer):
     """A trained visual odometer with its input contract.
 
@@ -290,14 +302,7 @@ class Odometer(BaseOdometer):
         ``flip_average`` / ``refine_iterations`` left ``None`` take the checkpoint's
         ``inference`` defaults.
         """
-        if not isinstance(state, Mapping) or state.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"{source} is not an sb3_egonav odometer checkpoint")
-        version = int(state.get("format_version", -1))
-        if version > CHECKPOINT_VERSION or version < 1:
-            raise ValueError(
-                f"{source}: unsupported odometer checkpoint version {version} "
-                f"(this library reads version {CHECKPOINT_VERSION})"
-            )
+        _check_format(state, source)
         inference = state.get("inference") or {}
         if not isinstance(inference, Mapping):
             raise ValueError(f"{source}: corrupted odometer checkpoint (inference is {inference!r})")
@@ -332,8 +337,7 @@ class Odometer(BaseOdometer):
             ValueError: Not an odometer checkpoint, or one without a contract.
         """
         state, source = read_checkpoint(path)
-        if not isinstance(state, Mapping) or state.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"{source} is not an sb3_egonav odometer checkpoint")
+        _check_format(state, source)
         contract = state.get("contract")
         if not isinstance(contract, Mapping):
             raise ValueError(f"{source}: corrupted odometer checkpoint (contract is {contract!r})")

@@ -136,16 +136,13 @@ class LocalizationEstimate:
     def observe(self, obs: Mapping[str, Any], info: dict[str, Any]) -> dict[str, Any]:
         """``obs`` with the estimated goal (and pose); the estimates written into ``info``."""
         out = dict(obs)
-        goal = self.goal_estimate
+        goal = np.asarray(obs["pointgoal"], dtype=np.float64) if self.passthrough_goal else self.goal_estimate
         if not self.passthrough_goal or self.goal_margin:
-            seen = np.asarray(obs["pointgoal"], dtype=np.float64) if self.passthrough_goal else goal
-            out["pointgoal"] = np.array([seen[0] + self.goal_margin, seen[1]], dtype=np.float32)
+            out["pointgoal"] = np.array([goal[0] + self.goal_margin, goal[1]], dtype=np.float32)
         if self.expose_pose:
             out[POSE_KEY] = self.relative_pose_estimate.astype(np.float32)
         info["pose_estimate"] = self.pose_estimate
-        info["pointgoal_estimate"] = (
-            np.asarray(obs["pointgoal"], dtype=np.float64) if self.passthrough_goal else goal
-        )
+        info["pointgoal_estimate"] = goal
         return out
 
 

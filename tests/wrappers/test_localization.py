@@ -272,3 +272,5 @@ def test_goal_margin_makes_a_radius_stopper_stop_closer() -> None:
 def test_goal_margin_errors(bad) -> None:
     with pytest.raises(ValueError, match="goal_margin"):
         sb3_egonav.make_env("habitat2019", "tiny", width=16, height=16, goal_margin=bad)
+    with pytest.raises(ValueError, match="goal_margin"):  # in this process, before any worker starts
+        sb3_egonav.make_vec_env(2, "habitat2019", "tiny", vec_env_cls="subproc", width=16, height=16, goal_margin=bad)

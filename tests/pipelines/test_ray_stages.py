@@ -11,7 +11,7 @@ import pytest
 
 from sb3_egonav.envs.ray_vec_env import ray_available
 from sb3_egonav.pipelines.ray_stages import Stage, StageError, run_stages
-from tests.pipelines.stage_fns import fail, write_span
+from tests.pipelines.stage_fns import fail, meet, write_span
 
 pytestmark = pytest.mark.skipif(not ray_available(), reason='the Ray backend is an optional extra: pip install -e ".[ray]"')
 
@@ -24,8 +24,8 @@ def _span(folder: Path, name: str) -> tuple[float, float]:
 def test_stages_run_after_their_needs_and_independent_ones_together(tmp_path, local_ray) -> None:
     d = str(tmp_path)
     stages = [
-        Stage("a", write_span, (d, "a", 1.0)),
-        Stage("b", write_span, (d, "b", 1.0)),
+        Stage("a", meet, (d, "a", "b")),  # each waits until the other runs: they run together
+        Stage("b", meet, (d, "b", "a")),
         Stage("c", write_span, (d, "c", 0.1), needs=("a",)),
         Stage("d", write_span, (d, "d", 0.1), needs=("c", "b")),
     ]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -17,7 +18,7 @@ ACTION_NAMES = ("STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT")
 
 __all__ = [
     "STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT", "NO_ACTION", "ACTION_NAMES",
-    "lookup_motion", "nominal_motion_table",
+    "MAX_STOP_WITHIN", "check_stop_within", "lookup_motion", "nominal_motion_table",
 ]
 
 
@@ -58,3 +59,29 @@ def lookup_motion(table: np.ndarray, action: int) -> np.ndarray:
     if not STOP <= a <= TURN_RIGHT:
         raise ValueError(f"unknown action {action!r}; valid actions are 0..3")
     return table[a].copy()
+
+
+#: The largest stopping radius :func:`check_stop_within` accepts, in metres.
+MAX_STOP_WITHIN = 5.0
+
+
+def check_stop_within(value: Any) -> float | None:
+    """``value`` as a stopping radius in metres (``None``: no rule).
+
+    The rule, what modular navigation pipelines do: the agent may STOP only where its own
+    localization puts the goal within ``value`` metres, so a learned policy that would stop
+    just outside the success radius keeps going. Set it below the success radius by about the
+    localization's error at the stop.
+
+    Raises:
+        ValueError: not a finite number in ``(0, MAX_STOP_WITHIN]``.
+    """
+    if value is None:
+        return None
+    try:
+        radius = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"stop_within must be a distance in metres, got {value!r}") from None
+    if not np.isfinite(radius) or not 0.0 < radius <= MAX_STOP_WITHIN:
+        raise ValueError(f"stop_within must be in (0, {MAX_STOP_WITHIN:g}] metres, got {value!r}")
+    return radius

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from sb3_egonav import __version__
+from sb3_egonav.actions import check_stop_within
 from sb3_egonav.console import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -77,6 +78,13 @@ def _non_negative(text: str) -> int:
 def _goal_margin(text: str) -> float:
     try:
         return check_goal_margin(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _stop_within(text: str) -> float:
+    try:
+        return check_stop_within(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
@@ -313,7 +321,7 @@ def _evaluate(args: argparse.Namespace) -> int:
                   localization=args.localization, odometer=args.odometer,
                   episodes=args.episodes or "all", seed=args.seed,
                   actions="argmax" if args.deterministic else "sampled", size=args.size or "preset",
-                  goal_margin=args.goal_margin,
+                  goal_margin=args.goal_margin, stop_within=args.stop_within or "policy's choice",
                   workers=args.workers, records=args.records, backend="ray" if args.ray else "local",
                   **_scene_labels(args))
     res = evaluate(args.agent, preset=args.preset, split=args.split, localization=args.localization,
@@ -321,7 +329,8 @@ def _evaluate(args: argparse.Namespace) -> int:
                    n_workers=args.workers, records_path=args.records, env_kwargs=env_kwargs,
                    agent_name=args.name, deterministic=args.deterministic, progress=not args.quiet,
                    resume=not args.no_resume, backend="local" if args.ray is None else "ray",
-                   ray_address=None if args.ray in (None, "local") else args.ray)
+                   ray_address=None if args.ray in (None, "local") else args.ray,
+                   stop_within=args.stop_within)
     print(res.table())
     return 0
 
@@ -462,6 +471,9 @@ def _add_evaluate(sub: Any) -> argparse.ArgumentParser:
     e.add_argument("--goal-margin", type=_goal_margin, default=0.0, metavar="METRES",
                    help="add this to the goal distance the agent observes, so that it stops closer to "
                    "where it believes the goal is: a margin for its localization error")
+    e.add_argument("--stop-within", type=_stop_within, default=None, metavar="METRES",
+                   help="the stopping rule: a policy may STOP only while the goal distance it observes "
+                   "is at most this (set it below the success radius by its localization error)")
     e.add_argument("--episodes", type=_positive, default=None,
                    help="number of episodes, from the start of the split (default: all of them)")
     e.add_argument("--size", type=_positive, default=None,

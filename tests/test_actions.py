@@ -13,6 +13,7 @@ from sb3_egonav.actions import (
     STOP,
     TURN_LEFT,
     TURN_RIGHT,
+    check_stop_within,
     lookup_motion,
     nominal_motion_table,
 )
@@ -38,3 +39,11 @@ def test_nominal_motion_errors() -> None:
         lookup_motion(table, NO_ACTION)
     with pytest.raises(ValueError, match="non-negative"):
         nominal_motion_table(-0.1, 10.0)
+
+
+def test_stop_within_is_a_radius_in_metres() -> None:
+    assert check_stop_within(None) is None
+    assert check_stop_within("0.25") == 0.25 and check_stop_within(5) == 5.0
+    for bad in (0, -0.1, float("nan"), float("inf"), 5.01, "near", [0.2]):
+        with pytest.raises(ValueError, match="stop_within"):
+            check_stop_within(bad)

@@ -157,6 +157,18 @@ def test_evaluate_goal_margin_is_recorded_and_checked(tmp_path, capsys) -> None:
     _usage_error(capsys, ["evaluate", "expert", "--goal-margin", "-0.2"], "goal_margin must be a distance in [0, 2]")
 
 
+def test_evaluate_stop_within_is_recorded_and_checked(tmp_path, capsys) -> None:
+    records = tmp_path / "s.jsonl"
+    assert main(["evaluate", "pretrained:gt_policy", "--episodes", "2", "--workers", "1", "--quiet",
+                 "--stop-within", "0.15", "--records", str(records)]) == 0
+    assert "stop_within=0.15" in capsys.readouterr().out.splitlines()[0]
+    assert all(r.extra["evaluation"]["stop_within"] == 0.15 for r in read_records(records))
+    assert main(["evaluate", "expert", "--split", "tiny", "--size", "16", "--episodes", "1",
+                 "--stop-within", "0.2"]) == 1
+    assert "not to the expert agent" in capsys.readouterr().err
+    _usage_error(capsys, ["evaluate", "pretrained:gt_policy", "--stop-within", "-1"], "stop_within must be in")
+
+
 def test_render_labels_its_panels(tmp_path, capsys) -> None:
     from PIL import Image
 

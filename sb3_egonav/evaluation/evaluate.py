@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from sb3_egonav import metrics as _metrics
+from sb3_egonav.actions import check_stop_within
 from sb3_egonav.evaluation.records import (
     EpisodeRecord,
     format_table,
@@ -237,6 +238,7 @@ class _Job:
     device: str
     backend: str = "local"
     ray_address: str | None = None
+    stop_within: float | None = None
 
 
 def _make_env(env_args: Mapping[str, Any]) -> Any:
@@ -259,7 +261,8 @@ class _EpisodePlayer:
     def __init__(self, job: _Job, env: Any, owns_env: bool) -> None:
         self.job, self.env, self.owns_env = job, env, owns_env
         try:
-            self.runner = make_runner(job.agent, env, job.deterministic, device=job.device)
+            self.runner = make_runner(job.agent, env, job.deterministic, device=job.device,
+                                      stop_within=job.stop_within)
         except BaseException:
             self.close()
             raise
@@ -509,9 +512,13 @@ class EvaluationConfig:
             a cluster, give the agent as a name or a path that every node can read.
         ray_address: for ``"ray"``: the cluster to join (``"HOST:PORT"`` or ``"auto"``; default:
             the Ray instance of this process, else a new local one).
+        stop_within: the stopping rule (:func:`~sb3_egonav.actions.check_stop_within`): a
+            recurrent policy may STOP only while the goal distance it observes (the estimate,
+            without GPS+Compass) is at most this many metres; kept in the records' settings.
+            ``None``: the policy stops when it chooses.
 
     Raises:
-        ValueError: bad ``n_episodes``/``n_workers``/``seed`` or an unknown backend.
+        ValueError: bad ``n_episodes``/``n_workers``/``seed``/``stop_within`` or an unknown backend.
     """
 
     preset: str = "habitat2019"
@@ -533,6 +540,7 @@ class EvaluationConfig:
     resume: bool = True
     backend: str = "local"
     ray_address: str | None = None
+    stop_within: float | None = None
 
     def __post_init__(self) -> None:
         if int(self.n_workers) < 1:
@@ -545,6 +553,10 @@ class EvaluationConfig:
             raise ValueError(f"unknown backend {self.backend!r}; choose one of {BACKENDS}")
         if self.ray_address is not None and self.backend != "ray":
             raise ValueError(f"ray_address is only used with backend='ray', not {self.backend!r}")
+        self.stop_within = check_stop_within(self.stop_within)
+        if self.stop_within is not None and self.localization == "none":
+            raise ValueError("stop_within needs a goal reading: with localization='none' the "
+                             "observed goal is the one at the start, held fixed")
 
 
 def evaluate(agent: Any, *args: Any, **kwargs: Any) -> EvaluationResult:
@@ -581,6 +593,9 @@ def evaluate(agent: Any, *args: Any, **kwargs: Any) -> EvaluationResult:
         resolve_device(device)
     if agent_name is None:
         agent_name = default_agent_name(agent)
+    if cfg.stop_within is not None and isinstance(agent, str) and agent in ("expert", "random", "classic"):
+        raise ValueError(f"stop_within applies to recurrent SB3 policies (it masks their STOP "
+                         f"probability), not to the {agent} agent")
     env_args: dict[str, Any] = dict(cfg.env_kwargs or {})
     if isinstance(agent, str) and agent == "classic":
         env_args.setdefault("expose_pose", True)  # the classic agent plans on the estimated pose
@@ -590,6 +605,8 @@ def evaluate(agent: Any, *args: Any, **kwargs: Any) -> EvaluationResult:
         "deterministic": bool(deterministic),
         "env": _describe(env_args),
     }
+    if cfg.stop_within is not None:  # records of runs without the rule keep their settings
+        settings["stop_within"] = cfg.stop_within
     env_args.update(
         preset=preset, split=split, seed=int(seed), localization=localization, odometer=odometer
     )
@@ -597,7 +614,7 @@ def evaluate(agent: Any, *args: Any, **kwargs: Any) -> EvaluationResult:
     labels = {"agent_name": agent_name, "preset": preset, "split": source, "localization": localization}
     job = _Job(agent=agent, env_args=env_args, seed=int(seed), deterministic=deterministic,
                labels=labels, record_shortest_path=cfg.record_shortest_path, device=device,
-               backend=cfg.backend, ray_address=cfg.ray_address)
+               backend=cfg.backend, ray_address=cfg.ray_address, stop_within=cfg.stop_within)
     store, n, resumed = _evaluate_episodes(
         job, cfg.n_episodes, int(cfg.n_workers),
         _RecordsFile(cfg.records_path, labels, int(seed), settings, cfg.resume), cfg.progress,

@@ -30,9 +30,17 @@ import numpy as np
 import torch as th
 from torch import nn
 
+from sb3_egonav.actions import STOP, check_stop_within
 from sb3_egonav.networks import freeze_trace
 
 __all__ = ["TracedPolicyStep", "policy_input_keys", "onednn_off"]
+
+def _goal_distance(obs: Mapping[str, Any]) -> float:
+    """The goal distance the observation holds (``pointgoal`` is ``(distance, angle)``)."""
+    try:
+        return float(np.asarray(obs["pointgoal"]).reshape(-1)[0])
+    except KeyError:
+        raise KeyError("the stopping rule (stop_within) reads the observation's 'pointgoal', missing here") from None
 
 
 @contextmanager
@@ -100,11 +108,15 @@ class TracedPolicyStep:
     Args:
         policy: A ``RecurrentActorCriticPolicy`` (e.g. ``model.policy``); put in eval mode.
         trace: Trace the step (``False``: always run the eager ``get_distribution``).
+        stop_within: The stopping rule (:func:`~sb3_egonav.actions.check_stop_within`): STOP is masked out of the
+            action distribution while the observed goal distance (``obs["pointgoal"][0]``, the
+            localization's estimate) is above this many metres; the policy then takes its
+            choice among the other actions. ``None``: the policy stops when it chooses.
 
     The LSTM state lives in the object: :meth:`reset` before each episode, then :meth:`act`.
     """
 
-    def __init__(self, policy: Any, trace: bool = True) -> None:
+    def __init__(self, policy: Any, trace: bool = True, stop_within: float | None = None) -> None:
         from gymnasium import spaces
 
         if not isinstance(getattr(policy, "observation_space", None), spaces.Dict):
@@ -112,6 +124,7 @@ class TracedPolicyStep:
         if not isinstance(getattr(policy, "action_space", None), spaces.Discrete):
             raise ValueError("TracedPolicyStep needs a policy with a Discrete action space")
         self.policy = policy
+        self.stop_within = check_stop_within(stop_within)
         policy.set_training_mode(False)
         self.device = policy.device
         self.trace = bool(trace) and self.device.type == "cpu"
@@ -174,6 +187,10 @@ class TracedPolicyStep:
                 dist, states = self.policy.get_distribution(dict(zip(self.keys, obs_t)), self._states, starts)
                 if self.trace and self._traced is None:
                     self._make_trace(args, dist.distribution.logits)
+            if self.stop_within is not None and _goal_distance(obs) > self.stop_within:
+                logits = dist.distribution.logits.clone()
+                logits[..., STOP] = -th.inf
+                dist = self.policy.action_dist.proba_distribution(action_logits=logits)
             action = dist.get_actions(deterministic=deterministic)
         self._states = states
         self._first = False

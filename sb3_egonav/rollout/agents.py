@@ -30,6 +30,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from sb3_egonav.actions import check_stop_within
 from sb3_egonav.pretrained import resolve_spec
 from sb3_egonav.rollout.models import SavedModel, is_sb3_model, load_sb3_model
 
@@ -147,11 +148,13 @@ class _RecurrentRunner(_PredictRunner):
     calls in the same order, so actions (and, when sampling, the draws from torch's generator)
     equal ``predict``'s."""
 
-    def __init__(self, model: Any, deterministic: bool, trace: bool = True) -> None:
+    def __init__(
+        self, model: Any, deterministic: bool, trace: bool = True, stop_within: float | None = None
+    ) -> None:
         super().__init__(model, deterministic)
         from sb3_egonav.policies.traced import TracedPolicyStep
 
-        self.step = TracedPolicyStep(model.policy, trace=trace)
+        self.step = TracedPolicyStep(model.policy, trace=trace, stop_within=stop_within)
 
     @staticmethod
     def applies_to(model: Any) -> bool:
@@ -295,7 +298,8 @@ def check_observation_space(model: Any, env: Any) -> None:
 
 
 def make_runner(
-    agent: Any, env: Any, deterministic: bool = True, device: str = "auto"
+    agent: Any, env: Any, deterministic: bool = True, device: str = "auto",
+    stop_within: float | None = None,
 ) -> AgentRunner:
     """Bind ``agent`` (any form of the module docstring) to ``env``.
 
@@ -305,19 +309,29 @@ def make_runner(
         env: the env the agent acts in (privileged agents and factories receive it).
         deterministic: passed to ``predict``.
         device: torch device for a model loaded from a path.
+        stop_within: the stopping rule of a recurrent policy
+            (:func:`~sb3_egonav.actions.check_stop_within`): it may STOP only while its observed
+            goal distance is at most this many metres. ``None``: no rule.
 
     Returns:
         An :class:`AgentRunner`.
 
     Raises:
-        ValueError: unknown agent name or unloadable file.
+        ValueError: unknown agent name or unloadable file; ``stop_within`` out of range or for an
+            agent that is not a recurrent policy (the rule masks a policy's STOP probability).
         TypeError: an object that has neither ``predict`` nor ``act``.
     """
+    stop_within = check_stop_within(stop_within)
     agent = _instantiate(resolve_agent(agent), env, device)
     if is_sb3_model(agent):
         check_observation_space(agent, env)
     if _RecurrentRunner.applies_to(agent):
-        return _RecurrentRunner(agent, deterministic)
+        return _RecurrentRunner(agent, deterministic, stop_within=stop_within)
+    if stop_within is not None:
+        raise ValueError(
+            f"stop_within applies to recurrent SB3 policies (it masks their STOP probability), "
+            f"not to an agent of type {type(agent).__name__}"
+        )
     if hasattr(agent, "predict"):
         return _PredictRunner(agent, deterministic)
     if hasattr(agent, "act"):

@@ -294,3 +294,33 @@ def test_models_are_loaded_to_act_only() -> None:
         assert torch.equal(a, b), name
     with pytest.raises(RuntimeError, match="loaded to act only"):
         lean.policy.optimizer.zero_grad()
+
+
+def _stop_distances(result: EvaluationResult) -> list[float]:
+    """Straight-line distance to the goal where each episode that the agent stopped ended."""
+    return [float(np.hypot(*np.subtract(r.trajectory[-1][:2], r.goal[:2])))
+            for r in result.records if r.actions[-1] == 0]
+
+
+def test_the_stopping_rule_lets_a_policy_stop_only_within_its_radius(tmp_path) -> None:
+    pytest.importorskip("torch")
+    kw = {"split": "val", "n_episodes": 12, "progress": False}
+    free = evaluate("pretrained:gt_policy", **kw)
+    records = tmp_path / "rule.jsonl"
+    ruled = evaluate("pretrained:gt_policy", stop_within=0.1, records_path=records, **kw)
+    assert max(_stop_distances(free)) > 0.1  # on its own, the policy stops farther out
+    assert len(_stop_distances(ruled)) >= 6 and max(_stop_distances(ruled)) <= 0.1 + 1e-6
+    assert read_records(records)[0].extra["evaluation"]["stop_within"] == 0.1
+    with pytest.raises(ValueError, match="another evaluation"):  # not resumed without the rule
+        evaluate("pretrained:gt_policy", records_path=records, **kw)
+
+
+def test_the_stopping_rule_is_refused_where_it_cannot_apply() -> None:
+    with pytest.raises(ValueError, match="stop_within must be in"):
+        _eval("expert", stop_within=0.0)
+    with pytest.raises(ValueError, match="not to the expert agent"):
+        _eval("expert", stop_within=0.2)
+    with pytest.raises(ValueError, match="not to an agent of type ShortestPathExpert"):
+        _eval(ShortestPathExpert, stop_within=0.2, n_episodes=1)
+    with pytest.raises(ValueError, match="localization='none'"):
+        _eval("pretrained:gt_policy", localization="none", stop_within=0.2)

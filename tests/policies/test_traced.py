@@ -161,3 +161,27 @@ def test_onednn_setting_is_restored_after_each_step(env_and_model) -> None:
             assert torch.backends.mkldnn.enabled is setting
         finally:
             torch.backends.mkldnn.enabled = True
+
+
+def test_the_stopping_rule_masks_stop_while_the_goal_reads_farther(env_and_model) -> None:
+    import copy
+
+    from sb3_egonav.actions import STOP
+
+    env, model = env_and_model
+    policy = copy.deepcopy(model.policy)
+    with torch.no_grad():
+        policy.action_net.bias.copy_(torch.tensor([20.0, 0.0, 0.0, 0.0]))  # STOP all but surely
+    obs, _ = env.reset(seed=0)
+    for trace in (True, False):
+        free = TracedPolicyStep(policy, trace=trace)
+        ruled = TracedPolicyStep(policy, trace=trace, stop_within=0.5)
+        for distance, may_stop in ((3.0, False), (0.51, False), (0.5, True), (0.1, True)):
+            reading = {**obs, "pointgoal": np.array([distance, 0.3], dtype=np.float32)}
+            for deterministic in (True, False):
+                assert free.act(reading, deterministic) == STOP
+                assert (ruled.act(reading, deterministic) == STOP) == may_stop, (distance, trace)
+    with pytest.raises(KeyError, match="pointgoal"):
+        TracedPolicyStep(policy, stop_within=0.5).act({k: v for k, v in obs.items() if k != "pointgoal"})
+    with pytest.raises(ValueError, match="stop_within"):
+        TracedPolicyStep(policy, stop_within=-0.1)

@@ -731,6 +731,9 @@ def _add_train_policy(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bc-kwargs", nargs="*", default=[], metavar="KEY=VALUE",
                    help="behaviour_cloning arguments, e.g. epochs=6 dagger_iters=3 n_workers=2")
     p.add_argument("--init-from", default=None, help="saved model (or pretrained:<name>) to start from")
+    p.add_argument("--stop-within", type=_stop_within, default=None, metavar="METRES",
+                   help="train the policy with the stopping rule in its action distribution: STOP only "
+                   "while the observed goal distance is at most this (kept by the saved policy)")
     p.add_argument("--vec-env", default="subproc", choices=VEC_ENV_CHOICES,
                    help="subproc: a process per env; batched: --workers processes, n_envs/workers envs each")
     p.add_argument("--workers", type=_positive, default=None,
@@ -767,7 +770,8 @@ def _train_policy(args: argparse.Namespace) -> int:
         env_kwargs=env_kwargs, verbose=1, bc_kwargs=bc_kwargs, init_from=args.init_from,
         vec_env_cls="ray" if args.ray else args.vec_env, workers=args.workers,
         ray_address=None if args.ray in (None, "local") else args.ray, critic_warmup_steps=args.critic_warmup_steps,
-        checkpoint_freq=args.checkpoint_freq, vec_localization=args.vec_localization, **ppo_kwargs,
+        checkpoint_freq=args.checkpoint_freq, vec_localization=args.vec_localization,
+        policy_kwargs={"stop_within": args.stop_within} if args.stop_within else None, **ppo_kwargs,
         **({"update_threads": args.update_threads} if args.update_threads else {}),
     )
     print(path)

@@ -183,6 +183,22 @@ def test_bundled_noisy_gt_policy_reaches_goals_under_noisy_actuation():
     assert sum(r.metrics["success"] for r in res.records) >= 3, [r.metrics for r in res.records]
 
 
+def test_bundled_policy_trained_with_the_stopping_rule_keeps_it():
+    """gt_policy_noisy_stop carries its stopping rule (0.1 m): with GT, every episode it stops ends
+    within 0.1 m of the goal (measured on the records' poses), and it reaches goals under noise."""
+    from sb3_egonav.evaluation import evaluate
+    from sb3_egonav.rollout.models import load_sb3_model
+
+    info = model_info("gt_policy_noisy_stop")
+    assert info["kind"] == "policy" and "--stop-within 0.1" in info["commands"][0]
+    assert load_sb3_model(pretrained_path("gt_policy_noisy_stop"), device="cpu", acting_only=True).policy.stop_within == 0.1
+    res = evaluate("pretrained:gt_policy_noisy_stop", preset="noisy", split="val", n_episodes=6, progress=False,
+                   device="cpu")
+    ends = [np.hypot(*np.subtract(r.trajectory[-1][:2], r.goal[:2])) for r in res.records if r.actions[-1] == 0]
+    assert len(ends) >= 3 and max(ends) <= 0.1 + 1e-6, ends
+    assert sum(r.metrics["success"] for r in res.records) >= 3, [r.metrics for r in res.records]
+
+
 def test_bundled_challenge_odometer_fits_the_challenge_camera_and_beats_dead_reckoning():
     """The challenge2021 odometer (64x36 depth, 20° tilt, depth noise, 30° turns) refuses another
     preset's camera and, along noisy expert steps in unseen houses, drifts far less than dead

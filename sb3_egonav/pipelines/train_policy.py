@@ -321,6 +321,10 @@ class TrainPolicyConfig:
                 "n_envs and eval_episodes must be >= 1, warm_start_bc_episodes and critic_warmup_steps >= 0, "
                 "and total_timesteps >= 1 (or 0 for a behaviour-cloning-only policy)"
             )
+        if (self.policy_kwargs or {}).get("stop_within") is not None and self.warm_start_bc_episodes > 0:
+            raise ValueError("a policy with a stopping rule (policy_kwargs stop_within) cannot be cloned from the "
+                             "expert, whose STOPs the rule may forbid: clone without it, then fine-tune with "
+                             "init_from")
         self.env_kwargs = dict(self.env_kwargs or {})
 
     @property

@@ -21,6 +21,8 @@ once this module is imported.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -32,6 +34,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
+from sb3_egonav.actions import STOP, check_stop_within
 from sb3_egonav.policies.extractors import EgoNavExtractor
 from sb3_egonav.policies.fast_recurrent import FastLstmMixin, FastRecurrentPPO
 from sb3_egonav.wrappers.privileged import PRIVILEGED_KEY
@@ -93,6 +96,10 @@ class EgoNavLstmPolicy(FastLstmMixin, RecurrentActorCriticPolicy):
             ``privileged`` observation key).
         aux_loss: ``"smooth_l1"`` (default) or ``"mse"``.
         aux_hidden: Hidden width of the auxiliary head.
+        stop_within: The stopping rule (:func:`~sb3_egonav.actions.check_stop_within`) as part of
+            the action distribution, in training and acting alike: STOP has probability 0 while
+            the observed goal distance (``pointgoal[0]``) is above this many metres. ``None``:
+            no rule (the distribution of stock ``RecurrentActorCriticPolicy``).
         **kwargs: Any other ``RecurrentActorCriticPolicy`` argument.
 
     Raises:
@@ -114,8 +121,14 @@ class EgoNavLstmPolicy(FastLstmMixin, RecurrentActorCriticPolicy):
         aux_coef: float = 0.0,
         aux_loss: str = "smooth_l1",
         aux_hidden: int = 128,
+        stop_within: float | None = None,
         **kwargs: Any,
     ) -> None:
+        self.stop_within = check_stop_within(stop_within)
+        if self.stop_within is not None and "pointgoal" not in getattr(observation_space, "spaces", {}):
+            raise ValueError("stop_within reads the 'pointgoal' observation key, which this observation space lacks")
+        #: While an action distribution is built: which rows may not STOP (the rule), else None.
+        self._stop_far: th.Tensor | None = None
         if aux_loss not in AUX_LOSSES:
             raise ValueError(f"unknown aux_loss {aux_loss!r}; valid choices: {', '.join(AUX_LOSSES)}")
         if aux_coef < 0:
@@ -172,8 +185,47 @@ class EgoNavLstmPolicy(FastLstmMixin, RecurrentActorCriticPolicy):
             shared_lstm=self.shared_lstm,
             enable_critic_lstm=self.enable_critic_lstm,
             lstm_kwargs=self.lstm_kwargs,
+            stop_within=self.stop_within,
         )
         return data
+
+    @contextmanager
+    def _stopping_rule(self, obs: Any) -> Iterator[None]:
+        """Apply the stopping rule to the distributions built in the block, from ``obs``."""
+        if self.stop_within is None:
+            yield
+            return
+        self._stop_far = obs["pointgoal"][..., 0].reshape(-1) > self.stop_within
+        try:
+            yield
+        finally:
+            self._stop_far = None
+
+    def _get_action_dist_from_latent(self, latent_pi: th.Tensor) -> Any:
+        """SB3's distribution, STOP masked out where the stopping rule forbids it."""
+        dist = super()._get_action_dist_from_latent(latent_pi)
+        if self._stop_far is None:
+            return dist
+        logits = dist.distribution.logits
+        forbid = th.zeros_like(logits, dtype=th.bool)
+        forbid[:, STOP] = self._stop_far.to(logits.device)
+        return self.action_dist.proba_distribution(action_logits=logits.masked_fill(forbid, -th.inf))
+
+    def forward(self, obs: Any, lstm_states: Any, episode_starts: th.Tensor, deterministic: bool = False) -> Any:
+        """sb3-contrib's ``forward`` (the rollout's actions) under the stopping rule."""
+        with self._stopping_rule(obs):
+            return super().forward(obs, lstm_states, episode_starts, deterministic)
+
+    def get_distribution(self, obs: Any, lstm_states: Any, episode_starts: th.Tensor) -> Any:
+        """sb3-contrib's ``get_distribution`` (``predict``) under the stopping rule."""
+        with self._stopping_rule(obs):
+            return super().get_distribution(obs, lstm_states, episode_starts)
+
+    def evaluate_actions(self, obs: Any, actions: th.Tensor, lstm_states: Any, episode_starts: th.Tensor,
+                         valid_mask: th.Tensor | None = None) -> Any:
+        """The fast path's ``evaluate_actions`` (the PPO update) under the stopping rule."""
+        with self._stopping_rule(obs):
+            return super().evaluate_actions(obs, actions, lstm_states, episode_starts, valid_mask)
 
     def obs_to_tensor(
         self, observation: np.ndarray | dict[str, np.ndarray]

@@ -35,6 +35,13 @@ from sb3_egonav.networks import freeze_trace
 
 __all__ = ["TracedPolicyStep", "policy_input_keys", "onednn_off"]
 
+def _forbid_stop(logits: th.Tensor) -> th.Tensor:
+    """``logits`` with STOP's set to -inf (probability 0)."""
+    logits = logits.clone()
+    logits[..., STOP] = -th.inf
+    return logits
+
+
 def _goal_distance(obs: Mapping[str, Any]) -> float:
     """The goal distance the observation holds (``pointgoal`` is ``(distance, angle)``)."""
     try:
@@ -111,7 +118,9 @@ class TracedPolicyStep:
         stop_within: The stopping rule (:func:`~sb3_egonav.actions.check_stop_within`): STOP is masked out of the
             action distribution while the observed goal distance (``obs["pointgoal"][0]``, the
             localization's estimate) is above this many metres; the policy then takes its
-            choice among the other actions. ``None``: the policy stops when it chooses.
+            choice among the other actions. ``None``: the policy stops when it chooses. A policy
+            trained with a rule of its own (``EgoNavLstmPolicy(stop_within=...)``) keeps it: the
+            smaller of the two radii applies.
 
     The LSTM state lives in the object: :meth:`reset` before each episode, then :meth:`act`.
     """
@@ -124,11 +133,16 @@ class TracedPolicyStep:
         if not isinstance(getattr(policy, "action_space", None), spaces.Discrete):
             raise ValueError("TracedPolicyStep needs a policy with a Discrete action space")
         self.policy = policy
-        self.stop_within = check_stop_within(stop_within)
+        #: the policy's own stopping rule (applied by its get_distribution), and the one applied here
+        self._own_rule = check_stop_within(getattr(policy, "stop_within", None))
+        radii = [r for r in (check_stop_within(stop_within), self._own_rule) if r is not None]
+        self.stop_within = min(radii) if radii else None
         policy.set_training_mode(False)
         self.device = policy.device
         self.trace = bool(trace) and self.device.type == "cpu"
         self.keys = policy_input_keys(policy)
+        if self._own_rule is not None and "pointgoal" not in self.keys:
+            self.keys = (*self.keys, "pointgoal")  # the policy's rule reads it
         self._spaces = {k: policy.observation_space.spaces[k] for k in self.keys}
         zeros = th.zeros(policy.lstm_hidden_state_shape, device=self.device)
         self._zero_state = (zeros, zeros.clone())
@@ -157,10 +171,12 @@ class TracedPolicyStep:
         with onednn_off():
             return traced(*args)
 
-    def _make_trace(self, args: tuple[th.Tensor, ...], eager_logits: th.Tensor) -> None:
+    def _make_trace(self, args: tuple[th.Tensor, ...], eager_logits: th.Tensor, own_rule_forbids: bool) -> None:
         def agrees(out: tuple[th.Tensor, th.Tensor, th.Tensor]) -> bool:
-            # get_distribution's logits are normalised (log-softmax); compare like with like
-            logits = out[0] - th.logsumexp(out[0], dim=-1, keepdim=True)
+            # get_distribution's logits are normalised (log-softmax), STOP masked by the policy's
+            # own rule; the traced step's are neither: compare like with like
+            logits = _forbid_stop(out[0]) if own_rule_forbids else out[0]
+            logits = logits - th.logsumexp(logits, dim=-1, keepdim=True)
             return th.allclose(logits, eager_logits, rtol=1e-4, atol=1e-5)
 
         traced = freeze_trace(_Step(self.policy, self.keys).eval(), args, "policy", "step", "acting eagerly",
@@ -186,11 +202,10 @@ class TracedPolicyStep:
                 args = (*obs_t, self._states[0], self._states[1], starts)
                 dist, states = self.policy.get_distribution(dict(zip(self.keys, obs_t)), self._states, starts)
                 if self.trace and self._traced is None:
-                    self._make_trace(args, dist.distribution.logits)
+                    own = self._own_rule is not None and _goal_distance(obs) > self._own_rule
+                    self._make_trace(args, dist.distribution.logits, own)
             if self.stop_within is not None and _goal_distance(obs) > self.stop_within:
-                logits = dist.distribution.logits.clone()
-                logits[..., STOP] = -th.inf
-                dist = self.policy.action_dist.proba_distribution(action_logits=logits)
+                dist = self.policy.action_dist.proba_distribution(action_logits=_forbid_stop(dist.distribution.logits))
             action = dist.get_actions(deterministic=deterministic)
         self._states = states
         self._first = False

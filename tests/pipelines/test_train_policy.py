@@ -53,6 +53,8 @@ def test_defaults_and_errors(tmp_path) -> None:
         train_policy("ego", out_dir=tmp_path)
     with pytest.raises(ValueError, match="goal, ego"):
         train_policy("none", aux="map", out_dir=tmp_path)
+    with pytest.raises(ValueError, match="cannot be cloned from the expert"):
+        train_policy("gt", warm_start_bc_episodes=2, policy_kwargs={"stop_within": 0.1}, out_dir=tmp_path)
 
 
 def test_behaviour_cloning_only(tmp_path) -> None:

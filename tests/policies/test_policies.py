@@ -89,3 +89,60 @@ def test_bad_aux_arguments() -> None:
         RecurrentPPO("EgoNavLstmPolicy", env, n_steps=8, policy_kwargs=dict(aux_coef=0.5))
     with pytest.raises(ValueError, match="smooth_l1, mse"):
         RecurrentPPO("EgoNavLstmPolicy", env, n_steps=8, policy_kwargs=dict(aux_loss="l3"))
+
+
+def _stop_biased(model) -> None:
+    with th.no_grad():
+        model.policy.action_net.bias.copy_(th.tensor([8.0, 0.0, 0.0, 0.0]))  # STOP nearly always
+
+
+def test_a_policy_trained_with_the_stopping_rule(tmp_path) -> None:
+    """STOP has probability 0 where the reading is farther than the radius, in the rollout's
+    distribution (forward), predict's (get_distribution) and the update's (evaluate_actions),
+    which agree on the log-probabilities; the rule is saved with the policy and acting keeps it."""
+    from sb3_egonav.policies.traced import TracedPolicyStep
+
+    env = make_vec_env(lambda: FakePointNavEnv(24, 24, max_steps=10), n_envs=2, seed=1)
+    model = FastRecurrentPPO("EgoNavLstmPolicy", env, n_steps=16, batch_size=32, n_epochs=1, seed=0,
+                             policy_kwargs={"lstm_hidden_size": 32, "stop_within": 0.5})
+    _stop_biased(model)
+    policy = model.policy
+    obs = env.reset()
+    obs["pointgoal"][:, 0] = [3.0, 0.3]  # env 0 reads the goal far, env 1 within the radius
+    obs_t, _ = policy.obs_to_tensor(obs)
+    state = (th.zeros(policy.lstm_hidden_state_shape[0], 2, policy.lstm_hidden_state_shape[2]),) * 2
+    from sb3_contrib.common.recurrent.type_aliases import RNNStates
+
+    states, starts = RNNStates(state, state), th.ones(2)
+    with th.no_grad():
+        for _ in range(20):
+            actions, _, log_prob, _ = policy(obs_t, states, starts)
+            assert actions[0] != 0 and actions[1] == 0
+            _, eval_log_prob, entropy = policy.evaluate_actions(obs_t, actions, states, starts)
+            th.testing.assert_close(eval_log_prob, log_prob)
+            assert th.isfinite(entropy).all()
+        _, stop_log_prob, _ = policy.evaluate_actions(obs_t, th.zeros(2), states, starts)
+        assert stop_log_prob[0] == -th.inf and th.isfinite(stop_log_prob[1])
+        dist, _ = policy.get_distribution(obs_t, state, starts)
+        assert dist.distribution.probs[0, 0] == 0 and dist.distribution.probs[1, 0] > 0.9
+    model.learn(32)  # PPO updates run with the rule (finite losses)
+    assert all(th.isfinite(p).all() for p in policy.parameters())
+    model.save(tmp_path / "rule.zip")
+    loaded = FastRecurrentPPO.load(tmp_path / "rule.zip")
+    assert loaded.policy.stop_within == 0.5
+    _stop_biased(loaded)
+    single = {k: v[:1] for k, v in obs.items()}
+    for trace in (True, False):
+        step = TracedPolicyStep(loaded.policy, trace=trace)
+        assert step.stop_within == 0.5
+        for distance, may_stop in ((3.0, False), (0.4, True)):
+            single["pointgoal"][0, 0] = distance
+            assert (step.act({k: v[0] for k, v in single.items()}) == 0) == may_stop
+        assert (step._traced is not None) == trace  # the trace agrees with the masked eager step
+    assert TracedPolicyStep(loaded.policy, stop_within=0.2).stop_within == 0.2  # the smaller radius
+
+
+def test_the_stopping_rule_s_errors() -> None:
+    env = make_vec_env(lambda: FakePointNavEnv(24, 24, max_steps=10), n_envs=1, seed=1)
+    with pytest.raises(ValueError, match="stop_within"):
+        FastRecurrentPPO("EgoNavLstmPolicy", env, policy_kwargs={"stop_within": -1.0})

@@ -62,8 +62,9 @@ def _artifacts(out: Path) -> dict[str, object]:
     the records name in their odometer, left out)."""
     arts: dict[str, object] = {f"odometer {p.stem}": _odometer_weights(p) for p in (out / "odometers").glob("[!.]*.pt")}
     arts.update({f"policy {p.parent.name}": _policy_weights(p) for p in (out / "policies").glob("[!.]*/final_model.zip")})
+    rows = out / "eval" / "noiseless"
     arts.update({f"eval {p.name}": p.read_bytes().replace(str(out).encode(), b"OUT")
-                 for p in (out / "eval" / "noiseless").iterdir()})
+                 for p in (rows.iterdir() if rows.is_dir() else ())})
     return arts
 
 
@@ -149,7 +150,9 @@ def test_a_killed_run_resumes_after_its_odometers(ray_run, local_ray, tmp_path) 
         driver.wait()
     _wait(lambda: not _running_stages(), 30, "Ray to end the killed driver's tasks")
     odometers = _mtimes(out, "odometers/*.pt")
-    assert not (out / "eval" / "noiseless" / "GT_localization.json").exists()  # killed before the end
+    # killed before the end: some of the reference run's artifacts are still to be made (which ones
+    # depends on how far the tasks got before the kill, so none in particular is named)
+    assert set(_artifacts(done)) - set(_artifacts(out))
     assert module.reproduce(out, backend="ray", **KW) == tables
     assert _mtimes(out, "odometers/*.pt") == odometers
     remote = _artifacts(out)

@@ -49,6 +49,7 @@ from sb3_egonav.make import make_env
 from sb3_egonav.rollout.agents import (
     AGENT_HELP,
     AGENT_SPEC,
+    BUILTIN_AGENTS,
     AgentRunner,
     default_agent_name,
     loads_torch,
@@ -593,7 +594,7 @@ def evaluate(agent: Any, *args: Any, **kwargs: Any) -> EvaluationResult:
         resolve_device(device)
     if agent_name is None:
         agent_name = default_agent_name(agent)
-    if cfg.stop_within is not None and isinstance(agent, str) and agent in ("expert", "random", "classic"):
+    if cfg.stop_within is not None and isinstance(agent, str) and agent in (*BUILTIN_AGENTS, "classic"):
         raise ValueError(f"stop_within applies to recurrent SB3 policies (it masks their STOP "
                          f"probability), not to the {agent} agent")
     env_args: dict[str, Any] = dict(cfg.env_kwargs or {})

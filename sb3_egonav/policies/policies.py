@@ -34,9 +34,10 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
-from sb3_egonav.actions import STOP, check_stop_within
+from sb3_egonav.actions import check_stop_within
 from sb3_egonav.policies.extractors import EgoNavExtractor
 from sb3_egonav.policies.fast_recurrent import FastLstmMixin, FastRecurrentPPO
+from sb3_egonav.policies.traced import forbid_stop
 from sb3_egonav.wrappers.privileged import PRIVILEGED_KEY
 
 __all__ = [
@@ -206,10 +207,7 @@ class EgoNavLstmPolicy(FastLstmMixin, RecurrentActorCriticPolicy):
         dist = super()._get_action_dist_from_latent(latent_pi)
         if self._stop_far is None:
             return dist
-        logits = dist.distribution.logits
-        forbid = th.zeros_like(logits, dtype=th.bool)
-        forbid[:, STOP] = self._stop_far.to(logits.device)
-        return self.action_dist.proba_distribution(action_logits=logits.masked_fill(forbid, -th.inf))
+        return self.action_dist.proba_distribution(action_logits=forbid_stop(dist.distribution.logits, self._stop_far))
 
     def forward(self, obs: Any, lstm_states: Any, episode_starts: th.Tensor, deterministic: bool = False) -> Any:
         """sb3-contrib's ``forward`` (the rollout's actions) under the stopping rule."""

@@ -33,12 +33,15 @@ from torch import nn
 from sb3_egonav.actions import STOP, check_stop_within
 from sb3_egonav.networks import freeze_trace
 
-__all__ = ["TracedPolicyStep", "policy_input_keys", "onednn_off"]
+__all__ = ["TracedPolicyStep", "forbid_stop", "policy_input_keys", "onednn_off"]
 
-def _forbid_stop(logits: th.Tensor) -> th.Tensor:
-    """``logits`` with STOP's set to -inf (probability 0)."""
+def forbid_stop(logits: th.Tensor, rows: th.Tensor | None = None) -> th.Tensor:
+    """A copy of action ``logits`` with STOP's at -inf (probability 0): in every row, or where
+    the bool per row ``rows`` is true. The one mask of the stopping rule, for the acting step
+    here and for :class:`~sb3_egonav.policies.EgoNavLstmPolicy`'s distribution."""
     logits = logits.clone()
-    logits[..., STOP] = -th.inf
+    stop = logits[..., STOP]
+    logits[..., STOP] = -th.inf if rows is None else stop.masked_fill(rows.to(stop.device), -th.inf)
     return logits
 
 
@@ -175,7 +178,7 @@ class TracedPolicyStep:
         def agrees(out: tuple[th.Tensor, th.Tensor, th.Tensor]) -> bool:
             # get_distribution's logits are normalised (log-softmax), STOP masked by the policy's
             # own rule; the traced step's are neither: compare like with like
-            logits = _forbid_stop(out[0]) if own_rule_forbids else out[0]
+            logits = forbid_stop(out[0]) if own_rule_forbids else out[0]
             logits = logits - th.logsumexp(logits, dim=-1, keepdim=True)
             return th.allclose(logits, eager_logits, rtol=1e-4, atol=1e-5)
 
@@ -192,6 +195,7 @@ class TracedPolicyStep:
         Sampling draws from torch's global generator as ``policy.predict`` does.
         """
         starts = self._start if self._first else self._continue
+        distance = None if self.stop_within is None else _goal_distance(obs)  # read once, if a rule reads it
         with th.no_grad():
             obs_t = self._obs_tensors(obs)
             if self.trace and self._traced is not None:
@@ -202,10 +206,10 @@ class TracedPolicyStep:
                 args = (*obs_t, self._states[0], self._states[1], starts)
                 dist, states = self.policy.get_distribution(dict(zip(self.keys, obs_t)), self._states, starts)
                 if self.trace and self._traced is None:
-                    own = self._own_rule is not None and _goal_distance(obs) > self._own_rule
+                    own = self._own_rule is not None and distance > self._own_rule
                     self._make_trace(args, dist.distribution.logits, own)
-            if self.stop_within is not None and _goal_distance(obs) > self.stop_within:
-                dist = self.policy.action_dist.proba_distribution(action_logits=_forbid_stop(dist.distribution.logits))
+            if distance is not None and distance > self.stop_within:
+                dist = self.policy.action_dist.proba_distribution(action_logits=forbid_stop(dist.distribution.logits))
             action = dist.get_actions(deterministic=deterministic)
         self._states = states
         self._first = False

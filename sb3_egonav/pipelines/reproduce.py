@@ -4,12 +4,14 @@
 whose artifacts already exist in ``OUT``, so an interrupted run resumes where it stopped:
 
 1. egomotion datasets (noiseless ``habitat2019`` and ``noisy``) and one odometer for each;
-2. policies (recurrent policies cloned from the shortest-path expert with DAgger rounds, then,
-   at the ``full`` size, fine-tuned with PPO, the first steps training only the critic):
+2. policies (recurrent policies cloned from the shortest-path expert with DAgger rounds, then
+   fine-tuned with PPO, the first steps training only the critic):
    GT-localization, ego-localization (the noiseless odometer in the loop while training),
    no-localization, aux-loss-goal and aux-loss-ego in
    ``habitat2019``; GT-localization, no-localization and ego-localization (with the noisy
-   odometer) re-trained in ``noisy``;
+   odometer) re-trained in ``noisy``. At the ``quick`` size the policies of
+   ``ReproduceSize.warm_starts`` are not cloned but start from another's final model, then PPO:
+   ego-localization from GT-localization, and each re-trained policy from its noiseless one;
 3. evaluation of every row on the same ``val`` episodes and seeds, written as Markdown and CSV
    tables, per-episode JSON lines and figures.
 
@@ -47,7 +49,7 @@ written here at the end. On a cluster ``out_dir`` must be an absolute path on a 
 every node sees. Resuming works the same with either backend (a run started locally goes on
 with Ray, and back).
 
-``quick`` finishes in about an hour on 2 CPU cores; ``full`` is the recipe at a size where the
+``quick`` finishes within two hours on 2 CPU cores; ``full`` is the recipe at a size where the
 numbers settle, its PPO on the fast path (16 batched envs); how long it takes on a machine is
 measured there by ``reproduce --size full --estimate``
 (:mod:`~sb3_egonav.pipelines.reproduce_estimate`).
@@ -60,7 +62,7 @@ import os
 import shutil
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -105,18 +107,58 @@ class ReproduceSize:
     vec_localization: bool = False
     train_split: str = "train"
     eval_split: str = "val"
+    # extra train_odometer arguments (e.g. geometric inputs)
+    vo_kwargs: tuple[tuple[str, Any], ...] = ()
+    # (policy, the policy it starts from): trained by PPO alone from that policy's final model,
+    # without cloning of its own
+    warm_starts: tuple[tuple[str, str], ...] = ()
+    # (policy, ((field, value), ...)): the size's fields that differ for that policy's training
+    policy_overrides: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = ()
 
+    def __post_init__(self) -> None:
+        for child, parent in self.warm_starts:  # (for_policy would make a size: checked again)
+            if dict(dict(self.policy_overrides).get(child, ())).get("ppo_timesteps", self.ppo_timesteps) <= 0:
+                raise ValueError(f"policy {child!r} starts from {parent!r}'s final model and is trained by PPO "
+                                 "alone: it needs ppo_timesteps > 0")
+
+    def parent(self, policy: str) -> str | None:
+        """The policy whose final model ``policy`` starts from (``None``: cloned from the expert)."""
+        return dict(self.warm_starts).get(policy)
+
+    def for_policy(self, policy: str) -> ReproduceSize:
+        """The size ``policy`` is trained at (this one with its ``policy_overrides``)."""
+        return replace(self, **dict(dict(self.policy_overrides).get(policy, ())))
+
+
+# the policies trained by PPO alone from another's final model: ego-localization from
+# GT-localization (its goal from the odometer instead), and the noisy ones from their noiseless
+# counterparts (re-trained under the noise, as the paper's re-trained policies)
+_WARM_STARTS = (("ego", "gt"), ("gt_noisy", "gt"), ("none_noisy", "none"), ("ego_noisy", "ego"))
+_PPO_FINE_TUNE = (("learning_rate", 1e-4), ("clip_range", 0.1), ("ent_coef", 0.0))
 
 SIZES = {
-    # behaviour cloning + DAgger only (no PPO): the most navigation per CPU minute
+    # cloning + DAgger, then PPO for every policy (those of _WARM_STARTS by PPO alone from their
+    # parent), PPO on the fast path, most of it for the GT policy that three others start from;
+    # odometers with geometric inputs: within 2 hours on 2 CPU cores
     "quick": ReproduceSize(pairs_per_scene=250, val_pairs_per_scene=40, vo_epochs=8, bc_episodes=400,
-                           dagger_iters=2, dagger_episodes=200, ppo_timesteps=0, eval_episodes=100,
-                           bc_epochs=5, dagger_max_steps=300),
+                           dagger_iters=2, dagger_episodes=200, ppo_timesteps=150_000, eval_episodes=200,
+                           bc_epochs=5, dagger_max_steps=300, critic_warmup_steps=20_000,
+                           ppo_overrides=_PPO_FINE_TUNE, ppo_envs=16, vec_env="batched", ppo_workers=2,
+                           vec_localization=True, vo_kwargs=(("geometric_inputs", True), ("refine_iterations", 6)),
+                           warm_starts=_WARM_STARTS,
+                           policy_overrides=(
+                               ("gt", (("bc_episodes", 1000), ("dagger_iters", 3), ("dagger_episodes", 300),
+                                       ("ppo_timesteps", 500_000))),
+                               ("ego", (("ppo_timesteps", 300_000),)),
+                               ("gt_noisy", (("ppo_timesteps", 200_000),)),
+                               ("ego_noisy", (("ppo_timesteps", 200_000),)),
+                               ("none_noisy", (("ppo_timesteps", 100_000),)))),
     # a few minutes: checks that every stage runs (numbers meaningless)
     "smoke": ReproduceSize(pairs_per_scene=24, val_pairs_per_scene=8, vo_epochs=1, bc_episodes=3,
                            dagger_iters=1, dagger_episodes=2, ppo_timesteps=256, eval_episodes=2,
                            resolution=40, vo_scenes=2, train_split="tiny", eval_split="tiny",
-                           bc_epochs=1, dagger_epochs=1),
+                           bc_epochs=1, dagger_epochs=1, vo_kwargs=(("geometric_inputs", True),),
+                           warm_starts=_WARM_STARTS),
     # the bundled gt_policy's recipe (cloning, then PPO with a critic warm-up), longer, PPO on the
     # fast path (16 envs in 2 batched workers, the odometer batched over them)
     "full": ReproduceSize(pairs_per_scene=1000, val_pairs_per_scene=150, vo_epochs=30, bc_episodes=2000,
@@ -172,6 +214,15 @@ _ODOMETER_PRESET = {"noiseless": "habitat2019", "noisy": "noisy"}
 _SETTINGS = ("noiseless", "noisy")
 
 
+def _needed_policies(tables: Sequence[str], sz: ReproduceSize) -> set[str]:
+    """The policies the rows of ``tables`` evaluate, with the policies they start from."""
+    needed = {row[1] for t in tables for row in _ROWS[t]} - {"classic"}
+    for name in list(needed):
+        while (name := sz.parent(name)) is not None:
+            needed.add(name)
+    return needed
+
+
 def _log(msg: str) -> None:
     print(f"[reproduce {time.strftime('%H:%M:%S')}] {msg}", flush=True)
 
@@ -202,7 +253,7 @@ def _train_odometer(out: Path, setting: str, size: ReproduceSize, progress: bool
     _log(f"training the {setting} odometer -> {ckpt}")
     ckpt.parent.mkdir(parents=True, exist_ok=True)
     train_odometer(out / "egomotion" / setting, ckpt, model="paper", epochs=size.vo_epochs, seed=0,
-                   progress=progress, log_dir=out / "tb" / f"odometer_{setting}")
+                   progress=progress, log_dir=out / "tb" / f"odometer_{setting}", **dict(size.vo_kwargs))
 
 
 def _odometer(out: Path, setting: str, size: ReproduceSize, progress: bool, workers: dict[str, Any]) -> Path:
@@ -246,7 +297,7 @@ def _policy(out: Path, spec: tuple, size: ReproduceSize, odometers: dict[str, Pa
     final = out / "policies" / spec[0] / "final_model.zip"
     if final.exists():
         return final
-    return _train_policy(out / "policies" / spec[0], spec, size, odometers, progress)
+    return _train_policy(out, out / "policies" / spec[0], spec, size, odometers, progress)
 
 
 def _policy_stage(out: Path, spec: tuple, size: ReproduceSize, odometers: dict[str, Path]) -> Path:
@@ -257,27 +308,33 @@ def _policy_stage(out: Path, spec: tuple, size: ReproduceSize, odometers: dict[s
     if (run_dir / "final_model.zip").exists():
         return run_dir / "final_model.zip"
     tmp = run_dir.with_name(f".{spec[0]}.partial")
-    _train_policy(tmp, spec, size, odometers, False)  # its final model is not atomic: train (or resume)
+    _train_policy(out, tmp, spec, size, odometers, False)  # its final model is not atomic: train (or resume)
     if run_dir.exists():  # an unfinished local run's folder (no final model)
         shutil.rmtree(run_dir)
     os.replace(tmp, run_dir)
     return run_dir / "final_model.zip"
 
 
-def _train_policy(run_dir: Path, spec: tuple, size: ReproduceSize, odometers: dict[str, Path],
+def _train_policy(out: Path, run_dir: Path, spec: tuple, size: ReproduceSize, odometers: dict[str, Path],
                   progress: bool) -> Path:
+    """Train the policy of ``spec`` in ``run_dir``: cloned from the expert, or, with a parent in
+    ``size.warm_starts``, started from the parent's final model in ``out``; then PPO."""
     from sb3_egonav.pipelines.train_policy import train_policy
 
     name, preset, localization, aux, odo = spec
-    _log(f"policy {name} ({preset}, localization={localization}, aux={aux})")
+    parent, size = size.parent(name), size.for_policy(name)
+    init_from = None if parent is None else out / "policies" / parent / "final_model.zip"
+    _log(f"policy {name} ({preset}, localization={localization}, aux={aux}"
+         + (f", from policy {parent})" if parent else ")"))
     return train_policy(
+        init_from=init_from,
         localization=localization,
         preset=preset,
         total_timesteps=size.ppo_timesteps,
         n_envs=size.ppo_envs or size.n_envs,
         odometer=str(odometers[odo]) if odo else None,
         aux=aux,
-        warm_start_bc_episodes=size.bc_episodes,
+        warm_start_bc_episodes=size.bc_episodes if parent is None else 0,
         bc_kwargs={"epochs": size.bc_epochs, "dagger_iters": size.dagger_iters,
                    "dagger_episodes": size.dagger_episodes, "dagger_epochs": size.dagger_epochs,
                    "beta": size.dagger_beta, "dagger_max_steps": size.dagger_max_steps,
@@ -385,7 +442,7 @@ def reproduce(
     t0 = time.time()
     timings = _Timings(out / "timings.json")
     odometers = {s: out / "odometers" / f"{s}.pt" for s in _SETTINGS}
-    needed = {row[1] for t in tables for row in _ROWS[t]} - {"classic"}
+    needed = _needed_policies(tables, sz)
     policies = {spec[0]: out / "policies" / spec[0] / "final_model.zip" for spec in _POLICIES if spec[0] in needed}
     eval_kw: dict[str, Any] | None = None
     if backend == "ray":  # every stage a Ray task (where the workers' folder may be another); the
@@ -456,11 +513,11 @@ def _ray_stages(out: Path, sz: ReproduceSize, tables: Sequence[str], n_eval: int
     def unfinished(*names: str) -> tuple[str, ...]:
         return tuple(n for n in names if n in planned)
 
-    needed = {row[1] for t in tables for row in _ROWS[t]}
-    policies = {spec[0]: out / "policies" / spec[0] / "final_model.zip" for spec in _POLICIES if spec[0] in needed}
-    for spec in _POLICIES:
+    policies = {spec[0]: out / "policies" / spec[0] / "final_model.zip" for spec in _POLICIES
+                if spec[0] in _needed_policies(tables, sz)}
+    for spec in _POLICIES:  # a policy after its parent
         if spec[0] in policies and not policies[spec[0]].exists():
-            needs = unfinished(f"odometer {spec[4]}") if spec[4] else ()
+            needs = unfinished(f"odometer {spec[4]}" if spec[4] else "", f"policy {sz.parent(spec[0])}")
             stages.append(Stage(f"policy {spec[0]}", _policy_stage, (out, spec, sz, odometers), needs, sz.n_envs))
             planned.add(stages[-1].name)
     for table in tables:

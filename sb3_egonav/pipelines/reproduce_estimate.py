@@ -40,6 +40,7 @@ from sb3_egonav.pipelines.reproduce import (
     TABLES,
     ReproduceSize,
     _check_tables,
+    _needed_policies,
     _resolve_size,
 )
 from sb3_egonav.pipelines.train_odometer import train_odometer
@@ -99,6 +100,13 @@ def _eval_kind(agent: str, odometer: str | None) -> str:
     return "gicp" if odometer.endswith("+gicp") else "odometer"
 
 
+def _clone_work(sz: ReproduceSize) -> dict[str, float]:
+    """The cloning's work at ``sz``: expert and DAgger episodes, and episode-epochs of training."""
+    n, per_round = sz.bc_episodes, sz.dagger_episodes or sz.bc_episodes
+    epochs = sz.bc_epochs * n + sum(sz.dagger_epochs * (n + i * per_round) for i in range(1, sz.dagger_iters + 1))
+    return {"expert_episodes": n, "dagger_episodes": sz.dagger_iters * per_round, "clone_episode_epochs": epochs}
+
+
 def stage_work(size: str | ReproduceSize, tables: Sequence[str] = TABLES, eval_episodes: int | None = None
                ) -> list[StageWork]:
     """The work of every stage of :func:`~sb3_egonav.pipelines.reproduce.reproduce` at ``size``.
@@ -111,14 +119,13 @@ def stage_work(size: str | ReproduceSize, tables: Sequence[str] = TABLES, eval_e
     train, val = _pairs(sz)
     work = [StageWork(f"odometer {s}", {"collect_pairs": train + val, "vo_pair_epochs": (train + val) * sz.vo_epochs})
             for s in _SETTINGS]
-    needed = {row[1] for t in tables for row in _ROWS[t]}
-    n, per_round = sz.bc_episodes, sz.dagger_episodes or sz.bc_episodes
-    clone = sz.bc_epochs * n + sum(sz.dagger_epochs * (n + i * per_round) for i in range(1, sz.dagger_iters + 1))
+    needed = _needed_policies(tables, sz)
     for name, _preset, localization, _aux, _odo in _POLICIES:
-        if name in needed:
+        if name in needed:  # a policy warm-started from another one is not cloned
             ppo = "ppo_steps_odometer" if localization == "ego" else "ppo_steps"
-            work.append(StageWork(f"policy {name}", {"expert_episodes": n, "dagger_episodes": sz.dagger_iters * per_round,
-                                                     "clone_episode_epochs": clone, ppo: sz.ppo_timesteps}))
+            own = sz.for_policy(name)
+            clone = _clone_work(own) if sz.parent(name) is None else {}
+            work.append(StageWork(f"policy {name}", {**clone, ppo: own.ppo_timesteps}))
     episodes = sz.eval_episodes if eval_episodes is None else int(eval_episodes)
     for table in tables:
         for label, agent, _loc, odo, _extra in _ROWS[table]:
@@ -277,7 +284,7 @@ def _probe_odometer(p: _Probe, pairs: int) -> None:
     def run(epochs: int) -> float:
         start = time.perf_counter()
         train_odometer(data, p.root / f"vo{epochs}.pt", model="paper", epochs=epochs, seed=0, progress=False,
-                       device=p.device)
+                       device=p.device, **dict(p.size.vo_kwargs))
         return time.perf_counter() - start
 
     p.seconds["vo_pair_epochs"] = _difference(run, 1, lambda epochs: float(epochs * n_pairs))

@@ -8,9 +8,10 @@ from dataclasses import replace
 
 from sb3_egonav.pipelines import reproduce as module
 
-# the smoke size, smaller: one house of VO data, one cloned episode, no DAgger or PPO, 2 episodes
+# the smoke size, smaller: one house of VO data, one cloned episode per policy (none started
+# from another: without PPO there is nothing to train from one), no DAgger or PPO, 2 episodes
 TINY = replace(module.SIZES["smoke"], pairs_per_scene=8, val_pairs_per_scene=4, bc_episodes=1, dagger_iters=0,
-               ppo_timesteps=0, eval_episodes=2, resolution=40, vo_scenes=1, n_envs=1)
+               ppo_timesteps=0, eval_episodes=2, resolution=40, vo_scenes=1, n_envs=1, warm_starts=())
 # three rows: a policy without localization, one with the noiseless odometer (it waits for that
 # odometer), one with GT localization
 ROWS = {"noiseless": [r for r in module._ROWS["noiseless"]

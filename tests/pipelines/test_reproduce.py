@@ -22,6 +22,19 @@ def test_sizes_and_rows_are_consistent():
         assert {k for k, _ in size.ppo_overrides} <= ppo_args
         assert size.vec_env in ("subproc", "dummy", "batched") and (size.ppo_envs or size.n_envs) >= 1
     policies = {p[0] for p in _POLICIES}
+    from dataclasses import fields, replace
+
+    names = {f.name for f in fields(SIZES["quick"])}
+    for size in SIZES.values():
+        assert {name for pair in size.warm_starts for name in pair} <= policies
+        for name, overrides in size.policy_overrides:
+            assert name in policies and {k for k, _ in overrides} <= names - {"policy_overrides", "warm_starts"}
+            assert size.for_policy(name).critic_warmup_steps < size.for_policy(name).ppo_timesteps
+    quick = SIZES["quick"]
+    assert quick.for_policy("gt").ppo_timesteps == 500_000 and quick.for_policy("gt").eval_episodes == 200
+    assert quick.for_policy("aux_goal") == quick
+    with pytest.raises(ValueError, match="'ego' starts from 'gt'.*needs ppo_timesteps > 0"):
+        replace(quick, policy_overrides=(("ego", (("ppo_timesteps", 0),)),))
     for rows in _ROWS.values():
         for _, agent, loc, odo, _ in rows:
             assert agent == "classic" or agent in policies
@@ -39,6 +52,37 @@ def test_odometer_spec_of_a_row(tmp_path):
     assert _odometer_spec(odos, None) is None
     assert _odometer_spec(odos, "noisy") == str(tmp_path / "noisy.pt")
     assert _odometer_spec(odos, "noisy+gicp") == str(tmp_path / "noisy.pt") + "+gicp"
+
+
+def test_warm_started_policies_need_their_parents():
+    from sb3_egonav.pipelines.reproduce import _needed_policies
+
+    quick = SIZES["quick"]
+    assert quick.parent("ego_noisy") == "ego" and quick.parent("gt") is None
+    # the noisy table evaluates ego_noisy, which starts from ego, which starts from gt
+    assert _needed_policies(["noisy"], quick) == {"none", "none_noisy", "ego", "ego_noisy", "gt", "gt_noisy"}
+    assert _needed_policies(["noisy"], SIZES["full"]) == _needed_policies(["noisy"], quick)
+    names = [p[0] for p in _POLICIES]  # the local backend trains them in this order
+    for child, parent in quick.warm_starts:
+        assert names.index(parent) < names.index(child)
+
+
+def test_a_warm_started_policy_is_trained_by_ppo_from_its_parent(tmp_path, monkeypatch):
+    from sb3_egonav.pipelines import train_policy as module
+    from sb3_egonav.pipelines.reproduce import _train_policy
+
+    calls: dict = {}
+    monkeypatch.setattr(module, "train_policy", lambda **kw: calls.setdefault(kw["out_dir"].name, kw))
+    odometers = {"noiseless": tmp_path / "odometers" / "noiseless.pt"}
+    specs = {p[0]: p for p in _POLICIES}
+    for name in ("gt", "ego"):
+        _train_policy(tmp_path, tmp_path / "policies" / name, specs[name], SIZES["quick"], odometers, False)
+    gt, ego = calls["gt"], calls["ego"]
+    assert gt["init_from"] is None and gt["warm_start_bc_episodes"] == 1000 and gt["bc_kwargs"]["dagger_iters"] == 3
+    assert ego["init_from"] == tmp_path / "policies" / "gt" / "final_model.zip"
+    assert ego["warm_start_bc_episodes"] == 0 and ego["odometer"] == str(odometers["noiseless"])
+    assert ego["vec_localization"] and not gt["vec_localization"]
+    assert (gt["total_timesteps"], ego["total_timesteps"]) == (500_000, 300_000)
 
 
 def test_bad_arguments(tmp_path):
@@ -69,7 +113,9 @@ class _Stages:
     def policy(self, out, spec, *args):
         return out / "policies" / spec[0] / "final_model.zip"
 
-    def train_policy(self, run_dir, spec, *args):
+    def train_policy(self, out, run_dir, spec, size, *args):
+        parent = size.parent(spec[0])  # a warm-started policy only after its parent is done
+        assert parent is None or (out / "policies" / parent / "final_model.zip").read_text() == "policy"
         run_dir.mkdir(parents=True)
         (run_dir / "final_model.zip").write_text("policy")
         return run_dir / "final_model.zip"
@@ -116,7 +162,9 @@ def test_the_ray_plan_of_an_empty_folder_and_of_a_partly_done_one(tmp_path):
     assert {n for n in plan if n.startswith("policy ")} == {f"policy {p}" for p in policies}
     assert len([n for n in plan if n.startswith("eval ")]) == len(_ROWS["noiseless"]) + len(_ROWS["noisy"])
     assert plan["odometer noisy"].fn is _odometer_stage and plan["odometer noisy"].needs == ()
-    assert plan["policy ego"].needs == ("odometer noiseless",) and plan["policy ego_noisy"].needs == ("odometer noisy",)
+    assert plan["policy ego"].needs == ("odometer noiseless", "policy gt")
+    assert plan["policy ego_noisy"].needs == ("odometer noisy", "policy ego")
+    assert plan["policy gt_noisy"].needs == ("policy gt",) and plan["policy none_noisy"].needs == ("policy none",)
     assert plan["policy gt"].needs == () and plan["policy gt"].num_cpus == SIZES["smoke"].n_envs
     assert plan["eval noiseless: classic (mapping + planning, VO)"].needs == ("odometer noiseless",)
     assert plan["eval noisy: estimated, re-trained odometer + policy"].needs == ("policy ego_noisy", "odometer noisy")

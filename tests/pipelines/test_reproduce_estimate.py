@@ -24,7 +24,12 @@ def test_the_work_of_every_stage():
     clone = 4 * 5 + 2 * (5 + 3) + 2 * (5 + 6)
     assert work["policy gt"] == {"expert_episodes": 5, "dagger_episodes": 6, "clone_episode_epochs": clone,
                                  "ppo_steps": 1000}
-    assert work["policy ego_noisy"]["ppo_steps_odometer"] == 1000 and "ppo_steps" not in work["policy ego_noisy"]
+    # warm-started from another policy (the smoke size's warm starts): PPO only, no cloning
+    assert work["policy ego_noisy"] == {"ppo_steps_odometer": 1000} and work["policy gt_noisy"] == {"ppo_steps": 1000}
+    assert work["policy none"]["clone_episode_epochs"] == clone
+    full = {w.stage: w.units for w in est.stage_work(replace(SIZE, warm_starts=()))}
+    assert full["policy ego_noisy"] == {"expert_episodes": 5, "dagger_episodes": 6, "clone_episode_epochs": clone,
+                                        "ppo_steps_odometer": 1000}
     assert work["eval noisy: estimated, classic (re-trained odometer)"] == {"eval_episodes:classic": 7}
     assert work["eval noiseless: GT-localization"] == {"eval_episodes:policy": 7}
     assert work["eval noisy: estimated, re-trained odometer + policy"] == {"eval_episodes:odometer": 7}

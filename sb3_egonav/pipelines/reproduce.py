@@ -140,7 +140,7 @@ SIZES = {
     # cloning + DAgger, then PPO for every policy (those of _WARM_STARTS by PPO alone from their
     # parent), PPO on the fast path, most of it for the GT policy that three others start from;
     # odometers with geometric inputs: within 2 hours on 2 CPU cores
-    "quick": ReproduceSize(pairs_per_scene=250, val_pairs_per_scene=40, vo_epochs=8, bc_episodes=400,
+    "quick": ReproduceSize(pairs_per_scene=750, val_pairs_per_scene=40, vo_epochs=12, bc_episodes=400,
                            dagger_iters=2, dagger_episodes=200, ppo_timesteps=150_000, eval_episodes=200,
                            bc_epochs=5, dagger_max_steps=300, critic_warmup_steps=20_000,
                            ppo_overrides=_PPO_FINE_TUNE, ppo_envs=16, vec_env="batched", ppo_workers=2,

@@ -117,7 +117,7 @@ class ReproduceSize:
 
     def __post_init__(self) -> None:
         for child, parent in self.warm_starts:  # (for_policy would make a size: checked again)
-            if dict(dict(self.policy_overrides).get(child, ())).get("ppo_timesteps", self.ppo_timesteps) <= 0:
+            if self._overrides(child).get("ppo_timesteps", self.ppo_timesteps) <= 0:
                 raise ValueError(f"policy {child!r} starts from {parent!r}'s final model and is trained by PPO "
                                  "alone: it needs ppo_timesteps > 0")
 
@@ -125,9 +125,12 @@ class ReproduceSize:
         """The policy whose final model ``policy`` starts from (``None``: cloned from the expert)."""
         return dict(self.warm_starts).get(policy)
 
+    def _overrides(self, policy: str) -> dict[str, Any]:
+        return dict(dict(self.policy_overrides).get(policy, ()))
+
     def for_policy(self, policy: str) -> ReproduceSize:
         """The size ``policy`` is trained at (this one with its ``policy_overrides``)."""
-        return replace(self, **dict(dict(self.policy_overrides).get(policy, ())))
+        return replace(self, **self._overrides(policy))
 
 
 # the policies trained by PPO alone from another's final model: ego-localization from
@@ -513,11 +516,14 @@ def _ray_stages(out: Path, sz: ReproduceSize, tables: Sequence[str], n_eval: int
     def unfinished(*names: str) -> tuple[str, ...]:
         return tuple(n for n in names if n in planned)
 
-    policies = {spec[0]: out / "policies" / spec[0] / "final_model.zip" for spec in _POLICIES
-                if spec[0] in _needed_policies(tables, sz)}
+    needed = _needed_policies(tables, sz)
+    policies = {spec[0]: out / "policies" / spec[0] / "final_model.zip" for spec in _POLICIES if spec[0] in needed}
     for spec in _POLICIES:  # a policy after its parent
         if spec[0] in policies and not policies[spec[0]].exists():
-            needs = unfinished(f"odometer {spec[4]}" if spec[4] else "", f"policy {sz.parent(spec[0])}")
+            reads = [f"odometer {spec[4]}"] if spec[4] else []
+            if sz.parent(spec[0]) is not None:
+                reads.append(f"policy {sz.parent(spec[0])}")
+            needs = unfinished(*reads)
             stages.append(Stage(f"policy {spec[0]}", _policy_stage, (out, spec, sz, odometers), needs, sz.n_envs))
             planned.add(stages[-1].name)
     for table in tables:

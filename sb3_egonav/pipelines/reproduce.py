@@ -3,7 +3,10 @@
 ``sb3-egonav reproduce OUT [--size quick|full]`` runs every stage in order and skips the stages
 whose artifacts already exist in ``OUT``, so an interrupted run resumes where it stopped:
 
-1. egomotion datasets (noiseless ``habitat2019`` and ``noisy``) and one odometer for each;
+1. egomotion datasets (noiseless ``habitat2019`` and ``noisy``) and one odometer for each, each
+   trained from random weights on its own dataset (the re-trained odometer of the noisy table);
+   at ``quick`` exported flip-averaged with 4 refinement passes (``vo_export``), as the bundled
+   ones, and used so by the policies and the rows;
 2. policies (recurrent policies cloned from the shortest-path expert with DAgger rounds, then
    fine-tuned with PPO, the first steps training only the critic):
    GT-localization, ego-localization (the noiseless odometer in the loop while training),
@@ -25,8 +28,9 @@ learned agents share one recipe, sized by ``--size``):
   = the noiseless ego-localization policy, + old odometer; old policy + re-trained odometer, the
   hot-swap; re-trained odometer + re-trained policy; dead-reckoning; classic with the re-trained
   odometer); GT-localization (old / re-trained).
-* beyond the paper, in both tables: the ego-localization policy with its odometer's estimate
-  refined by registering the two depth frames (GICP, odometer ``"<checkpoint>+gicp"``).
+* beyond the paper, in both tables (at sizes with ``beyond_paper``, not ``quick``): the
+  ego-localization policy with its odometer's estimate refined by registering the two depth
+  frames (GICP, odometer ``"<checkpoint>+gicp"``).
 
 With ``backend="ray"`` (``reproduce --ray [ADDRESS]``) every stage not done yet is a Ray task
 (``sb3_egonav.pipelines.ray_stages``), on this machine or a cluster, started as soon as the
@@ -70,6 +74,7 @@ from sb3_egonav.agents.classic import ClassicAgent
 from sb3_egonav.evaluation.evaluate import BACKENDS, evaluate
 from sb3_egonav.evaluation.records import format_table, read_records
 from sb3_egonav.fileio import atomic_write_bytes
+from sb3_egonav.odometry.export import export_odometer
 from sb3_egonav.pipelines.collect import collect_splits
 from sb3_egonav.pipelines.ray_stages import Stage, run_stages
 from sb3_egonav.tasks.splits import get_navgrid
@@ -109,11 +114,17 @@ class ReproduceSize:
     eval_split: str = "val"
     # extra train_odometer arguments (e.g. geometric inputs)
     vo_kwargs: tuple[tuple[str, Any], ...] = ()
+    # the inference defaults each trained odometer is exported with (export_odometer's
+    # flip_average, refine_iterations), as the policies and rows then use it; () keeps it as trained
+    vo_export: tuple[tuple[str, Any], ...] = ()
     # (policy, the policy it starts from): trained by PPO alone from that policy's final model,
     # without cloning of its own
     warm_starts: tuple[tuple[str, str], ...] = ()
     # (policy, ((field, value), ...)): the size's fields that differ for that policy's training
     policy_overrides: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = ()
+    # whether the tables have the rows beyond the paper (the odometer refined by depth
+    # registration, +gicp: the slowest rows to evaluate)
+    beyond_paper: bool = True
 
     def __post_init__(self) -> None:
         for child, parent in self.warm_starts:  # (for_policy would make a size: checked again)
@@ -138,17 +149,20 @@ class ReproduceSize:
 # counterparts (re-trained under the noise, as the paper's re-trained policies)
 _WARM_STARTS = (("ego", "gt"), ("gt_noisy", "gt"), ("none_noisy", "none"), ("ego_noisy", "ego"))
 _PPO_FINE_TUNE = (("learning_rate", 1e-4), ("clip_range", 0.1), ("ent_coef", 0.0))
+# the bundled odometers' inference defaults: flip-averaged, 4 refinement passes
+_VO_EXPORT = (("flip_average", True), ("refine_iterations", 4))
 
 SIZES = {
     # cloning + DAgger, then PPO for every policy (those of _WARM_STARTS by PPO alone from their
     # parent), PPO on the fast path, most of it for the GT policy that three others start from;
-    # odometers with geometric inputs: within 2 hours on 2 CPU cores
-    "quick": ReproduceSize(pairs_per_scene=750, val_pairs_per_scene=40, vo_epochs=12, bc_episodes=400,
-                           dagger_iters=2, dagger_episodes=200, ppo_timesteps=150_000, eval_episodes=200,
+    # odometers with geometric inputs; 400 episodes a row (what parts the neighbours' intervals
+    # on val), without the rows beyond the paper: within 2 hours on 2 CPU cores
+    "quick": ReproduceSize(pairs_per_scene=750, val_pairs_per_scene=40, vo_epochs=25, bc_episodes=400,
+                           dagger_iters=2, dagger_episodes=200, ppo_timesteps=150_000, eval_episodes=400,
                            bc_epochs=5, dagger_max_steps=300, critic_warmup_steps=20_000,
                            ppo_overrides=_PPO_FINE_TUNE, ppo_envs=16, vec_env="batched", ppo_workers=2,
                            vec_localization=True, vo_kwargs=(("geometric_inputs", True), ("refine_iterations", 6)),
-                           warm_starts=_WARM_STARTS,
+                           vo_export=_VO_EXPORT, warm_starts=_WARM_STARTS, beyond_paper=False,
                            policy_overrides=(
                                ("gt", (("bc_episodes", 1000), ("dagger_iters", 3), ("dagger_episodes", 300),
                                        ("ppo_timesteps", 500_000))),
@@ -161,7 +175,7 @@ SIZES = {
                            dagger_iters=1, dagger_episodes=2, ppo_timesteps=256, eval_episodes=2,
                            resolution=40, vo_scenes=2, train_split="tiny", eval_split="tiny",
                            bc_epochs=1, dagger_epochs=1, vo_kwargs=(("geometric_inputs", True),),
-                           warm_starts=_WARM_STARTS),
+                           vo_export=_VO_EXPORT, warm_starts=_WARM_STARTS),
     # the bundled gt_policy's recipe (cloning, then PPO with a critic warm-up), longer, PPO on the
     # fast path (16 envs in 2 batched workers, the odometer batched over them)
     "full": ReproduceSize(pairs_per_scene=1000, val_pairs_per_scene=150, vo_epochs=30, bc_episodes=2000,
@@ -210,6 +224,8 @@ _ROWS = {
         ("GT-localization, re-trained policy", "gt_noisy", "gt", None, {}),
     ],
 }
+# the rows beyond the paper (made where ReproduceSize.beyond_paper)
+_BEYOND_PAPER = frozenset(row[0] for rows in _ROWS.values() for row in rows if row[0].endswith("(beyond the paper)"))
 #: The tables :func:`reproduce` can make.
 TABLES = tuple(_ROWS)
 _TABLE_PRESET = {"noiseless": "habitat2019", "noisy": "noisy"}
@@ -217,9 +233,14 @@ _ODOMETER_PRESET = {"noiseless": "habitat2019", "noisy": "noisy"}
 _SETTINGS = ("noiseless", "noisy")
 
 
+def _rows(table: str, sz: ReproduceSize) -> list[tuple]:
+    """The rows of ``table`` at the size ``sz``."""
+    return [row for row in _ROWS[table] if sz.beyond_paper or row[0] not in _BEYOND_PAPER]
+
+
 def _needed_policies(tables: Sequence[str], sz: ReproduceSize) -> set[str]:
     """The policies the rows of ``tables`` evaluate, with the policies they start from."""
-    needed = {row[1] for t in tables for row in _ROWS[t]} - {"classic"}
+    needed = {row[1] for t in tables for row in _rows(t, sz)} - {"classic"}
     for name in list(needed):
         while (name := sz.parent(name)) is not None:
             needed.add(name)
@@ -257,6 +278,14 @@ def _train_odometer(out: Path, setting: str, size: ReproduceSize, progress: bool
     ckpt.parent.mkdir(parents=True, exist_ok=True)
     train_odometer(out / "egomotion" / setting, ckpt, model="paper", epochs=size.vo_epochs, seed=0,
                    progress=progress, log_dir=out / "tb" / f"odometer_{setting}", **dict(size.vo_kwargs))
+    _finish_odometer(ckpt, size)
+
+
+def _finish_odometer(ckpt: Path, size: ReproduceSize) -> None:
+    """Give a trained odometer checkpoint the size's inference defaults (``vo_export``), in place
+    (its training state, while still there, resumes and finishes the same way)."""
+    if size.vo_export:
+        export_odometer(ckpt, ckpt, **dict(size.vo_export))
 
 
 def _odometer(out: Path, setting: str, size: ReproduceSize, progress: bool, workers: dict[str, Any]) -> Path:
@@ -382,6 +411,16 @@ def _evaluate_row(out: Path, table: str, row: tuple, sz: ReproduceSize, n_eval: 
 
 
 
+def _row_result(out: Path, table: str, label: str, n_eval: int) -> dict[str, Any] | None:
+    """A row's aggregate if it was made over ``n_eval`` episodes (one over another count, e.g.
+    before ``eval_episodes`` was raised, is evaluated again: its records resume)."""
+    path = out / "eval" / table / f"{_slug(label)}.json"
+    if not path.exists():
+        return None
+    aggregate = json.loads(path.read_text())
+    return aggregate if int(aggregate["success"]["n"]) == n_eval else None
+
+
 def _resolve_size(size: str | ReproduceSize) -> ReproduceSize:
     """The :class:`ReproduceSize` of a size name (or the size itself).
 
@@ -463,10 +502,10 @@ def reproduce(
     results: dict[str, str] = {}
     for table in tables:
         rows: dict[str, Any] = {}
-        for row in _ROWS[table]:
-            agg_path = out / "eval" / table / f"{_slug(row[0])}.json"
-            if agg_path.exists():
-                rows[row[0]] = json.loads(agg_path.read_text())
+        for row in _rows(table, sz):
+            done = _row_result(out, table, row[0], n_eval)
+            if done is not None:
+                rows[row[0]] = done
             elif eval_kw is None:
                 raise RuntimeError(f"the Ray stages left no result for row {row[0]!r} of {table}")
             else:  # each episode is kept in the row's records as it ends: an interrupted row resumes
@@ -527,8 +566,8 @@ def _ray_stages(out: Path, sz: ReproduceSize, tables: Sequence[str], n_eval: int
             stages.append(Stage(f"policy {spec[0]}", _policy_stage, (out, spec, sz, odometers), needs, sz.n_envs))
             planned.add(stages[-1].name)
     for table in tables:
-        for row in _ROWS[table]:
-            if (out / "eval" / table / f"{_slug(row[0])}.json").exists():
+        for row in _rows(table, sz):
+            if _row_result(out, table, row[0], n_eval) is not None:
                 continue
             needs = unfinished(f"policy {row[1]}", f"odometer {(row[3] or '').partition('+')[0]}")
             args = (out, table, row, sz, n_eval, odometers, policies, {"n_workers": n_workers, "progress": False})

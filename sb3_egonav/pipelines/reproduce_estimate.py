@@ -35,13 +35,14 @@ from sb3_egonav.odometry.dataset import SPLITS as DATA_SPLITS
 from sb3_egonav.pipelines.collect import ENV_SPLIT_OF, collect_egomotion
 from sb3_egonav.pipelines.reproduce import (
     _POLICIES,
-    _ROWS,
     _SETTINGS,
     TABLES,
     ReproduceSize,
     _check_tables,
+    _finish_odometer,
     _needed_policies,
     _resolve_size,
+    _rows,
 )
 from sb3_egonav.pipelines.train_odometer import train_odometer
 from sb3_egonav.pipelines.train_policy import train_policy
@@ -128,7 +129,7 @@ def stage_work(size: str | ReproduceSize, tables: Sequence[str] = TABLES, eval_e
             work.append(StageWork(f"policy {name}", {**clone, ppo: own.ppo_timesteps}))
     episodes = sz.eval_episodes if eval_episodes is None else int(eval_episodes)
     for table in tables:
-        for label, agent, _loc, odo, _extra in _ROWS[table]:
+        for label, agent, _loc, odo, _extra in _rows(table, sz):
             work.append(StageWork(f"eval {table}: {label}", {f"eval_episodes:{_eval_kind(agent, odo)}": episodes}))
     return work
 
@@ -289,6 +290,7 @@ def _probe_odometer(p: _Probe, pairs: int) -> None:
 
     p.seconds["vo_pair_epochs"] = _difference(run, 1, lambda epochs: float(epochs * n_pairs))
     p.odometer = p.root / "vo3.pt"
+    _finish_odometer(p.odometer, p.size)  # priced in the loop as the reproduction uses it
 
 
 def _policy_kwargs(p: _Probe) -> dict[str, Any]:

@@ -7,7 +7,16 @@ from types import SimpleNamespace
 
 import pytest
 
-from sb3_egonav.pipelines.reproduce import _POLICIES, _ROWS, SIZES, _odometer_spec, reproduce
+from sb3_egonav.odometry.odometer import Odometer
+from sb3_egonav.pipelines.reproduce import (
+    _POLICIES,
+    _ROWS,
+    SIZES,
+    _odometer_spec,
+    _ray_stages,
+    _rows,
+    reproduce,
+)
 
 
 def test_sizes_and_rows_are_consistent():
@@ -31,7 +40,12 @@ def test_sizes_and_rows_are_consistent():
             assert name in policies and {k for k, _ in overrides} <= names - {"policy_overrides", "warm_starts"}
             assert size.for_policy(name).critic_warmup_steps < size.for_policy(name).ppo_timesteps
     quick = SIZES["quick"]
-    assert quick.for_policy("gt").ppo_timesteps == 500_000 and quick.for_policy("gt").eval_episodes == 200
+    assert quick.for_policy("gt").ppo_timesteps == 500_000 and quick.for_policy("gt").eval_episodes == 400
+    # the rows beyond the paper (+gicp) only at sizes with beyond_paper, the rest in their order
+    for table, rows in _ROWS.items():
+        beyond = [row for row in rows if "+gicp" in (row[3] or "")]
+        assert len(beyond) == 1 and _rows(table, SIZES["smoke"]) == rows
+        assert _rows(table, quick) == [row for row in rows if row not in beyond]
     assert quick.for_policy("aux_goal") == quick
     with pytest.raises(ValueError, match="'ego' starts from 'gt'.*needs ppo_timesteps > 0"):
         replace(quick, policy_overrides=(("ego", (("ppo_timesteps", 0),)),))
@@ -103,12 +117,18 @@ class _Stages:
         self.collections: list[dict] = []
         self.evaluations: list[dict] = []
         self.ray: list[dict] = []
+        self.exports: list[dict] = []
 
     def collect_splits(self, data, **kw) -> None:
         self.collections.append(kw)
 
     def train_odometer(self, data, ckpt, **kw) -> None:
-        ckpt.write_text("odometer")
+        ckpt.write_text("trained odometer")
+
+    def export_odometer(self, src, dst, **kw) -> None:
+        assert src == dst and src.read_text() == "trained odometer"  # in place, once trained
+        dst.write_text("odometer")
+        self.exports.append(kw)
 
     def policy(self, out, spec, *args):
         return out / "policies" / spec[0] / "final_model.zip"
@@ -122,7 +142,7 @@ class _Stages:
 
     def evaluate(self, agent, **kw):
         self.evaluations.append(kw)
-        metric = {"mean": 0.5, "low": 0.4, "high": 0.6, "n": 1}
+        metric = {"mean": 0.5, "low": 0.4, "high": 0.6, "n": kw["n_episodes"]}
         return SimpleNamespace(aggregate={m: metric for m in ("softspl", "spl", "success", "distance_to_goal")})
 
     def run_stages(self, stages, on_done=None, address=None, torch_threads=None):
@@ -145,6 +165,7 @@ def stages(monkeypatch):
     fake = _Stages()
     monkeypatch.setattr(module, "collect_splits", fake.collect_splits)
     monkeypatch.setattr(train_odometer, "train_odometer", fake.train_odometer)
+    monkeypatch.setattr(module, "export_odometer", fake.export_odometer)
     monkeypatch.setattr(module, "_policy", fake.policy)
     monkeypatch.setattr(module, "_train_policy", fake.train_policy)
     monkeypatch.setattr(module, "evaluate", fake.evaluate)
@@ -205,6 +226,21 @@ def test_the_ray_backend_runs_every_stage_as_a_task(tmp_path, stages):
     assert stages.ray[-1]["stages"] == []
 
 
+def test_a_row_made_over_another_episode_count_is_evaluated_again(tmp_path, stages):
+    reproduce(tmp_path, size="smoke", tables=["noiseless"], progress=False)
+    assert {kw["n_episodes"] for kw in stages.evaluations} == {SIZES["smoke"].eval_episodes}
+    first = len(stages.evaluations)
+    # more episodes a row: every row again (its records resume), locally and in the Ray plan
+    plan = {s.name for s in _ray_stages(tmp_path, SIZES["smoke"], ["noiseless"], 5, 1)}
+    assert {n for n in plan if n.startswith("eval ")} == {f"eval noiseless: {r[0]}" for r in _ROWS["noiseless"]}
+    reproduce(tmp_path, size="smoke", eval_episodes=5, tables=["noiseless"], progress=False)
+    assert [kw["n_episodes"] for kw in stages.evaluations[first:]] == [5] * len(_ROWS["noiseless"])
+    # and then not again
+    reproduce(tmp_path, size="smoke", eval_episodes=5, tables=["noiseless"], progress=False)
+    assert len(stages.evaluations) == first + len(_ROWS["noiseless"])
+    assert not {s.name for s in _ray_stages(tmp_path, SIZES["smoke"], ["noiseless"], 5, 1) if s.name.startswith("eval ")}
+
+
 def test_the_ray_stages_replace_what_an_interrupted_local_run_left(tmp_path, stages):
     # a local run stopped while training the noisy odometer and the GT policy
     (tmp_path / "odometers").mkdir()
@@ -223,6 +259,8 @@ def test_the_local_backend_collects_in_two_processes(tmp_path, stages):
     assert [kw.get("backend", "local") for kw in stages.collections] == ["local", "local"]
     assert [kw["n_workers"] for kw in stages.collections] == [2, 2]
     assert {(kw["backend"], kw["ray_address"], kw["n_workers"]) for kw in stages.evaluations} == {("local", None, 1)}
+    # each odometer exported with the size's inference defaults once trained
+    assert stages.exports == [{"flip_average": True, "refine_iterations": 4}] * 2
 
 
 def test_the_command_line_s_ray_flag(tmp_path, monkeypatch):
@@ -248,6 +286,10 @@ def test_smoke_run_writes_both_tables_and_resumes(tmp_path):
         md = (out / f"table_{name}.md").read_text()
         assert "GT-localization" in md and "SoftSPL" in md
         assert (out / f"table_{name}.csv").exists()
+    # the odometers as the policies and rows used them: exported with the size's inference defaults
+    for setting in ("noiseless", "noisy"):
+        odo = Odometer.load(out / "odometers" / f"{setting}.pt")
+        assert odo.flip_average and odo.refine_iterations == 4 and not (out / "odometers" / f"{setting}.pt.train_state").exists()
     # a second call reuses every artifact and gives the same tables
     again = reproduce(out, size="smoke", n_workers=1, progress=False)
     assert again == tables

@@ -177,12 +177,14 @@ SIZES = {
                            bc_epochs=1, dagger_epochs=1, vo_kwargs=(("geometric_inputs", True),),
                            vo_export=_VO_EXPORT, warm_starts=_WARM_STARTS),
     # the bundled gt_policy's recipe (cloning, then PPO with a critic warm-up), longer, PPO on the
-    # fast path (16 envs in 2 batched workers, the odometer batched over them)
+    # fast path (16 envs in 2 batched workers, the odometer batched over them); the bundled
+    # odometers' (geometric inputs, exported flip-averaged)
     "full": ReproduceSize(pairs_per_scene=1000, val_pairs_per_scene=150, vo_epochs=30, bc_episodes=2000,
                           dagger_iters=4, dagger_episodes=800, ppo_timesteps=2_000_000, eval_episodes=994,
                           dagger_max_steps=300, critic_warmup_steps=30_000,
                           ppo_overrides=(("learning_rate", 3e-5), ("clip_range", 0.1), ("ent_coef", 0.0)),
-                          ppo_envs=16, vec_env="batched", ppo_workers=2, vec_localization=True),
+                          ppo_envs=16, vec_env="batched", ppo_workers=2, vec_localization=True,
+                          vo_kwargs=(("geometric_inputs", True), ("refine_iterations", 6)), vo_export=_VO_EXPORT),
 }
 
 # (name, preset, localization, aux, odometer setting used while training)

@@ -116,6 +116,19 @@ def _close(worker: Any) -> None:
         close()
 
 
+@contextlib.contextmanager
+def _torch_threads_kept() -> Iterator[None]:
+    """Torch's thread count of the calling process back as it was once the block ends: a worker
+    factory sets its worker's own (one thread, as in a worker process), which must not outlast an
+    in-process run (a later PPO in the same process ran 1.5x slower)."""
+    before = sys.modules["torch"].get_num_threads() if "torch" in sys.modules else None
+    try:
+        yield
+    finally:
+        if before is not None and sys.modules["torch"].get_num_threads() != before:
+            sys.modules["torch"].set_num_threads(before)
+
+
 class InProcessBackend:
     """Runs the tasks in order with one worker in the calling process."""
 
@@ -123,6 +136,11 @@ class InProcessBackend:
         """See :class:`Backend`. A task's exception passes through (a note names the task)."""
         if not tasks:
             return
+        with _torch_threads_kept():
+            self._run(tasks, make_worker, on_result)
+
+    @staticmethod
+    def _run(tasks: Sequence[Task], make_worker: WorkerFactory, on_result: ResultHandler) -> None:
         worker = make_worker()
         try:
             with threadpool_limits(limits=1, user_api="blas"):  # see _one_thread_per_process

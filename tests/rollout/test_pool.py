@@ -17,7 +17,14 @@ from sb3_egonav.rollout.pool import (
     backend_for,
     run_tasks,
 )
-from tests.rollout.workers import Draws, ExpertEpisodes, ThreadPools, WhoAmI, reference_draws
+from tests.rollout.workers import (
+    Draws,
+    ExpertEpisodes,
+    OneTorchThread,
+    ThreadPools,
+    WhoAmI,
+    reference_draws,
+)
 
 SEED = 11
 KEYS = [(i, j) for i in range(4) for j in range(2)]
@@ -67,6 +74,20 @@ def test_workers_run_every_thread_pool_on_one_thread() -> None:
     before = sorted({p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"})
     assert [r["blas"] for r in run_tasks(tasks, ThreadPools, InProcessBackend())] == [[1], [1]]
     assert sorted({p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}) == before
+
+
+def test_an_in_process_worker_leaves_the_callers_torch_threads() -> None:
+    """A worker built in this process runs with its own thread count, and the caller's comes back
+    after the run (a PPO after an in-process collection would otherwise run on one thread)."""
+    import torch
+
+    original = torch.get_num_threads()
+    try:
+        torch.set_num_threads(3)
+        assert run_tasks([Task((0,)), Task((1,))], OneTorchThread, InProcessBackend()) == [1, 1]
+        assert torch.get_num_threads() == 3
+    finally:
+        torch.set_num_threads(original)
 
 
 def test_max_tasks_per_worker_starts_fresh_processes() -> None:

@@ -111,3 +111,18 @@ class ThreadPools:
 
         return {"torch": torch.get_num_threads(),
                 "blas": sorted({p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"})}
+
+
+class OneTorchThread:
+    """A worker that sets torch to one thread while it is built (as the collection's and the
+    evaluation's workers do) and reports the count its tasks run with."""
+
+    def __init__(self) -> None:
+        import torch
+
+        torch.set_num_threads(1)
+
+    def __call__(self, task: Task) -> int:
+        import torch
+
+        return torch.get_num_threads()

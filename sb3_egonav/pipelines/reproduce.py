@@ -5,8 +5,8 @@ whose artifacts already exist in ``OUT``, so an interrupted run resumes where it
 
 1. egomotion datasets (noiseless ``habitat2019`` and ``noisy``) and one odometer for each, each
    trained from random weights on its own dataset (the re-trained odometer of the noisy table);
-   at ``quick`` exported flip-averaged with 4 refinement passes (``vo_export``), as the bundled
-   ones, and used so by the policies and the rows;
+   at ``quick`` and ``full`` exported flip-averaged with 4 refinement passes (``vo_export``), as
+   the bundled ones, and used so by the policies and the rows;
 2. policies (recurrent policies cloned from the shortest-path expert with DAgger rounds, then
    fine-tuned with PPO, the first steps training only the critic):
    GT-localization, ego-localization (the noiseless odometer in the loop while training),

@@ -120,7 +120,7 @@ def _close(worker: Any) -> None:
 def _torch_threads_kept() -> Iterator[None]:
     """Torch's thread count of the calling process back as it was once the block ends: a worker
     factory sets its worker's own (one thread, as in a worker process), which must not outlast an
-    in-process run (a later PPO in the same process ran 1.5x slower)."""
+    in-process run (the caller's later torch work would run on that one thread)."""
     before = sys.modules["torch"].get_num_threads() if "torch" in sys.modules else None
     try:
         yield

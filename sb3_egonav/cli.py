@@ -689,7 +689,9 @@ def _evaluate_odometer(args: argparse.Namespace) -> int:
 
 
 def _add_export_odometer(p: argparse.ArgumentParser) -> None:
-    p.add_argument("src", help="odometer checkpoint (.pt)")
+    p.add_argument("src", nargs="+",
+                   help="odometer checkpoint (.pt); two or more: the output is their ensemble, "
+                        "which averages their predictions")
     p.add_argument("dst", help="output checkpoint (.pt)")
     flip = p.add_mutually_exclusive_group()
     flip.add_argument("--flip-average", dest="flip", action="store_true", default=None,
@@ -864,7 +866,8 @@ _PIPELINE_COMMANDS: dict[str, tuple[str, str | None, Any]] = {
                           _add_collect_egomotion),
     "train-odometer": ("train a visual odometer on an egomotion dataset", None, _add_train_odometer),
     "evaluate-odometer": ("evaluate a visual odometer (errors, drift)", None, _add_evaluate_odometer),
-    "export-odometer": ("copy an odometer with its inference defaults, without local paths", None,
+    "export-odometer": ("copy an odometer (or an ensemble of several) with its inference defaults, "
+                        "without local paths", None,
                         _add_export_odometer),
     "train-policy": ("train a PointNav policy with RecurrentPPO", None, _add_train_policy),
     "export-policy": ("save a trained model without its optimizer state", None, _add_export_policy),

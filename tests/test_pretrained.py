@@ -246,3 +246,26 @@ def test_bundled_128x72_challenge_odometer_reads_a_camera_of_its_own():
     drift = odometry_drift("pretrained:challenge2021_128x72", preset="challenge2021", n_episodes=3, steps=60, seed=5,
                            odometer_width=128, odometer_height=72)
     assert drift["ego"]["position_error"] < drift["dead_reckoning"]["position_error"] / 3, drift
+
+
+def test_bundled_challenge_ensemble_holds_the_128x72_odometer_and_another():
+    """The challenge2021 ensemble: two 128x72 networks, the first being the bundled
+    challenge2021_128x72's weights, read through the odometer's own camera, and along noisy expert
+    steps in unseen houses it drifts far less than dead reckoning."""
+    import torch
+
+    from sb3_egonav.evaluation.odometry import odometry_drift
+    from sb3_egonav.odometry import EnsembleVO
+
+    ens = load_pretrained("challenge2021_128x72_ens")
+    assert isinstance(ens.model, EnsembleVO) and len(ens.model.members) == 2
+    assert ens.flip_average and ens.refine_iterations == 4
+    single = load_pretrained("challenge2021_128x72")
+    assert ens.contract == single.contract
+    for key, value in single.model.state_dict().items():
+        assert torch.equal(ens.model.members[0].state_dict()[key], value), key
+    assert not torch.equal(ens.model.members[1].state_dict()["encoder.head.out.weight"],
+                           single.model.state_dict()["encoder.head.out.weight"])
+    drift = odometry_drift("pretrained:challenge2021_128x72_ens+manhattan", preset="challenge2021", n_episodes=2,
+                           steps=60, seed=5)
+    assert drift["ego"]["position_error"] < drift["dead_reckoning"]["position_error"] / 3, drift

@@ -23,7 +23,7 @@ import numpy as np
 
 from sb3_egonav.actions import STOP
 from sb3_egonav.geometry import compose, egomotion, wrap_angle
-from sb3_egonav.make import make_env
+from sb3_egonav.make import make_env, with_odometer_camera
 from sb3_egonav.odometry.base import odometer_contract, odometer_view
 from sb3_egonav.odometry.dataset import EgomotionDataset
 from sb3_egonav.odometry.odometer import DeadReckoningOdometer, Odometer
@@ -244,7 +244,9 @@ def odometry_drift(
             collides often) or any agent form of :func:`~sb3_egonav.evaluation.evaluate`
             (``"pretrained:<policy>"``, a ``.zip``, ``"classic"``; a policy acts on the env's
             GT point goal, sampling its actions as evaluation does).
-        **env_overrides: Env configuration overrides.
+        **env_overrides: Env configuration overrides. An odometer checkpoint that reads
+            another resolution than the preset's camera gets a camera of its own, as in
+            :func:`~sb3_egonav.make_env`, unless ``odometer_width`` / ``odometer_height`` are given.
 
     Returns:
         ``{"ego": {...}, "dead_reckoning": {...}, "ratio_position": dr / ego, "episodes": n,
@@ -255,7 +257,7 @@ def odometry_drift(
     """
     if n_episodes < 1 or steps < 1:
         raise ValueError("n_episodes and steps must be >= 1")
-    env = make_env(preset, split, seed=seed, **env_overrides)
+    env = make_env(preset, split, seed=seed, **with_odometer_camera(preset, "ego", odometer, env_overrides))
     try:
         odo = resolve_odometer(odometer, env, device=device)
         if hasattr(odo, "check_compatible"):

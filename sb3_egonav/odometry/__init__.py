@@ -1,4 +1,4 @@
-"""Every odometer (learned VO, oracle, dead reckoning, GICP, keyframe, walls), the VO models
+"""Every odometer (learned VO, ensembles, oracle, dead reckoning, GICP, keyframe, walls), the VO models
 and the egomotion dataset format.
 
 Names are imported lazily, so that the dataset format and the odometers without a network do
@@ -17,6 +17,8 @@ _EXPORTS = {
     "PaperVO": "models",
     "ResNetVO": "models",
     "GeometricInputVO": "models",
+    "EnsembleVO": "models",
+    "ensemble_odometers": "ensemble",
     "NominalWarp": "warp",
     "build_model": "models",
     "default_model_config": "models",

@@ -7,12 +7,16 @@ was fine-tuned from, ``--init-from``), and the inference defaults that
 :meth:`~sb3_egonav.odometry.odometer.Odometer.load` applies (flip averaging, refinement passes
 of a geometric-input model). The bundled odometers are exported this way.
 
-``sb3-egonav export-odometer SRC.pt DST.pt [--flip-average] [--refine-iterations N]``
+Given several checkpoints, the copy is their ensemble (:mod:`sb3_egonav.odometry.ensemble`).
+
+``sb3-egonav export-odometer SRC.pt [SRC.pt ...] DST.pt [--flip-average] [--refine-iterations N]``
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path, PureWindowsPath
+from typing import Any
 
 __all__ = ["export_odometer"]
 
@@ -25,7 +29,7 @@ def _file_name(path: object) -> object:
 
 
 def export_odometer(
-    src: str | Path,
+    src: str | Path | Sequence[str | Path],
     dst: str | Path,
     flip_average: bool | None = None,
     refine_iterations: int | None = None,
@@ -33,28 +37,45 @@ def export_odometer(
     """Write a copy of the odometer checkpoint ``src`` to ``dst`` with its inference defaults.
 
     Args:
-        src: An odometer checkpoint.
+        src: An odometer checkpoint, or a list of two or more: then ``dst`` is their ensemble.
         dst: Output path (parent folders are created).
-        flip_average: Default test-time flip averaging of the copy (``None``: keep ``src``'s).
+        flip_average: Default test-time flip averaging of the copy (``None``: keep the first
+            ``src``'s).
         refine_iterations: Default refinement passes of a geometric-input model (``None``: keep).
 
     Returns:
         The path written.
 
     Raises:
-        FileNotFoundError: ``src`` does not exist.
-        ValueError: ``src`` is not a readable odometer checkpoint, or ``refine_iterations`` does
-            not apply to it.
+        FileNotFoundError: A ``src`` does not exist.
+        ValueError: A ``src`` is not a readable odometer checkpoint, ``refine_iterations`` does
+            not apply to it, or the sources cannot form an ensemble.
     """
     from sb3_egonav.odometry.odometer import Odometer
 
-    odo = Odometer.load(src, flip_average=flip_average, refine_iterations=refine_iterations)
+    sources = [src] if isinstance(src, (str, Path)) else list(src)
+    if not sources:
+        raise ValueError("export_odometer needs at least one source checkpoint")
+    odometers = [
+        _portable(Odometer.load(s, flip_average=flip_average, refine_iterations=refine_iterations))
+        for s in sources
+    ]
+    odo = odometers[0]
+    if len(odometers) > 1:
+        from sb3_egonav.odometry.ensemble import ensemble_odometers
+
+        odo = ensemble_odometers(odometers)
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    return odo.save(dst)
+
+
+def _portable(odo: Any) -> Any:
+    """``odo`` with the file names of its dataset and ``--init-from`` checkpoint, not their paths."""
     odo.trained_on = dict(odo.trained_on)
     if odo.trained_on.get("dataset"):
         odo.trained_on["dataset"] = _file_name(odo.trained_on["dataset"])
     hparams = (odo.train_info or {}).get("hparams")
     if isinstance(hparams, dict) and hparams.get("init_from"):
         odo.train_info = {**odo.train_info, "hparams": {**hparams, "init_from": _file_name(hparams["init_from"])}}
-    dst = Path(dst)
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    return odo.save(dst)
+    return odo

@@ -11,6 +11,8 @@ Two encoders:
 :class:`GeometricInputVO` wraps either with geometric input channels (the source depth warped by a
 reference motion, :mod:`sb3_egonav.odometry.warp`) and iterative refinement from the action's
 nominal motion: the configuration key ``geometry`` (camera and nominal motion) turns it on.
+:class:`EnsembleVO` averages the predictions of several trained networks with one input
+(configuration name ``"ensemble"``, made by ``sb3-egonav export-odometer A.pt B.pt DST.pt``).
 
 Both optionally condition on the action (a learned embedding concatenated to the 512-d
 embedding before the head, as in PointNav-VO) and use dropout before the head. Inputs are
@@ -42,7 +44,10 @@ __all__ = [
     "PaperVO",
     "ResNetVO",
     "GeometricInputVO",
+    "EnsembleVO",
+    "ENSEMBLE",
     "build_model",
+    "ensemble_config",
     "default_model_config",
     "flip_images",
     "flip_actions",
@@ -208,6 +213,8 @@ _MODELS: dict[str, type[nn.Module]] = {"paper": PaperVO, "resnet": ResNetVO}
 #: Index of the source and target depth channels per input kind.
 _DEPTH_CHANNELS = {"depth": (0, 1), "rgbd": (3, 7)}
 #: Configuration keys passed to :class:`~sb3_egonav.odometry.warp.NominalWarp`.
+#: The configuration name of :class:`EnsembleVO`.
+ENSEMBLE = "ensemble"
 _WARP_KEYS = ("residual_scale", "gradient_scale", "max_residual", "max_gradient")
 
 
@@ -333,6 +340,91 @@ class GeometricInputVO(nn.Module):
         return torch.where(use_nominal, self.nominal(actions).to(dt), near)
 
 
+class EnsembleVO(nn.Module):
+    """The mean prediction of several trained networks that read the same input.
+
+    Independently trained odometers err partly independently, so their mean errs less than
+    each (a deep ensemble). Each member keeps its own normalization: its output is rescaled by
+    ``scales[m] = std_m / std`` to the ensemble's (the first member's) before averaging. A
+    geometric-input ensemble refines each member from the same reference (``iterations`` sets
+    every member's passes) and averages the results.
+
+    Args:
+        members: The networks (all :class:`GeometricInputVO`, or all plain encoders), one input
+            shape and action conditioning.
+        scales: ``(M, 4)`` per-member output rescaling (default: ones).
+
+    Raises:
+        ValueError: Fewer than two members, or members that differ in kind or input.
+    """
+
+    def __init__(self, members: list[nn.Module], scales: Any = None) -> None:
+        super().__init__()
+        if len(members) < 2:
+            raise ValueError(f"an ensemble needs at least two networks, got {len(members)}")
+        first = members[0]
+        for m in members[1:]:
+            if isinstance(m, GeometricInputVO) != isinstance(first, GeometricInputVO):
+                raise ValueError("ensemble members must all have geometric inputs, or none")
+            if (m.height, m.width, m.in_channels) != (first.height, first.width, first.in_channels):
+                raise ValueError(
+                    f"ensemble members read different inputs: {first.in_channels}x{first.height}x"
+                    f"{first.width} and {m.in_channels}x{m.height}x{m.width}"
+                )
+            if bool(m.action_conditioning) != bool(first.action_conditioning):
+                raise ValueError("ensemble members must all be action-conditioned, or none")
+        self.members = nn.ModuleList(members)
+        self.height, self.width, self.in_channels = first.height, first.width, first.in_channels
+        self.action_conditioning = bool(first.action_conditioning)
+        t = torch.ones(len(members), 4) if scales is None else torch.as_tensor(scales, dtype=torch.float32)
+        if tuple(t.shape) != (len(members), 4) or not bool((t > 0).all()):
+            raise ValueError(f"scales must be {len(members)}x4 positive numbers, got {t.tolist()}")
+        self.register_buffer("scales", t.clone())
+
+    @property
+    def geometric(self) -> bool:
+        """Whether the members have geometric inputs (and refine iteratively)."""
+        return isinstance(self.members[0], GeometricInputVO)
+
+    @property
+    def iterations(self) -> int:
+        """Refinement passes of every member (geometric-input ensembles only)."""
+        if not self.geometric:
+            raise AttributeError("an ensemble of plain networks has no refinement passes")
+        return self.members[0].iterations
+
+    @iterations.setter
+    def iterations(self, value: int) -> None:
+        if not self.geometric:
+            raise AttributeError("an ensemble of plain networks has no refinement passes")
+        for m in self.members:
+            m.iterations = value
+
+    @property
+    def nominal(self) -> Any:
+        """The first member's nominal motion per action (geometric-input ensembles only)."""
+        if not self.geometric:
+            raise AttributeError("an ensemble of plain networks has no nominal motion")
+        return self.members[0].nominal
+
+    def forward(
+        self,
+        x: torch.Tensor,
+        actions: torch.Tensor | None = None,
+        reference: torch.Tensor | None = None,
+        initial: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """The members' mean ``(B, 4)`` normalized egomotion (arguments as the members')."""
+        outs = []
+        for m, scale in zip(self.members, self.scales):
+            if self.geometric:
+                out = m(x, actions, reference=reference, initial=initial)
+            else:
+                out = m(x, actions)
+            outs.append(out * scale)
+        return torch.stack(outs).mean(dim=0)
+
+
 def default_model_config(
     name: str = "paper",
     height: int = 64,
@@ -383,6 +475,8 @@ def build_model(config: dict[str, Any]) -> nn.Module:
     """
     cfg = dict(config)
     name = cfg.pop("name", "paper")
+    if name == ENSEMBLE:
+        return _build_ensemble(cfg)
     if name not in _MODELS:
         raise ValueError(f"unknown model {name!r}; choose one of {sorted(_MODELS)}")
     channels = cfg.pop("channels", "depth")
@@ -407,6 +501,28 @@ def build_model(config: dict[str, Any]) -> nn.Module:
         return net
     warp = NominalWarp(net.height, net.width, geometry, **warp_kwargs)
     return GeometricInputVO(net, warp, channels, int(iterations))
+
+
+def _build_ensemble(cfg: dict[str, Any]) -> nn.Module:
+    """An untrained :class:`EnsembleVO` from ``{"members": [config, ...], "n_members": M}``."""
+    members = cfg.get("members")
+    if not isinstance(members, list) or not all(isinstance(m, dict) for m in members):
+        raise ValueError(f"an ensemble configuration lists its members' configurations, got {members!r}")
+    if any(m.get("name") == ENSEMBLE for m in members):
+        raise ValueError("an ensemble cannot hold another ensemble: list the networks themselves")
+    return EnsembleVO([build_model(m) for m in members])
+
+
+def ensemble_config(members: list[dict[str, Any]]) -> dict[str, Any]:
+    """The :func:`build_model` configuration of an ensemble of networks with these configurations.
+
+    Keeps the first member's input keys (``height``, ``width``, ``channels``,
+    ``action_conditioning``, ``geometry``) at the top, where the odometer and its wrappers read
+    them.
+    """
+    top = {k: members[0][k] for k in ("height", "width", "channels", "action_conditioning", "geometry")
+           if k in members[0]}
+    return {"name": ENSEMBLE, **top, "members": [dict(m) for m in members]}
 
 
 def flip_images(x: torch.Tensor) -> torch.Tensor:

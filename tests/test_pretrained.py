@@ -269,3 +269,21 @@ def test_bundled_challenge_ensemble_holds_the_128x72_odometer_and_another():
     drift = odometry_drift("pretrained:challenge2021_128x72_ens+manhattan", preset="challenge2021", n_episodes=2,
                            steps=60, seed=5)
     assert drift["ego"]["position_error"] < drift["dead_reckoning"]["position_error"] / 3, drift
+
+
+def test_bundled_challenge_ego_policy_keeps_its_rule_and_navigates_without_gps():
+    """ego_policy_challenge2021 was trained with the challenge ensemble and walls in the loop and
+    the 0.15 m stopping rule: it carries the rule, and with that odometer (no GPS+Compass) it
+    makes progress towards the goal in unseen houses."""
+    from sb3_egonav.evaluation import evaluate
+    from sb3_egonav.rollout.models import load_sb3_model
+
+    info = model_info("ego_policy_challenge2021")
+    assert info["kind"] == "policy" and "--localization ego" in info["commands"][0]
+    assert "--stop-within 0.15" in info["commands"][0]
+    model = load_sb3_model(pretrained_path("ego_policy_challenge2021"), device="cpu", acting_only=True)
+    assert model.policy.stop_within == 0.15
+    res = evaluate("pretrained:ego_policy_challenge2021", preset="challenge2021", split="val", localization="ego",
+                   odometer="pretrained:challenge2021_128x72_ens+manhattan", n_episodes=3, progress=False,
+                   device="cpu", n_workers=1)
+    assert np.mean([r.metrics["softspl"] for r in res.records]) > 0.3, [r.metrics for r in res.records]

@@ -577,6 +577,11 @@ def _add_collect_egomotion(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=_non_negative, default=0, help="base seed")
     p.add_argument("--width", type=_positive, default=None, help="camera width (default: the preset's)")
     p.add_argument("--height", type=_positive, default=None, help="camera height (default: the preset's)")
+    p.add_argument("--odometer-width", type=_positive, default=None,
+                   help="record the pairs through a camera of this width of their own while a policy "
+                   "--agent reads the camera it was trained on (with --odometer-height)")
+    p.add_argument("--odometer-height", type=_positive, default=None,
+                   help="that camera's height (with --odometer-width)")
     p.add_argument("--rgb", action="store_true", help="also keep RGB frames")
     p.add_argument("--depth-encoding", default="uint16_mm", choices=list(DEPTH_ENCODINGS), help="depth storage")
     p.add_argument("--gaps", type=_positive, nargs="+", default=[1],
@@ -591,7 +596,8 @@ def _add_collect_egomotion(p: argparse.ArgumentParser) -> None:
 
 
 def _collect_egomotion(args: argparse.Namespace) -> int:
-    overrides: dict[str, Any] = {k: getattr(args, k) for k in ("width", "height") if getattr(args, k)}
+    overrides: dict[str, Any] = {k: getattr(args, k) for k in ("width", "height", "odometer_width", "odometer_height")
+                                 if getattr(args, k)}
     if args.rgb:
         overrides["rgb"] = True
     collect_splits(args.out_dir, preset=args.preset, pairs_per_scene=args.pairs_per_scene,

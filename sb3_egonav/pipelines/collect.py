@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from sb3_egonav.actions import MOVE_FORWARD, NO_ACTION, STOP, TURN_LEFT, TURN_RIGHT
-from sb3_egonav.envs.config import resolve_config
+from sb3_egonav.envs.config import ODOMETER_FRAME_KEY, resolve_config
 from sb3_egonav.geometry import egomotion
 from sb3_egonav.make import make_env
 from sb3_egonav.odometry.dataset import (
@@ -242,7 +242,10 @@ class _Collector:
         blind = agent is None or agent in ("expert", "random")
         self.render_switch = _RenderSwitch.for_env(self.base) if blind else None
         self.fast = self.render_switch is not None
-        self.contract = dict(self.base.sensor_contract())  # stored in the manifest (JSON)
+        # with an odometer camera the pairs are that camera's frames (the agent reads its own)
+        self.record_odometer = getattr(self.base, "odometer_camera", None) is not None
+        contract = self.base.odometer_contract() if self.record_odometer else self.base.sensor_contract()
+        self.contract = dict(contract)  # stored in the manifest (JSON)
         self.by_scene: dict[str, list[Any]] = {}
         for ep in self.base.episodes:
             self.by_scene.setdefault(ep.scene_id, []).append(ep)
@@ -252,8 +255,17 @@ class _Collector:
     ) -> list[Any]:
         """Unroll one trajectory, rendering every step; reservoir-sample ``want`` pairs."""
         res: list[Any] = []
+        last: list[dict[str, Any]] = []  # the odometer camera's frame before the step
+
+        def start(obs: Any, info: dict[str, Any]) -> None:
+            if self.record_odometer:
+                last.append(info[ODOMETER_FRAME_KEY])
 
         def keep(step: Step) -> None:
+            src_frame = tgt_frame = None
+            if self.record_odometer:
+                src_frame, tgt_frame = last[-1], step.info[ODOMETER_FRAME_KEY]
+                last[-1] = tgt_frame
             slot = None
             if len(res) < want:
                 slot = len(res)
@@ -264,6 +276,8 @@ class _Collector:
                     slot = j
             if slot is not None:
                 obs, nobs, info = step.obs, step.next_obs, step.info
+                if src_frame is not None:
+                    obs, nobs = src_frame, tgt_frame
                 res[slot] = (
                     np.array(obs["depth"]),
                     np.array(nobs["depth"]),
@@ -275,7 +289,7 @@ class _Collector:
                     step.t,
                 )
 
-        end = play_episode(self.env, agent, **reset, on_step=keep, stop_action=STOP)
+        end = play_episode(self.env, agent, **reset, on_reset=start, on_step=keep, stop_action=STOP)
         return [*res, end.steps]
 
     def _trajectory_fast(
@@ -435,7 +449,10 @@ class CollectionConfig:
             (:class:`~sb3_egonav.agents.CollisionWalker`: forward runs with turns, never STOP)
             instead of the agent's: pairs where moves are blocked or slide along walls, as in
             early learned policies' paths (default 0: the agent's trajectories only).
-        env_overrides: Env configuration overrides (``width``, ``height``, ``rgb``, ...).
+        env_overrides: Env configuration overrides (``width``, ``height``, ``rgb``, ...);
+            ``odometer_width`` / ``odometer_height`` record the pairs through a camera of that
+            size while a policy agent reads the camera it was trained on (pairs along a 64x36
+            policy's own paths for a 128x72 odometer).
         backend: ``"local"`` (this process, or ``n_workers`` local processes) or ``"ray"``
             (``n_workers`` Ray actors, at least one; the same shards). On a cluster ``out_dir``
             must be on a filesystem every node sees at the same path, and ``agent`` a name or
@@ -607,6 +624,10 @@ def _check_arguments(
     for bad in ("localization", "odometer", "seed", "split"):
         if bad in env_overrides:
             raise ValueError(f"{bad!r} is not an env override for collection")
+    if {"odometer_width", "odometer_height"} & set(env_overrides) and (agent is None or agent in ("expert", "random")):
+        raise ValueError("odometer_width / odometer_height record the pairs through a camera of their own "
+                         "beside the one a policy agent reads; a blind agent ('expert', 'random') reads no "
+                         "camera: set the recorded camera's width / height instead")
     return gap_list
 
 

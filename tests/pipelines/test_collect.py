@@ -252,3 +252,35 @@ def test_a_policy_for_another_camera_is_refused_before_anything_is_written(tmp_p
     with pytest.raises(ValueError, match=r"'depth': the model reads \(1, 24, 24\).*the env gives \(1, 16, 16\)"):
         collect_egomotion(tmp_path / "out", split="train", n_workers=2, agent=str(tmp_path / "policy24.zip"), **KW)
     assert not (tmp_path / "out").exists()
+
+
+def test_pairs_through_an_odometer_camera_along_a_policy_path(tmp_path: Path) -> None:
+    """With ``odometer_width`` / ``odometer_height`` the policy reads its own 16x16 camera and the
+    pairs are the 24x24 camera's frames: the same paths as without it, and each pair's frames
+    are what a 24x24 env renders after replaying the policy's actions in that episode."""
+    actions_of = lambda t: MOVE_FORWARD if t % 4 else TURN_LEFT  # noqa: E731
+    kw = {**KW, "scenes": 1, "exploration": 0.0, "n_workers": 0, "seed": 3}
+    collect_egomotion(tmp_path / "plain", split="train", agent=_CountingPolicy(), **kw)
+    collect_egomotion(tmp_path / "odo", split="train", agent=_CountingPolicy(), odometer_width=24,
+                      odometer_height=24, **kw)
+    plain, odo = (EgomotionDataset(tmp_path / o, "train") for o in ("plain", "odo"))
+    np.testing.assert_array_equal(plain.actions, odo.actions)
+    np.testing.assert_allclose(plain.egomotion, odo.egomotion)
+    assert (odo.height, odo.width) == (24, 24)
+    assert odo.manifest["sensor_contract"]["width"] == 24
+    shard = np.load(tmp_path / "odo" / "train" / odo.manifest["shards"][0]["file"])
+    env = sb3_egonav.make_env("habitat2019", "tiny", width=24, height=24)
+    episodes = {str(ep.episode_id): ep for ep in env.unwrapped.episodes}
+    x = odo.get_batch(np.arange(len(odo)))["x"]
+    for i, (ep_id, step) in enumerate(zip(shard["episode_id"], shard["step"])):
+        obs, _info = env.reset(options={"episode": episodes[str(ep_id)]})
+        frames = [obs["depth"][0]]
+        for t in range(int(step) + 1):
+            obs, *_ = env.step(actions_of(t))
+            frames.append(obs["depth"][0])
+        np.testing.assert_allclose(x[i, 0], frames[-2], atol=2e-3)
+        np.testing.assert_allclose(x[i, 1], frames[-1], atol=2e-3)
+    env.close()
+    with pytest.raises(ValueError, match="a blind agent .* reads no camera"):
+        collect_egomotion(tmp_path / "blind", split="train", odometer_width=24, odometer_height=24, **kw)
+    assert not (tmp_path / "blind").exists()

@@ -596,6 +596,8 @@ def _add_collect_egomotion(p: argparse.ArgumentParser) -> None:
 
 
 def _collect_egomotion(args: argparse.Namespace) -> int:
+    if (args.odometer_width is None) != (args.odometer_height is None):
+        raise UsageError("give --odometer-width and --odometer-height together")
     overrides: dict[str, Any] = {k: getattr(args, k) for k in ("width", "height", "odometer_width", "odometer_height")
                                  if getattr(args, k)}
     if args.rgb:

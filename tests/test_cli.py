@@ -253,3 +253,9 @@ def test_demo_video_is_the_first_record(tmp_path, capsys) -> None:
         n_frames = reader.count_frames()
         reader.close()
     assert n_frames == len(rec.actions) + 1
+
+
+def test_collect_egomotion_takes_the_odometer_camera_size_together(tmp_path, capsys) -> None:
+    _usage_error(capsys, ["collect-egomotion", str(tmp_path / "d"), "--agent", "random", "--odometer-width", "32"],
+                 "give --odometer-width and --odometer-height together")
+    assert not (tmp_path / "d").exists()

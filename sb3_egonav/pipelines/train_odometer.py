@@ -29,6 +29,7 @@ from sb3_egonav.odometry.dataset import EgomotionDataset, atomic_write_bytes
 from sb3_egonav.odometry.models import build_model, default_model_config, flip_batch
 from sb3_egonav.odometry.odometer import Odometer, check_contract
 from sb3_egonav.odometry.warp import GEOMETRY_KEYS
+from sb3_egonav.pipelines.memory import keep_freed_memory
 from sb3_egonav.pretrained import resolve_spec
 
 __all__ = ["train_odometer", "TrainOdometerConfig", "network_config", "normalization_std", "dataset_geometry"]
@@ -180,6 +181,9 @@ class TrainOdometerConfig:
             motion (:mod:`sb3_egonav.odometry.warp`; camera and motion taken from the dataset)
             and train it to refine a reference motion; needs action conditioning.
         refine_iterations: Refinement passes of a geometric-input model at inference.
+        keep_freed_memory: Keep freed memory in the process for reuse
+            (:func:`~sb3_egonav.pipelines.memory.keep_freed_memory`: without it glibc faults
+            every large batch's pages in again at every step).
         init_from: Start from this odometer checkpoint's weights (a path or
             ``"pretrained:<name>"``) instead of random ones: fine-tuning, e.g. re-calibrating an
             odometer to noisy actuation. Its network and output normalization are kept; its
@@ -212,6 +216,7 @@ class TrainOdometerConfig:
     geometric_inputs: bool = False
     refine_iterations: int = 4
     init_from: str | Path | None = None
+    keep_freed_memory: bool = True
 
     def __post_init__(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or self.lr <= 0:
@@ -276,6 +281,8 @@ def train_odometer(*args: Any, **kwargs: Any) -> Path:
     """
     cfg = args[0] if len(args) == 1 and not kwargs and isinstance(args[0], TrainOdometerConfig) else \
         TrainOdometerConfig(*args, **kwargs)
+    if cfg.keep_freed_memory:
+        keep_freed_memory()
     run = _start(cfg)
     writer = None
     if cfg.log_dir is not None:

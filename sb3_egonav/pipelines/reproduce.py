@@ -529,12 +529,19 @@ class _Timings:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.seconds: dict[str, float] = json.loads(path.read_text()) if path.exists() else {}
+        self.seconds: dict[str, float] = {}
+        if path.exists():
+            try:
+                self.seconds = dict(json.loads(path.read_text()))
+            except (ValueError, TypeError) as exc:
+                raise ValueError(f"corrupted stage timings {path} ({exc}); delete it to time the stages afresh "
+                                 "(the stages' artifacts are kept)") from exc
 
     def record(self, key: str, seconds: float) -> None:
         if key not in self.seconds or seconds > 1.0:
             self.seconds[key] = round(seconds, 1)
-            self.path.write_text(json.dumps(self.seconds, indent=2))
+            # atomic: a run killed while it writes must leave the previous file for its resume
+            atomic_write_bytes(self.path, json.dumps(self.seconds, indent=2).encode())
 
     def timed(self, key: str, fn: Any, *args: Any, **kwargs: Any) -> Any:
         start = time.time()

@@ -293,3 +293,18 @@ def test_smoke_run_writes_both_tables_and_resumes(tmp_path):
     # a second call reuses every artifact and gives the same tables
     again = reproduce(out, size="smoke", n_workers=1, progress=False)
     assert again == tables
+
+
+def test_stage_timings_survive_a_kill_and_a_corrupted_file_is_named(tmp_path) -> None:
+    """The timings are written atomically (a run killed while writing leaves the last complete
+    file, never an empty one, for its resume); a file corrupted otherwise is a clear error."""
+    from sb3_egonav.pipelines.reproduce import _Timings
+
+    path = tmp_path / "timings.json"
+    t = _Timings(path)
+    t.record("odometer noisy", 12.34)
+    assert _Timings(path).seconds == {"odometer noisy": 12.3}
+    assert not list(tmp_path.glob(".timings.json.*"))  # no temp file left behind
+    path.write_text("")  # what a kill mid-write left before
+    with pytest.raises(ValueError, match=r"corrupted stage timings .*timings.json.*delete it"):
+        _Timings(path)

@@ -231,6 +231,12 @@ class _Pairs:
         return arrays
 
 
+def _is_blind(agent: Any) -> bool:
+    """Whether ``agent`` reads no camera (the expert, the random walk): its trajectories need
+    only poses, and its pairs can be rendered afterwards."""
+    return agent is None or (isinstance(agent, str) and agent in ("expert", "random"))
+
+
 class _Collector:
     """Holds one env (per worker process) and collects shards."""
 
@@ -239,7 +245,7 @@ class _Collector:
         self.base = self.env.unwrapped
         self.policy = _make_agent(agent, self.env)
         # render only the sampled pairs when the env allows it and the agent is blind
-        blind = agent is None or agent in ("expert", "random")
+        blind = _is_blind(agent)
         self.render_switch = _RenderSwitch.for_env(self.base) if blind else None
         self.fast = self.render_switch is not None
         # with an odometer camera the pairs are that camera's frames (the agent reads its own)
@@ -619,12 +625,12 @@ def _check_arguments(
     gap_list = [int(g) for g in gaps]
     if not gap_list or any(g < 1 or g != float(h) for g, h in zip(gap_list, gaps)):
         raise ValueError(f"gaps must be a non-empty list of integers >= 1, got {list(gaps)!r}")
-    if max(gap_list) > 1 and not (agent is None or agent in ("expert", "random")):
+    if max(gap_list) > 1 and not _is_blind(agent):
         raise ValueError("multi-step pairs (gaps > 1) need a blind agent: None, 'expert' or 'random'")
     for bad in ("localization", "odometer", "seed", "split"):
         if bad in env_overrides:
             raise ValueError(f"{bad!r} is not an env override for collection")
-    if {"odometer_width", "odometer_height"} & set(env_overrides) and (agent is None or agent in ("expert", "random")):
+    if {"odometer_width", "odometer_height"} & set(env_overrides) and _is_blind(agent):
         raise ValueError("odometer_width / odometer_height record the pairs through a camera of their own "
                          "beside the one a policy agent reads; a blind agent ('expert', 'random') reads no "
                          "camera: set the recorded camera's width / height instead")

@@ -181,14 +181,14 @@ class TrainOdometerConfig:
             motion (:mod:`sb3_egonav.odometry.warp`; camera and motion taken from the dataset)
             and train it to refine a reference motion; needs action conditioning.
         refine_iterations: Refinement passes of a geometric-input model at inference.
-        keep_freed_memory: Keep freed memory in the process for reuse
-            (:func:`~sb3_egonav.pipelines.memory.keep_freed_memory`: without it glibc faults
-            every large batch's pages in again at every step).
         init_from: Start from this odometer checkpoint's weights (a path or
             ``"pretrained:<name>"``) instead of random ones: fine-tuning, e.g. re-calibrating an
             odometer to noisy actuation. Its network and output normalization are kept; its
             camera must match the dataset's, and ``model`` / ``model_kwargs`` /
             ``geometric_inputs`` must describe the same network (or be left at their defaults).
+        keep_freed_memory: Keep freed memory in the process for reuse
+            (:func:`~sb3_egonav.pipelines.memory.keep_freed_memory`: without it glibc faults
+            every large batch's pages in again at every step).
 
     Raises:
         ValueError: Bad numbers, an unknown schedule, or geometric inputs without action

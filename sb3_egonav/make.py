@@ -14,7 +14,7 @@ from gymnasium.utils import seeding
 
 from sb3_egonav.envs import ENV_IDS
 from sb3_egonav.envs.config import resolve_config
-from sb3_egonav.odometry.spec import input_size
+from sb3_egonav.odometry.spec import input_contract
 from sb3_egonav.wrappers import make_localization
 from sb3_egonav.wrappers.localization import LOCALIZATION_KINDS, check_goal_margin
 from sb3_egonav.wrappers.privileged import PrivilegedTargets
@@ -206,18 +206,23 @@ def make_vec_env(
 
 
 def with_odometer_camera(preset: str, localization: str, odometer: Any, overrides: dict[str, Any]) -> dict[str, Any]:
-    """``overrides`` plus the odometer camera (``odometer_width`` / ``odometer_height``) that an
-    ego odometer's checkpoint needs when it reads another resolution than the env's camera and
-    no odometer camera was asked for; ``overrides`` itself otherwise."""
-    if localization != "ego" or odometer is None or {"odometer_width", "odometer_height"} & set(overrides):
+    """``overrides`` plus the odometer camera that an ego odometer's checkpoint needs and that was
+    not asked for: ``odometer_width`` / ``odometer_height`` when it reads another resolution than
+    the env's camera, ``odometer_rgb`` when it reads RGB-D and the env has no RGB; ``overrides``
+    itself otherwise."""
+    if localization != "ego" or odometer is None:
         return overrides
-    size = input_size(odometer)
-    if size is None:
+    contract = input_contract(odometer)
+    if contract is None or "width" not in contract or "height" not in contract:
         return overrides
+    size = int(contract["width"]), int(contract["height"])
     cfg = resolve_config(preset, **{k: v for k, v in overrides.items() if k not in _MAKE_ENV_KEYS})
-    if size == (cfg.width, cfg.height):
-        return overrides
-    return {**overrides, "odometer_width": size[0], "odometer_height": size[1]}
+    out = dict(overrides)
+    if size != (cfg.width, cfg.height) and not {"odometer_width", "odometer_height"} & set(overrides):
+        out.update(odometer_width=size[0], odometer_height=size[1])
+    if contract.get("channels") == "rgbd" and not cfg.rgb and "odometer_rgb" not in overrides:
+        out["odometer_rgb"] = True
+    return out if out != overrides else overrides
 
 
 _MAKE_ENV_KEYS = {"localization", "odometer", "render_mode", "expose_pose", "goal_margin", "privileged", "episodes",

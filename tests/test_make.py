@@ -156,3 +156,17 @@ def test_with_odometer_camera_gives_a_checkpoint_its_own_size_only_when_needed()
     assert with_odometer_camera("noisy", "ego", "pretrained:noisy", given) is given  # the user's choice
     with pytest.raises(FileNotFoundError):
         with_odometer_camera("noisy", "ego", "/no/such/odometer.pt", {})
+
+
+def test_with_odometer_camera_gives_an_rgbd_checkpoint_rgb_only_when_needed() -> None:
+    from sb3_egonav.make import with_odometer_camera
+
+    class _RGBD:
+        contract = {"width": 32, "height": 32, "channels": "rgbd"}
+
+    assert with_odometer_camera("noisy", "ego", _RGBD(), {"width": 32, "height": 32}) == {
+        "width": 32, "height": 32, "odometer_rgb": True}
+    assert with_odometer_camera("noisy", "ego", _RGBD(), {"width": 64, "height": 64, "rgb": True}) == {
+        "width": 64, "height": 64, "rgb": True, "odometer_width": 32, "odometer_height": 32}
+    given = {"width": 32, "height": 32, "odometer_rgb": False}
+    assert with_odometer_camera("noisy", "ego", _RGBD(), given) is given  # the user's choice

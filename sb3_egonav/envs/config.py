@@ -42,6 +42,9 @@ class EnvConfig:
     camera_height: float = 1.25
     camera_tilt: float = 0.0
     rgb: bool = False
+    #: procedural surface textures (wood, plaster, fabric) on the RGB of procedural houses, as
+    #: real houses have; False: flat colours. Depth is the same either way.
+    textures: bool = True
     min_depth: float = 0.0
     max_depth: float = 10.0
     renderer: str = "tiny"
@@ -50,6 +53,9 @@ class EnvConfig:
     #: sensor noise drawn from a stream apart from the env's, come in ``info["odometer_frame"]``
     odometer_width: int | None = None
     odometer_height: int | None = None
+    #: the odometer's camera renders RGB too while the policy's observations stay depth only:
+    #: a camera of its own (at ``odometer_width`` x ``odometer_height``, or the policy's size)
+    odometer_rgb: bool = False
     # actuation
     turn_angle: float = 10.0
     forward_step: float = 0.25
@@ -119,7 +125,8 @@ class EnvConfig:
         need(self.max_episode_steps >= 1, f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
         need(0 < self.nav_resolution <= 0.1, f"nav_resolution must be in (0, 0.1] m, got {self.nav_resolution}")
         need(self.renderer in ("tiny", "egl"), f"unknown renderer {self.renderer!r}; choose 'tiny' or 'egl'")
-        need(isinstance(self.rgb, bool) and isinstance(self.sliding, bool), "rgb and sliding must be bools")
+        for name in ("rgb", "sliding", "textures", "odometer_rgb"):
+            need(isinstance(getattr(self, name), bool), f"{name} must be a bool, got {getattr(self, name)!r}")
 
     @property
     def stop_reward_radius(self) -> float:
@@ -129,8 +136,9 @@ class EnvConfig:
     @property
     def odometer_resolution(self) -> tuple[int, int] | None:
         """``(width, height)`` of the odometer's own camera, or None when it reads the policy's."""
+        own_rgb = self.odometer_rgb and not self.rgb
         if self.odometer_width is None or (self.odometer_width, self.odometer_height) == (self.width, self.height):
-            return None
+            return (self.width, self.height) if own_rgb else None
         return int(self.odometer_width), int(self.odometer_height)
 
     def replace(self, **changes: Any) -> EnvConfig:
@@ -194,6 +202,7 @@ class SensorContract(Mapping[str, Any]):
         camera_tilt: camera pitch, degrees (negative looks down).
         min_depth, max_depth: the depth range the observation is scaled from, metres.
         rgb: whether observations carry RGB.
+        textures: whether that RGB shows the procedural surface textures (False without RGB).
         preset: the env preset.
         depth_noise: depth noise multiplier.
         actuation_noise: actuation noise model (``"none"``, ``"ilqr"``, ...).
@@ -210,6 +219,7 @@ class SensorContract(Mapping[str, Any]):
     min_depth: float
     max_depth: float
     rgb: bool = False
+    textures: bool = False
     preset: str | None = None
     depth_noise: float = 0.0
     actuation_noise: str = "none"
@@ -226,7 +236,7 @@ class SensorContract(Mapping[str, Any]):
         return cls(
             width=cfg.width, height=cfg.height, hfov=float(cfg.hfov), camera_height=float(cfg.camera_height),
             camera_tilt=float(cfg.camera_tilt), min_depth=float(cfg.min_depth), max_depth=float(cfg.max_depth),
-            rgb=bool(cfg.rgb), preset=cfg.preset, depth_noise=float(cfg.depth_noise),
+            rgb=bool(cfg.rgb), textures=bool(cfg.rgb and cfg.textures), preset=cfg.preset, depth_noise=float(cfg.depth_noise),
             actuation_noise=cfg.actuation_noise, noise_multiplier=float(cfg.noise_multiplier),
             forward_step=float(cfg.forward_step), turn_angle=float(cfg.turn_angle),
         )
@@ -236,7 +246,10 @@ class SensorContract(Mapping[str, Any]):
         """The contract of the frames an odometer reads: the odometer's own camera, if any."""
         contract = cls.from_config(cfg)
         size = cfg.odometer_resolution
-        return contract if size is None else dataclasses.replace(contract, width=size[0], height=size[1])
+        if size is None:
+            return contract
+        rgb = cfg.rgb or cfg.odometer_rgb
+        return dataclasses.replace(contract, width=size[0], height=size[1], rgb=rgb, textures=rgb and cfg.textures)
 
     @classmethod
     def camera_of(cls, contract: Any, who: str) -> dict[str, Any]:

@@ -77,7 +77,8 @@ class PointNavEnv(gym.Env):
     ``episode_id``, ``goal``, ``start_pose``, and ``metrics`` / ``is_success`` of the episode as if
     it ended at this step (final at the episode end; so they are right even when an outer
     ``TimeLimit`` truncates the episode). With an odometer camera (``odometer_width`` /
-    ``odometer_height``), ``odometer_frame``: that camera's ``depth`` (and ``rgb``) at this pose,
+    ``odometer_height``, or ``odometer_rgb``), ``odometer_frame``: that camera's ``depth`` (and
+    ``rgb`` with ``rgb`` or ``odometer_rgb``) at this pose,
     shaped as the observation's, its noise drawn from a stream of its own so that the policy's
     frames and the motion are those of the same env without it.
 
@@ -209,7 +210,8 @@ class PointNavEnv(gym.Env):
     def world(self):
         """The pybullet world (created on first use)."""
         if self._world is None:
-            self._world = BulletWorld(self.camera, renderer=self.config.renderer, rgb=self.config.rgb)
+            self._world = BulletWorld(self.camera, renderer=self.config.renderer, rgb=self.config.rgb,
+                                      textures=self.config.textures)
         return self._world
 
     @property
@@ -249,7 +251,8 @@ class PointNavEnv(gym.Env):
         if self.odometer_camera is not None:
             if self._odometer_world is None:
                 self._odometer_world = BulletWorld(self.odometer_camera, renderer=self.config.renderer,
-                                                   rgb=self.config.rgb)
+                                                   rgb=self.config.rgb or self.config.odometer_rgb,
+                                                   textures=self.config.textures)
             self._odometer_world.load_scene(spec)
         self.scene = spec
 
@@ -432,7 +435,7 @@ class PointNavEnv(gym.Env):
         else:
             cam = self.odometer_camera
             frame = {"depth": np.zeros((1, cam.height, cam.width), np.float32)}
-            if self.config.rgb:
+            if self.config.rgb or self.config.odometer_rgb:
                 frame["rgb"] = np.zeros((3, cam.height, cam.width), np.uint8)
         info[ODOMETER_FRAME_KEY] = frame
 

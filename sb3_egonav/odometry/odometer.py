@@ -97,7 +97,13 @@ def check_contract(contract: Mapping[str, Any], sensor_contract: Mapping[str, An
         if abs(a - b) > tol:
             problems.append(f"checkpoint expects {label} {a:g} {unit}, env gives {b:g} {unit}")
     if contract.get("channels") == "rgbd" and not sensor_contract.get("rgb", False):
-        problems.append("checkpoint expects RGB-D input, env gives depth only (rgb=False)")
+        problems.append("checkpoint expects RGB-D input, env gives depth only (an env built with "
+                        "odometer_rgb=True gives the odometer RGB while the policy reads depth)")
+    elif contract.get("channels") == "rgbd" and bool(contract.get("textures")) != bool(sensor_contract.get("textures")):
+        kind = {True: "textured", False: "flat-coloured"}
+        problems.append(f"checkpoint was trained on {kind[bool(contract.get('textures'))]} RGB, env gives "
+                        f"{kind[bool(sensor_contract.get('textures'))]} RGB (textures="
+                        f"{bool(contract.get('textures'))} builds the env it expects)")
     return problems
 
 

@@ -30,7 +30,7 @@ from sb3_egonav.odometry.keyframe import KeyframeOdometer
 from sb3_egonav.odometry.manhattan import ManhattanOdometer
 from sb3_egonav.pretrained import resolve_spec
 
-__all__ = ["resolve_odometer", "input_size", "split_suffixes", "nominal_motion", "SUFFIXES", "NAMES"]
+__all__ = ["resolve_odometer", "input_size", "input_contract", "split_suffixes", "nominal_motion", "SUFFIXES", "NAMES"]
 
 _PRETRAINED = "pretrained:"
 
@@ -172,6 +172,17 @@ def input_size(odometer: Any) -> tuple[int, int] | None:
         FileNotFoundError: A checkpoint path that does not exist.
         ValueError: An unknown pretrained name.
     """
+    return _size(input_contract(odometer))
+
+
+def input_contract(odometer: Any) -> Mapping[str, Any] | None:
+    """The input contract of a specification's checkpoint (the network under its suffixes:
+    camera, ``channels``, ...), or None as for :func:`input_size`.
+
+    Raises:
+        FileNotFoundError: A checkpoint path that does not exist.
+        ValueError: An unknown pretrained name.
+    """
     if isinstance(odometer, str):
         checkpoint = _checkpoint(split_suffixes(odometer)[0])
         if checkpoint is None:
@@ -180,8 +191,10 @@ def input_size(odometer: Any) -> tuple[int, int] | None:
     if isinstance(odometer, (bytes, bytearray, str, os.PathLike)):
         from sb3_egonav.odometry.odometer import Odometer  # torch
 
-        return _size(Odometer.read_contract(odometer))
-    return _size(getattr(odometer, "contract", None))
+        contract = Odometer.read_contract(odometer)
+    else:
+        contract = getattr(odometer, "contract", None)
+    return contract if isinstance(contract, Mapping) else None
 
 
 def _size(contract: Any) -> tuple[int, int] | None:

@@ -425,6 +425,8 @@ def _save(run: _Run, epoch: int) -> None:
     sc = train.manifest["sensor_contract"]
     contract = SensorContract.camera_of(sc, f"dataset {cfg.dataset_dir}")
     contract.update(channels=cfg.channels, action_conditioning=run.action_conditioning)
+    if cfg.channels == "rgbd":  # what the RGB looked like (flat colours before textures existed)
+        contract["textures"] = bool(sc.get("textures", False))
     trained_on = {
         "preset": train.manifest.get("preset"),
         "actuation_noise": sc.get("actuation_noise"),

@@ -5,9 +5,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-__all__ = ["Box", "SceneSpec"]
+__all__ = ["BOX_KINDS", "Box", "SceneSpec"]
 
 Color = tuple[float, float, float, float]
+
+#: What a box can be (the renderer gives each kind its own surface texture).
+BOX_KINDS = ("wall", "furniture", "obstacle")
 
 
 @dataclass(frozen=True)
@@ -27,6 +30,10 @@ class Box:
     yaw: float = 0.0
     color: Color = (0.8, 0.8, 0.8, 1.0)
     kind: str = "wall"
+
+    def __post_init__(self) -> None:
+        if self.kind not in BOX_KINDS:
+            raise ValueError(f"unknown box kind {self.kind!r}; choose one of {BOX_KINDS}")
 
     @property
     def z_min(self) -> float:

@@ -18,6 +18,7 @@ import math
 import os
 import sys
 import tempfile
+import zlib
 from collections import defaultdict
 from typing import Any
 
@@ -27,6 +28,7 @@ from sb3_egonav.console import PYBULLET_BANNER, drop_c_output_lines
 from sb3_egonav.scenes.mesh import load_mesh
 from sb3_egonav.scenes.spec import Box, SceneSpec
 from sb3_egonav.sim.camera import CameraSpec
+from sb3_egonav.sim.textures import surface_texture, surface_uvs, write_tga
 
 __all__ = ["BulletWorld", "RENDERERS", "box_triangles", "import_pybullet"]
 
@@ -172,8 +174,8 @@ def _full_height_boxes(spec: SceneSpec) -> tuple[int, ...]:
 
 @functools.lru_cache(maxsize=256)
 def _scene_shapes(spec: SceneSpec, walls: bool, planes: bool, max_verts: int) -> tuple[tuple[tuple, tuple], ...]:
-    """The rasterised geometry of a scene: ``(colour, (vertices, indices, normals))`` per visual
-    shape, in draw order. Remembered per scene (a few hundred vertices each), so that a worker
+    """The rasterised geometry of a scene: ``((surface kind, colour), (vertices, indices,
+    normals))`` per visual shape, in draw order. Remembered per scene (a few hundred vertices each), so that a worker
     switching between houses builds each one's triangles once.
 
     Draw order matters to TinyRenderer: walls first, then furniture, then the large floor and
@@ -183,8 +185,8 @@ def _scene_shapes(spec: SceneSpec, walls: bool, planes: bool, max_verts: int) ->
     groups: dict[tuple, tuple[list, list, list]] = defaultdict(lambda: ([], [], []))
     shapes: list[tuple[tuple, tuple]] = []
 
-    def add(color, tri):
-        key = tuple(round(float(v), 3) for v in color)
+    def add(kind, color, tri):
+        key = (kind, tuple(round(float(v), 3) for v in color))
         verts, idx, nrm = groups[key]
         if len(verts) + len(tri[0]) > max_verts:
             shapes.append((key, groups.pop(key)))
@@ -200,12 +202,18 @@ def _scene_shapes(spec: SceneSpec, walls: bool, planes: bool, max_verts: int) ->
     analytic = set(_full_height_boxes(spec)) if walls else set()
     for k in sorted(range(len(boxes)), key=lambda k: boxes[k].kind != "wall"):
         if k not in analytic:
-            add(boxes[k].color, box_triangles(boxes[k], spec.wall_height, arrays, k, regions if len(regions) else None))
+            add(boxes[k].kind, boxes[k].color, box_triangles(boxes[k], spec.wall_height, arrays, k, regions if len(regions) else None))
     for x0, y0, x1, y1 in spec.floor_regions if not planes else ():
-        add(spec.floor_color, _quad(x0, y0, x1, y1, 0.0, True))
-        add(spec.ceiling_color, _quad(x0, y0, x1, y1, spec.wall_height, False))
+        add("floor", spec.floor_color, _quad(x0, y0, x1, y1, 0.0, True))
+        add("ceiling", spec.ceiling_color, _quad(x0, y0, x1, y1, spec.wall_height, False))
     shapes.extend(groups.items())
     return tuple((key, tuple(tuple(part) for part in data)) for key, data in shapes if data[1])
+
+
+@functools.lru_cache(maxsize=64)
+def _texture_image(kind: str, seed: int) -> np.ndarray:
+    """A surface kind's texture for a scene seed (remembered: workers revisit houses)."""
+    return surface_texture(kind, seed=seed)
 
 
 def _quad(x0: float, y0: float, x1: float, y1: float, z: float, up: bool) -> tuple[list, list, list]:
@@ -223,6 +231,10 @@ class BulletWorld:
         renderer: ``"tiny"`` (TinyRenderer, CPU, default) or ``"egl"`` (hardware OpenGL through
             pybullet's EGL plugin; raises ``RuntimeError`` where EGL is unavailable).
         rgb: whether RGB images are wanted (depth is always rendered).
+        textures: with RGB, give the boxes, floor and ceiling of a scene seamless procedural
+            textures (wood planks, plaster, fabric; :mod:`sb3_egonav.sim.textures`) that modulate
+            their colours, drawn per scene from its id; False: flat colours. A user's mesh keeps
+            its flat colour. Depth is the same either way.
         analytic_planes: for depth-only TinyRenderer cameras in procedural houses, leave the
             floor and ceiling out of the rasterised geometry and fill the pixels that hit
             nothing with the exact depth of the floor plane (rays going down) or the ceiling
@@ -246,6 +258,7 @@ class BulletWorld:
         camera: CameraSpec,
         renderer: str = "tiny",
         rgb: bool = False,
+        textures: bool = False,
         analytic_planes: bool = True,
         analytic_walls: bool = True,
     ) -> None:
@@ -263,6 +276,8 @@ class BulletWorld:
             self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
         self.camera = camera
         self.rgb = rgb
+        self.textures = bool(textures)
+        self._texture_ids: dict[str, int] = {}
         self.analytic_planes = bool(analytic_planes)
         self.analytic_walls = bool(analytic_walls)
         self._plane_depth: np.ndarray | None = None
@@ -370,46 +385,75 @@ class BulletWorld:
         """Replace the current scene by ``spec`` (all previous bodies and shapes are freed)."""
         self.client.resetSimulation()
         self._bodies = []
+        self._texture_ids = {}
         walls, planes = self._walls_enabled(spec), self._planes_enabled(spec)
         analytic = _full_height_boxes(spec) if walls else ()
         self._walls = _BoxArrays([spec.boxes[k] for k in analytic]) if analytic else None
         self._plane_depth = self._planes_depth_map(spec.wall_height) if planes else None
+        seed = zlib.crc32(spec.scene_id.encode())
         for key, data in _scene_shapes(spec, walls, planes, self._MAX_VERTS):
-            self._flush(key, data)
+            self._flush(key, data, seed)
         if spec.mesh_path is not None:
             self._load_mesh(spec)
         self.scene = spec
 
-    def _flush(self, color: tuple, data: tuple[list, list, list]) -> None:
+    def _flush(self, key: tuple, data: tuple[list, list, list], seed: int) -> None:
+        kind, color = key
         verts, idx, nrm = data
         if not idx:
             return
         cl = self.client
+        uvs = surface_uvs(verts, nrm).tolist() if self.textures and self.rgb else None
         if self._egl_plugin is not None:
             # the EGL plugin crashes on vertex-list meshes: go through an OBJ file instead
             vs = cl.createVisualShape(
-                self._p.GEOM_MESH, fileName=self._write_obj(verts, idx, nrm), rgbaColor=list(color)
+                self._p.GEOM_MESH, fileName=self._write_obj(verts, idx, nrm, uvs), rgbaColor=list(color)
             )
         else:
+            extra = {} if uvs is None else {"uvs": uvs}
             vs = cl.createVisualShape(
-                self._p.GEOM_MESH, vertices=verts, indices=idx, normals=nrm, rgbaColor=list(color)
+                self._p.GEOM_MESH, vertices=verts, indices=idx, normals=nrm, rgbaColor=list(color), **extra
             )
-        self._bodies.append(cl.createMultiBody(baseMass=0, baseVisualShapeIndex=vs))
+        body = cl.createMultiBody(baseMass=0, baseVisualShapeIndex=vs)
+        if uvs is not None:
+            cl.changeVisualShape(body, -1, textureUniqueId=self._texture(kind, seed))
+        self._bodies.append(body)
 
-    def _write_obj(self, verts, idx, nrm=None) -> str:
-        """Write triangles (and optional per-vertex normals) as an OBJ file in the world's temp folder."""
+    def _texture(self, kind: str, seed: int) -> int:
+        """The pybullet texture of a surface kind in the scene being loaded (loaded on first use;
+        the file is rewritten per scene, as pybullet reads it at once)."""
+        if kind not in self._texture_ids:
+            path = os.path.join(self._temp_dir(), f"texture_{kind}.tga")
+            write_tga(path, _texture_image(kind, seed))
+            tex = self.client.loadTexture(path)
+            if tex < 0:
+                raise RuntimeError(f"pybullet could not load the {kind} texture {path}")
+            self._texture_ids[kind] = tex
+        return self._texture_ids[kind]
+
+    def _temp_dir(self) -> str:
         if self._tmpdir is None:
             self._tmpdir = tempfile.TemporaryDirectory(prefix="sb3_egonav_mesh_")
+        return self._tmpdir.name
+
+    def _write_obj(self, verts, idx, nrm=None, uvs=None) -> str:
+        """Write triangles (and optional per-vertex normals and texture coordinates) as an OBJ
+        file in the world's temp folder."""
         self._mesh_files += 1
-        path = os.path.join(self._tmpdir.name, f"mesh_{self._mesh_files}.obj")
+        path = os.path.join(self._temp_dir(), f"mesh_{self._mesh_files}.obj")
         tri = np.asarray(idx, dtype=np.int64).reshape(-1, 3) + 1
         with open(path, "w") as fh:
             np.savetxt(fh, np.asarray(verts, dtype=np.float64), fmt="v %.5f %.5f %.5f")
+            if uvs is not None:
+                np.savetxt(fh, np.asarray(uvs, dtype=np.float64), fmt="vt %.5f %.5f")
+            if nrm is not None:
+                np.savetxt(fh, np.asarray(nrm), fmt="vn %.5f %.5f %.5f")
             if nrm is None:
                 np.savetxt(fh, tri, fmt="f %d %d %d")
-            else:
-                np.savetxt(fh, np.asarray(nrm), fmt="vn %.5f %.5f %.5f")
+            elif uvs is None:
                 np.savetxt(fh, np.repeat(tri, 2, axis=1), fmt="f %d//%d %d//%d %d//%d")
+            else:
+                np.savetxt(fh, np.repeat(tri, 3, axis=1), fmt="f %d/%d/%d %d/%d/%d %d/%d/%d")
         return path
 
     def _load_mesh(self, spec: SceneSpec) -> None:

@@ -476,3 +476,37 @@ def test_odometer_camera_of_the_policy_size_is_no_second_camera():
     _, info = env.reset(seed=0)
     assert env.odometer_camera is None and "odometer_frame" not in info
     env.close()
+
+
+@pytest.mark.parametrize("size", [{}, dict(odometer_width=40, odometer_height=24)])
+def test_odometer_rgb_gives_the_odometer_the_rgb_an_rgb_env_sees(size):
+    """``odometer_rgb``: the policy's observations stay depth only, and the odometer's frames
+    carry the RGB (textured) that an env with ``rgb=True`` at that size observes on the same
+    path (noiseless, the independent reference)."""
+    env = PointNavEnv("habitat2019", "tiny", width=32, height=32, odometer_rgb=True, **size)
+    w, h = (size["odometer_width"], size["odometer_height"]) if size else (32, 32)
+    ref = PointNavEnv("habitat2019", "tiny", width=w, height=h, rgb=True)
+    for (ob, ib), (oref, iref) in zip(_walk(env, 2), _walk(ref, 2)):
+        np.testing.assert_array_equal(ib["pose"], iref["pose"])
+        assert "rgb" not in ob
+        np.testing.assert_array_equal(ib["odometer_frame"]["rgb"], oref["rgb"])
+        np.testing.assert_array_equal(ib["odometer_frame"]["depth"], oref["depth"])
+    assert "rgb" not in env.observation_space.spaces
+    oc, sc = env.odometer_contract(), env.sensor_contract()
+    assert (oc["rgb"], oc["textures"], oc["width"], oc["height"]) == (True, True, w, h)
+    assert (sc["rgb"], sc["textures"]) == (False, False)
+    env.close()
+    ref.close()
+
+
+def test_textures_false_gives_flat_colours_and_the_same_depth():
+    flat = PointNavEnv("habitat2019", "tiny", width=32, height=32, rgb=True, textures=False)
+    textured = PointNavEnv("habitat2019", "tiny", width=32, height=32, rgb=True)
+    (of, _), (ot, _) = flat.reset(seed=1), textured.reset(seed=1)
+    np.testing.assert_array_equal(of["depth"], ot["depth"])
+    assert not np.array_equal(of["rgb"], ot["rgb"])
+    # a flat-coloured frame holds few colours (one per surface, times its shading)
+    assert len(np.unique(of["rgb"].reshape(3, -1), axis=1).T) < len(np.unique(ot["rgb"].reshape(3, -1), axis=1).T)
+    assert flat.sensor_contract()["textures"] is False and textured.sensor_contract()["textures"] is True
+    flat.close()
+    textured.close()

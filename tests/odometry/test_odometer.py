@@ -193,6 +193,21 @@ def test_check_compatible_names_each_mismatch() -> None:
         odo.check_compatible({**SENSORS, "actuation_noise": "ilqr"})
 
 
+def test_check_contract_names_missing_or_other_rgb() -> None:
+    from sb3_egonav.odometry.odometer import check_contract
+
+    rgbd = {**SENSORS, "channels": "rgbd", "rgb": True, "textures": True}
+    assert check_contract(rgbd, {**SENSORS, "rgb": True, "textures": True}) == []
+    (msg,) = check_contract(rgbd, {**SENSORS, "rgb": False})
+    assert "expects RGB-D input, env gives depth only" in msg and "odometer_rgb=True" in msg
+    (msg,) = check_contract(rgbd, {**SENSORS, "rgb": True, "textures": False})
+    assert "trained on textured RGB, env gives flat-coloured RGB" in msg
+    old = {k: v for k, v in rgbd.items() if k != "textures"}  # recorded before textures existed: flat
+    (msg,) = check_contract(old, {**SENSORS, "rgb": True, "textures": True})
+    assert "trained on flat-coloured RGB, env gives textured RGB (textures=False" in msg
+    assert check_contract({**SENSORS, "channels": "depth"}, {**SENSORS, "rgb": True, "textures": True}) == []
+
+
 def test_corrupted_and_foreign_files(tmp_path: Path) -> None:
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"\x00\x01 definitely not a checkpoint")

@@ -167,3 +167,26 @@ def test_config_validates_before_reading_the_dataset(tmp_path) -> None:
     cfg = TrainOdometerConfig(str(tmp_path / "d"), str(tmp_path / "o.pt"), init_from="pretrained:noisy")
     assert cfg.state_path == tmp_path / "o.pt.train_state"
     assert cfg.hparams()["init_from"] == "pretrained:noisy"
+
+
+def test_an_rgbd_odometer_records_textured_rgb_and_fits_only_such_envs(tmp_path: Path) -> None:
+    from sb3_egonav.envs import PointNavEnv
+    from sb3_egonav.pipelines.collect import collect_splits
+
+    torch.set_num_threads(1)
+    collect_splits(tmp_path / "ego", preset="habitat2019", pairs_per_scene=8, val_pairs_per_scene=4,
+                   splits=("train", "val-unseen"), n_workers=1, env_split="tiny", pairs_per_episode=4,
+                   width=40, height=40, rgb=True, progress=False)
+    out = train_odometer(tmp_path / "ego", tmp_path / "vo.pt", channels="rgbd", epochs=1, batch_size=8,
+                         progress=False)
+    odo = Odometer.load(out)
+    assert odo.contract["channels"] == "rgbd" and odo.contract["textures"] is True
+    depth_policy = PointNavEnv("habitat2019", "tiny", width=40, height=40, odometer_rgb=True)
+    flat = PointNavEnv("habitat2019", "tiny", width=40, height=40, rgb=True, textures=False)
+    try:
+        odo.check_compatible(depth_policy.odometer_contract())
+        with pytest.raises(ValueError, match="trained on textured RGB, env gives flat-coloured RGB"):
+            odo.check_compatible(flat.odometer_contract())
+    finally:
+        depth_policy.close()
+        flat.close()

@@ -36,7 +36,7 @@ from torch import nn
 
 from sb3_egonav.actions import NO_ACTION, TURN_LEFT, TURN_RIGHT
 from sb3_egonav.networks import PAPER_CNN_LAYERS, BasicBlock, group_count, paper_cnn
-from sb3_egonav.odometry.warp import N_WARP_CHANNELS, NominalWarp
+from sb3_egonav.odometry.warp import N_PHOTOMETRIC_CHANNELS, N_WARP_CHANNELS, NominalWarp
 
 __all__ = [
     "CHANNELS",
@@ -237,12 +237,19 @@ class GeometricInputVO(nn.Module):
         warp: The warp module (camera and nominal motion of the training env).
         channels: ``"depth"`` or ``"rgbd"`` (where the depth frames sit in the input).
         iterations: Refinement passes at inference (1: one correction of the nominal motion).
+        photometric: with ``"rgbd"``, also warp the pair's grey levels (the encoder then takes
+            ``N_PHOTOMETRIC_CHANNELS`` more channels): what shows a slide along a flat textured
+            surface, which leaves depth unchanged.
     """
 
     def __init__(
-        self, encoder: nn.Module, warp: nn.Module, channels: str = "depth", iterations: int = 1
+        self, encoder: nn.Module, warp: nn.Module, channels: str = "depth", iterations: int = 1,
+        photometric: bool = False,
     ) -> None:
         super().__init__()
+        if photometric and channels != "rgbd":
+            raise ValueError("photometric geometric inputs need RGB-D input (channels='rgbd')")
+        self.photometric = bool(photometric)
         self.encoder = encoder
         self.warp = warp
         self.iterations = iterations
@@ -282,8 +289,10 @@ class GeometricInputVO(nn.Module):
         points: tuple[torch.Tensor, ...] | None = None,
     ) -> torch.Tensor:
         i, j = self.src_index, self.tgt_index
+        intensity = (x[:, 0:3].mean(1, keepdim=True), x[:, 4:7].mean(1, keepdim=True)) if self.photometric else None
         inputs = self.warp(
-            x[:, i : i + 1], x[:, j : j + 1], actions, motion=reference, prefix=x, points=points
+            x[:, i : i + 1], x[:, j : j + 1], actions, motion=reference, prefix=x, points=points,
+            intensity=intensity,
         )
         out = self.encoder(inputs, actions)
         ref4 = torch.stack(
@@ -488,11 +497,14 @@ def build_model(config: dict[str, Any]) -> nn.Module:
     geometry = cfg.pop("geometry", None)
     warp_kwargs = {k: float(cfg.pop(k)) for k in _WARP_KEYS if k in cfg}
     iterations = cfg.pop("iterations", 1)
+    photometric = bool(cfg.pop("photometric", False))
     in_channels = CHANNELS[channels]
+    if photometric and (geometry is None or channels != "rgbd"):
+        raise ValueError("photometric=True needs geometric inputs (geometry) and channels='rgbd'")
     if geometry is not None:
         if not cfg.get("action_conditioning", False):
             raise ValueError("geometric inputs need action_conditioning=True (the warp uses the action)")
-        in_channels += N_WARP_CHANNELS
+        in_channels += N_WARP_CHANNELS + (N_PHOTOMETRIC_CHANNELS if photometric else 0)
     try:
         net = _MODELS[name](in_channels=in_channels, **cfg)
     except TypeError as exc:
@@ -500,7 +512,7 @@ def build_model(config: dict[str, Any]) -> nn.Module:
     if geometry is None:
         return net
     warp = NominalWarp(net.height, net.width, geometry, **warp_kwargs)
-    return GeometricInputVO(net, warp, channels, int(iterations))
+    return GeometricInputVO(net, warp, channels, int(iterations), photometric=photometric)
 
 
 def _build_ensemble(cfg: dict[str, Any]) -> nn.Module:

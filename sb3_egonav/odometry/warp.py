@@ -19,6 +19,12 @@ batched — and hands the encoder the extra channels:
   the sampled depth is no depth edge (``max_gradient``) and the residual is no occlusion
   (``max_residual``); the other channels are zero elsewhere.
 
+Given the pair's intensities (an RGB-D pair's grey levels), four photometric channels follow
+(:data:`N_PHOTOMETRIC_CHANNELS`): the source intensity sampled at the same places, its residual
+against the target intensity, and that residual times the sampled intensity's two gradients.
+Where depth is flat along the motion — sliding along a wall or over the floor — the depth
+residual vanishes whatever the motion, and only a textured surface's intensity shows it.
+
 Frames follow ``DESIGN.md``: the agent frame is x forward, y left, z up; the camera sits on the
 agent's vertical axis at ``camera_height`` with pitch ``camera_tilt`` (negative looks down) and
 intrinsics ``fx = fy = (W / 2) / tan(hfov / 2)``, ``c = ((W - 1) / 2, (H - 1) / 2)``, like
@@ -42,7 +48,7 @@ from torch import nn
 from sb3_egonav.actions import nominal_motion_table
 from sb3_egonav.sim.camera import CameraSpec
 
-__all__ = ["GEOMETRY_KEYS", "N_WARP_CHANNELS", "NominalWarp", "check_geometry"]
+__all__ = ["GEOMETRY_KEYS", "N_PHOTOMETRIC_CHANNELS", "N_WARP_CHANNELS", "NominalWarp", "check_geometry"]
 
 #: Keys of the ``geometry`` configuration (all floats).
 GEOMETRY_KEYS = (
@@ -56,6 +62,10 @@ GEOMETRY_KEYS = (
 )
 #: Channels :class:`NominalWarp` adds to the input.
 N_WARP_CHANNELS = 5
+#: Further channels it adds given the pair's intensities.
+N_PHOTOMETRIC_CHANNELS = 4
+#: Factors on the intensity residual and on its products with the intensity gradients.
+_INTENSITY_SCALE, _INTENSITY_GRADIENT_SCALE = 4.0, 20.0
 #: Number of action codes (STOP, FORWARD, LEFT, RIGHT, NO_ACTION); unknown codes warp by identity.
 _N_ACTION_CODES = 5
 
@@ -166,8 +176,10 @@ class NominalWarp(nn.Module):
         motion: torch.Tensor | None = None,
         prefix: torch.Tensor | None = None,
         points: tuple[torch.Tensor, ...] | None = None,
+        intensity: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
-        """The ``(B, 5, H, W)`` warp channels of normalized depth pairs.
+        """The ``(B, 5, H, W)`` warp channels of normalized depth pairs (``(B, 9, H, W)`` with
+        ``intensity``).
 
         Args:
             depth_src: ``(B, 1, H, W)`` normalized source depth.
@@ -179,6 +191,8 @@ class NominalWarp(nn.Module):
                 returned tensor (saves a copy when the caller concatenates them anyway).
             points: :meth:`target_points` of ``depth_tgt``, when already computed (the
                 iterations of a refinement warp the same target frame).
+            intensity: Optional ``(B, 1, H, W)`` source and target intensities in ``[0, 1]``:
+                adds the photometric channels.
         """
         b = depth_src.shape[0]
         span = self.max_depth - self.min_depth
@@ -220,6 +234,19 @@ class NominalWarp(nn.Module):
         res = res_m * validf * self.residual_scale
         kg = self.gradient_scale
         channels = [raw * validf, res, gu * res * kg, gv * res * kg, validf]
+        if intensity is not None:
+            channels += self._photometric(grid, validf, *intensity)
         if prefix is not None:
             channels.insert(0, prefix)
         return torch.cat(channels, dim=1)
+
+    @staticmethod
+    def _photometric(grid: torch.Tensor, validf: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor) -> list:
+        """Sampled source intensity, its residual against the target's and the Gauss-Newton
+        products with its gradients, masked like the depth channels."""
+        sampled = F.grid_sample(src, grid, mode="bilinear", padding_mode="border", align_corners=True)
+        res = (sampled - tgt) * validf * _INTENSITY_SCALE
+        gu = F.pad(0.5 * (sampled[..., 2:] - sampled[..., :-2]), (1, 1, 0, 0))
+        gv = F.pad(0.5 * (sampled[..., 2:, :] - sampled[..., :-2, :]), (0, 0, 1, 1))
+        k = _INTENSITY_GRADIENT_SCALE
+        return [sampled * validf, res, gu * res * k, gv * res * k]

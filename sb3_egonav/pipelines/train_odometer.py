@@ -320,6 +320,8 @@ def network_config(
     if cfg.geometric_inputs:
         extra.setdefault("geometry", dataset_geometry(train))
         extra.setdefault("iterations", int(cfg.refine_iterations))
+        if cfg.channels == "rgbd":  # the grey levels warped too: slides along flat textured surfaces
+            extra.setdefault("photometric", True)
     if isinstance(cfg.model, dict):
         config = dict(cfg.model)
     else:

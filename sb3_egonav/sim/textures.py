@@ -5,8 +5,9 @@ the floor changes no pixel. Real houses (and the scanned scenes of Gibson and Ma
 wood grain, tiles, plaster and fabric. Each surface kind here gets a seamless grey texture that
 modulates the surface's colour (pybullet multiplies a texture by the shape's ``rgbaColor``), so a
 house keeps its palette and gains detail. The textures tile every :data:`TILE_METRES` metres and
-are smooth at the scale of a camera pixel, because TinyRenderer samples the nearest texel and
-fine detail would alias into flicker between frames.
+are band-limited (a blur of a few centimetres), because TinyRenderer samples the nearest texel
+without mipmaps: detail finer than a camera pixel would alias into flicker between frames, noise
+that a visual odometer could not track.
 
 Depth is unaffected: textures change shading only.
 """
@@ -28,6 +29,8 @@ TILE_METRES = 4.0
 SURFACE_KINDS = ("floor", "ceiling", "wall", "furniture", "obstacle")
 #: Plank width on the floor, in texels (0.25 m).
 _PLANK = 16
+#: Width (Gaussian sigma, texels) of the blur that band-limits every texture.
+_BLUR = 2.0
 
 
 def _periodic_noise(rng: np.random.Generator, size: int, beta: float, stretch: float = 1.0) -> np.ndarray:
@@ -42,6 +45,13 @@ def _periodic_noise(rng: np.random.Generator, size: int, beta: float, stretch: f
     return (img - img.mean()) / max(float(img.std()), 1e-12)
 
 
+def _blur(img: np.ndarray, sigma: float = _BLUR) -> np.ndarray:
+    """A periodic Gaussian blur (seamless textures stay seamless)."""
+    f = np.fft.fftfreq(img.shape[0])
+    fy, fx = np.meshgrid(f, f, indexing="ij")
+    return np.fft.ifft2(np.fft.fft2(img) * np.exp(-2.0 * (np.pi * sigma) ** 2 * (fx**2 + fy**2))).real
+
+
 def _floor(rng: np.random.Generator, size: int) -> np.ndarray:
     """Wooden planks: rows of planks with a tone each, staggered seams and grain along them."""
     rows = size // _PLANK
@@ -53,8 +63,8 @@ def _floor(rng: np.random.Generator, size: int) -> np.ndarray:
         plank = np.searchsorted(seams, x, side="right") % 2  # two planks per row, wrapping around
         tones = rng.normal(0.0, 0.06, size=2)
         value[band] += tones[plank][None, :]
-        value[band, seams] -= 0.25
-        value[r * _PLANK] -= 0.2
+        value[band, seams] -= 0.35
+        value[r * _PLANK] -= 0.3
     return value
 
 
@@ -82,7 +92,7 @@ def surface_texture(kind: str, size: int = TEXTURE_SIZE, seed: int = 0) -> np.nd
         value = 0.88 + 0.05 * _periodic_noise(rng, size, 1.8) + 0.015 * _periodic_noise(rng, size, 1.0)
     else:  # furniture and obstacles: fabric or wood, more contrast
         value = 0.82 + 0.08 * _periodic_noise(rng, size, 1.4) + 0.02 * _periodic_noise(rng, size, 0.8)
-    grey = np.clip(value, 0.0, 1.0) * 255.0
+    grey = np.clip(_blur(value), 0.0, 1.0) * 255.0
     return np.repeat(np.rint(grey).astype(np.uint8)[:, :, None], 3, axis=2)
 
 

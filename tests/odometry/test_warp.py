@@ -206,3 +206,54 @@ def test_check_geometry_errors() -> None:
         check_geometry({**good, "min_depth": 11})
     with pytest.raises(ValueError, match="mapping"):
         check_geometry([1, 2])  # type: ignore[arg-type]
+
+
+def test_photometric_channels_see_a_slide_along_a_textured_wall() -> None:
+    """Facing a flat wall, a sideways slide leaves every depth residual at zero whatever the
+    motion; the warped intensity of rendered textured frames tells the true slide (small
+    residual) from none (large residual)."""
+    from sb3_egonav.scenes.spec import Box, SceneSpec
+    from sb3_egonav.sim.camera import CameraSpec
+    from sb3_egonav.sim.world import BulletWorld
+
+    wall = Box((1.6, 0.0, 1.3), (0.1, 8.0, 1.3), color=(1.0, 1.0, 1.0, 1.0), kind="furniture")
+    spec = SceneSpec("photometric_wall", bounds=(-6, -9, 6, 9), boxes=(wall,), floor_regions=((-6, -9, 6, 9),))
+    cam = CameraSpec(width=48, height=48, hfov=60.0, camera_height=1.25, near=0.01, far=10.5)
+    world = BulletWorld(cam, rgb=True, textures=True)
+    try:
+        world.load_scene(spec)
+        frames = [world.render(0.0, y, 0.0) for y in (0.0, 0.06)]
+    finally:
+        world.close()
+    depth = [torch.as_tensor(np.clip(d, 0, 10) / 10.0, dtype=torch.float32).view(1, 1, 48, 48) for d, _ in frames]
+    grey = [torch.as_tensor(rgb.mean(axis=2) / 255.0, dtype=torch.float32).view(1, 1, 48, 48) for _, rgb in frames]
+    geometry = dict(hfov=60.0, camera_height=1.25, camera_tilt=0.0, min_depth=0.0, max_depth=10.0,
+                    forward_step=0.25, turn_angle=10.0)
+    warp = NominalWarp(48, 48, geometry)
+    a = torch.tensor([STOP])
+
+    def channels(dy: float) -> torch.Tensor:
+        return warp(depth[0], depth[1], a, motion=torch.tensor([[0.0, dy, 0.0]]), intensity=(grey[0], grey[1]))
+
+    true, none = channels(0.06), channels(0.0)
+    assert true.shape == (1, 9, 48, 48)
+    torch.testing.assert_close(true[:, :5], warp(depth[0], depth[1], a, motion=torch.tensor([[0.0, 0.06, 0.0]])))
+    on_wall = (true[0, 4] > 0) & (none[0, 4] > 0) & (torch.as_tensor(np.abs(frames[1][0] - 1.5)) < 0.01)
+    assert int(on_wall.sum()) > 400
+    # depth cannot tell them apart: the wall is equally far from both poses
+    assert float(true[0, 1][on_wall].abs().max()) < 1e-3 and float(none[0, 1][on_wall].abs().max()) < 1e-3
+    r_true, r_none = (float(c[0, 6][on_wall].abs().mean()) for c in (true, none))
+    assert r_none > 3 * r_true, (r_true, r_none)
+
+
+def test_photometric_model_needs_rgbd_and_geometry(pairs: dict) -> None:
+    cfg = default_model_config("paper", 48, 48, channels="rgbd", geometry=pairs["geometry"], photometric=True,
+                               conv_channels=[8, 8, 8], embed_dim=32)
+    net = build_model(cfg)
+    assert net.photometric and net.encoder.in_channels == 8 + 5 + 4
+    x = torch.rand(3, 8, 48, 48)
+    assert net(x, torch.tensor([MOVE_FORWARD, TURN_LEFT, TURN_RIGHT])).shape == (3, 4)
+    with pytest.raises(ValueError, match="photometric=True needs geometric inputs"):
+        build_model({**cfg, "channels": "depth"})
+    with pytest.raises(ValueError, match="photometric=True needs geometric inputs"):
+        build_model({k: v for k, v in cfg.items() if k != "geometry"})

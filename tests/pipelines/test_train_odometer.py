@@ -169,7 +169,7 @@ def test_config_validates_before_reading_the_dataset(tmp_path) -> None:
     assert cfg.hparams()["init_from"] == "pretrained:noisy"
 
 
-def test_an_rgbd_odometer_records_textured_rgb_and_fits_only_such_envs(tmp_path: Path) -> None:
+def test_an_rgbd_odometer_warps_grey_levels_records_textured_rgb_and_fits_only_such_envs(tmp_path: Path) -> None:
     from sb3_egonav.envs import PointNavEnv
     from sb3_egonav.pipelines.collect import collect_splits
 
@@ -177,10 +177,11 @@ def test_an_rgbd_odometer_records_textured_rgb_and_fits_only_such_envs(tmp_path:
     collect_splits(tmp_path / "ego", preset="habitat2019", pairs_per_scene=8, val_pairs_per_scene=4,
                    splits=("train", "val-unseen"), n_workers=1, env_split="tiny", pairs_per_episode=4,
                    width=40, height=40, rgb=True, progress=False)
-    out = train_odometer(tmp_path / "ego", tmp_path / "vo.pt", channels="rgbd", epochs=1, batch_size=8,
-                         progress=False)
+    out = train_odometer(tmp_path / "ego", tmp_path / "vo.pt", channels="rgbd", geometric_inputs=True, epochs=1,
+                         batch_size=8, progress=False)
     odo = Odometer.load(out)
     assert odo.contract["channels"] == "rgbd" and odo.contract["textures"] is True
+    assert odo.model_config["photometric"] is True  # the grey levels are warped too
     depth_policy = PointNavEnv("habitat2019", "tiny", width=40, height=40, odometer_rgb=True)
     flat = PointNavEnv("habitat2019", "tiny", width=40, height=40, rgb=True, textures=False)
     try:

@@ -134,6 +134,11 @@ class EnvConfig:
         return self.success_distance if self.reward_success_distance is None else float(self.reward_success_distance)
 
     @property
+    def odometer_sees_rgb(self) -> bool:
+        """Whether the odometer's frames carry RGB (the policy's camera has it, or ``odometer_rgb``)."""
+        return self.rgb or self.odometer_rgb
+
+    @property
     def odometer_resolution(self) -> tuple[int, int] | None:
         """``(width, height)`` of the odometer's own camera, or None when it reads the policy's."""
         own_rgb = self.odometer_rgb and not self.rgb
@@ -248,7 +253,7 @@ class SensorContract(Mapping[str, Any]):
         size = cfg.odometer_resolution
         if size is None:
             return contract
-        rgb = cfg.rgb or cfg.odometer_rgb
+        rgb = cfg.odometer_sees_rgb
         return dataclasses.replace(contract, width=size[0], height=size[1], rgb=rgb, textures=rgb and cfg.textures)
 
     @classmethod

@@ -251,7 +251,7 @@ class PointNavEnv(gym.Env):
         if self.odometer_camera is not None:
             if self._odometer_world is None:
                 self._odometer_world = BulletWorld(self.odometer_camera, renderer=self.config.renderer,
-                                                   rgb=self.config.rgb or self.config.odometer_rgb,
+                                                   rgb=self.config.odometer_sees_rgb,
                                                    textures=self.config.textures)
             self._odometer_world.load_scene(spec)
         self.scene = spec
@@ -435,7 +435,7 @@ class PointNavEnv(gym.Env):
         else:
             cam = self.odometer_camera
             frame = {"depth": np.zeros((1, cam.height, cam.width), np.float32)}
-            if self.config.rgb or self.config.odometer_rgb:
+            if self.config.odometer_sees_rgb:
                 frame["rgb"] = np.zeros((3, cam.height, cam.width), np.uint8)
         info[ODOMETER_FRAME_KEY] = frame
 

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import hashlib
+import io
 import math
 import os
 import sys
@@ -173,10 +175,16 @@ def _full_height_boxes(spec: SceneSpec) -> tuple[int, ...]:
 
 
 @functools.lru_cache(maxsize=256)
-def _scene_shapes(spec: SceneSpec, walls: bool, planes: bool, max_verts: int) -> tuple[tuple[tuple, tuple], ...]:
+def _scene_shapes(
+    spec: SceneSpec, walls: bool, planes: bool, max_verts: int, uvs: bool = False
+) -> tuple[tuple[tuple, tuple], ...]:
     """The rasterised geometry of a scene: ``((surface kind, colour), (vertices, indices,
-    normals))`` per visual shape, in draw order. Remembered per scene (a few hundred vertices each), so that a worker
-    switching between houses builds each one's triangles once.
+    normals, texture coordinates or None))`` per visual shape, in draw order.
+
+    Remembered per scene (a few hundred vertices each), so that a worker switching between
+    houses builds each one's triangles once. The remembered sequences are also what pybullet is
+    handed: its ``createVisualShape`` keeps a reference to every sequence it is given, so a
+    fresh list per scene load would stay alive for good, and these stay alive anyway.
 
     Draw order matters to TinyRenderer: walls first, then furniture, then the large floor and
     ceiling quads, so that the hidden parts of later bodies fail the cheap depth test instead of
@@ -207,7 +215,11 @@ def _scene_shapes(spec: SceneSpec, walls: bool, planes: bool, max_verts: int) ->
         add("floor", spec.floor_color, _quad(x0, y0, x1, y1, 0.0, True))
         add("ceiling", spec.ceiling_color, _quad(x0, y0, x1, y1, spec.wall_height, False))
     shapes.extend(groups.items())
-    return tuple((key, tuple(tuple(part) for part in data)) for key, data in shapes if data[1])
+    return tuple(
+        (key, (*(tuple(part) for part in data), tuple(surface_uvs(data[0], data[2]).tolist()) if uvs else None))
+        for key, data in shapes
+        if data[1]
+    )
 
 
 @functools.lru_cache(maxsize=64)
@@ -289,7 +301,6 @@ class BulletWorld:
             self._load_egl()
         self.scene: SceneSpec | None = None
         self._bodies: list[int] = []
-        self._mesh_files = 0
         self.set_camera(camera)
 
     def _load_egl(self) -> None:
@@ -391,19 +402,19 @@ class BulletWorld:
         self._walls = _BoxArrays([spec.boxes[k] for k in analytic]) if analytic else None
         self._plane_depth = self._planes_depth_map(spec.wall_height) if planes else None
         seed = zlib.crc32(spec.scene_id.encode())
-        for key, data in _scene_shapes(spec, walls, planes, self._MAX_VERTS):
+        textured = self.textures and self.rgb
+        for key, data in _scene_shapes(spec, walls, planes, self._MAX_VERTS, textured):
             self._flush(key, data, seed)
         if spec.mesh_path is not None:
             self._load_mesh(spec)
         self.scene = spec
 
-    def _flush(self, key: tuple, data: tuple[list, list, list], seed: int) -> None:
+    def _flush(self, key: tuple, data: tuple, seed: int) -> None:
         kind, color = key
-        verts, idx, nrm = data
+        verts, idx, nrm, uvs = data
         if not idx:
             return
         cl = self.client
-        uvs = surface_uvs(verts, nrm).tolist() if self.textures and self.rgb else None
         if self._egl_plugin is not None:
             # the EGL plugin crashes on vertex-list meshes: go through an OBJ file instead
             vs = cl.createVisualShape(
@@ -420,11 +431,16 @@ class BulletWorld:
         self._bodies.append(body)
 
     def _texture(self, kind: str, seed: int) -> int:
-        """The pybullet texture of a surface kind in the scene being loaded (loaded on first use;
-        the file is rewritten per scene, as pybullet reads it at once)."""
+        """The pybullet texture of a surface kind in the scene being loaded (loaded on first use).
+
+        pybullet remembers every image file it loaded by its name for the life of the process,
+        and hands the remembered image back for that name however the file changed since: each
+        (kind, seed) gets its own file name.
+        """
         if kind not in self._texture_ids:
-            path = os.path.join(self._temp_dir(), f"texture_{kind}.tga")
-            write_tga(path, _texture_image(kind, seed))
+            path = os.path.join(self._temp_dir(), f"texture_{kind}_{seed:08x}.tga")
+            if not os.path.exists(path):
+                write_tga(path, _texture_image(kind, seed))
             tex = self.client.loadTexture(path)
             if tex < 0:
                 raise RuntimeError(f"pybullet could not load the {kind} texture {path}")
@@ -438,22 +454,31 @@ class BulletWorld:
 
     def _write_obj(self, verts, idx, nrm=None, uvs=None) -> str:
         """Write triangles (and optional per-vertex normals and texture coordinates) as an OBJ
-        file in the world's temp folder."""
-        self._mesh_files += 1
-        path = os.path.join(self._temp_dir(), f"mesh_{self._mesh_files}.obj")
+        file in the world's temp folder, named by its content.
+
+        pybullet remembers every mesh file it loaded by its name for the life of the process
+        (a new name per load would grow the memory at every scene load) and hands the remembered
+        mesh back for that name however the file changed since (one name for several meshes
+        would show the wrong one): the name is a digest of the content.
+        """
         tri = np.asarray(idx, dtype=np.int64).reshape(-1, 3) + 1
-        with open(path, "w") as fh:
-            np.savetxt(fh, np.asarray(verts, dtype=np.float64), fmt="v %.5f %.5f %.5f")
-            if uvs is not None:
-                np.savetxt(fh, np.asarray(uvs, dtype=np.float64), fmt="vt %.5f %.5f")
-            if nrm is not None:
-                np.savetxt(fh, np.asarray(nrm), fmt="vn %.5f %.5f %.5f")
-            if nrm is None:
-                np.savetxt(fh, tri, fmt="f %d %d %d")
-            elif uvs is None:
-                np.savetxt(fh, np.repeat(tri, 2, axis=1), fmt="f %d//%d %d//%d %d//%d")
-            else:
-                np.savetxt(fh, np.repeat(tri, 3, axis=1), fmt="f %d/%d/%d %d/%d/%d %d/%d/%d")
+        fh = io.StringIO()
+        np.savetxt(fh, np.asarray(verts, dtype=np.float64), fmt="v %.5f %.5f %.5f")
+        if uvs is not None:
+            np.savetxt(fh, np.asarray(uvs, dtype=np.float64), fmt="vt %.5f %.5f")
+        if nrm is not None:
+            np.savetxt(fh, np.asarray(nrm), fmt="vn %.5f %.5f %.5f")
+        if nrm is None:
+            np.savetxt(fh, tri, fmt="f %d %d %d")
+        elif uvs is None:
+            np.savetxt(fh, np.repeat(tri, 2, axis=1), fmt="f %d//%d %d//%d %d//%d")
+        else:
+            np.savetxt(fh, np.repeat(tri, 3, axis=1), fmt="f %d/%d/%d %d/%d/%d %d/%d/%d")
+        text = fh.getvalue()
+        path = os.path.join(self._temp_dir(), f"mesh_{hashlib.sha1(text.encode()).hexdigest()}.obj")
+        if not os.path.exists(path):
+            with open(path, "w") as out:
+                out.write(text)
         return path
 
     def _load_mesh(self, spec: SceneSpec) -> None:

@@ -11,6 +11,7 @@ from sb3_egonav.envs.config import (
     PRESET_DESCRIPTIONS,
     PRESETS,
     EnvConfig,
+    SensorContract,
     resolve_config,
 )
 
@@ -123,3 +124,11 @@ def test_sensor_contract_is_typed_and_a_mapping() -> None:
         SensorContract.camera_of({"width": 3}, "X")
     with pytest.raises(KeyError):
         c["nope"]
+
+
+@pytest.mark.parametrize("rgb, odometer_rgb", [(False, False), (True, False), (False, True), (True, True)])
+def test_odometer_sees_rgb_with_either_camera(rgb, odometer_rgb) -> None:
+    cfg = resolve_config("habitat2019", rgb=rgb, odometer_rgb=odometer_rgb)
+    assert cfg.odometer_sees_rgb == (rgb or odometer_rgb)
+    contract = SensorContract.odometer_of(cfg)
+    assert contract.rgb == (rgb or odometer_rgb) and contract.textures == (rgb or odometer_rgb)

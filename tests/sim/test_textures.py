@@ -3,12 +3,15 @@ against a closed-form ray cast (the texel that a pixel's ray meets on the floor 
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import os
 import zlib
 
 import numpy as np
 import pytest
 
+from sb3_egonav.scenes.procedural import generate_house
 from sb3_egonav.scenes.spec import Box, SceneSpec
 from sb3_egonav.sim.camera import CameraSpec
 from sb3_egonav.sim.textures import (
@@ -127,3 +130,47 @@ def test_textures_need_rgb_and_leave_flat_worlds_alone():
         assert depth_only._texture_ids == {}
     finally:
         depth_only.close()
+
+
+def _resident_mb() -> float:
+    with open("/proc/self/status") as fh:
+        return next(int(line.split()[1]) for line in fh if line.startswith("VmRSS")) / 1024.0
+
+
+def test_a_house_looks_the_same_whatever_was_loaded_before():
+    # pybullet hands back an image file it loaded before by its name: a world that loaded
+    # another house's textures first must still render this house as a fresh world does
+    cam = CameraSpec(width=32, height=32, hfov=90.0, camera_height=1.25)
+    other = dataclasses.replace(_room(), scene_id="another_room")
+    used, fresh = BulletWorld(cam, rgb=True, textures=True), BulletWorld(cam, rgb=True, textures=True)
+    try:
+        used.load_scene(other)
+        _, before = used.render(0.0, 0.4, 0.0)
+        used.load_scene(_room())
+        fresh.load_scene(_room())
+        _, after = used.render(0.0, 0.4, 0.0)
+        _, reference = fresh.render(0.0, 0.4, 0.0)
+    finally:
+        used.close()
+        fresh.close()
+    np.testing.assert_array_equal(after, reference)
+    assert np.abs(before.astype(int) - after).mean() > 2.0  # the two rooms' textures differ
+
+
+def test_reloading_textured_houses_keeps_no_memory():
+    # pybullet keeps every sequence handed to createVisualShape and every file it loaded by
+    # name: reloading the same houses must hand it the same ones
+    houses = [generate_house(seed, size="tiny") for seed in (0, 1)]
+    world = BulletWorld(CameraSpec(width=32, height=18), rgb=True, textures=True)
+    try:
+        for house in houses * 3:
+            world.load_scene(house)
+        files = sorted(os.listdir(world._temp_dir()))
+        start = _resident_mb()
+        for k in range(200):
+            world.load_scene(houses[k % 2])
+        grown = _resident_mb() - start
+        assert sorted(os.listdir(world._temp_dir())) == files
+    finally:
+        world.close()
+    assert grown < 2.0, f"200 reloads kept {grown:.1f} MB"

@@ -8,7 +8,7 @@ Prints, at the same resolution (default 64x64 depth):
   (the reference of the target), of everything rasterised, and of what the env itself still
   rasterises (the furniture: depth-only cameras ray-cast the walls, see ``sb3_egonav.sim.world``);
 * MiniWorld steps/s where the ``miniworld`` package is installed (headless pyglet);
-* reset time, and RSS growth over repeated scene switches;
+* reset time, and RSS growth over repeated scene switches (depth, and textured RGB);
 * the geometry's share of a step: the motion model and the distance-to-goal query on the exact
   geometry of box scenes against the raster grid (fast marching) the package used before, on
   the same scene, poses and actions.
@@ -219,18 +219,23 @@ def main() -> None:
     from sb3_egonav.scenes import split_scenes
 
     scenes = split_scenes("val")
-    world = base.world
-    for s in scenes[:3]:
-        world.load_scene(s)
-    rss0 = _rss_mb()
-    t = time.perf_counter()
-    for i in range(args.switches):
-        world.load_scene(scenes[i % len(scenes)])
-        world.render(0.0, 0.0, 0.0)
-    sw = (time.perf_counter() - t) / args.switches
-    rss1 = _rss_mb()
-    print(f"scene switch (pybullet rebuild): {sw * 1e3:.1f} ms; RSS growth over {args.switches} "
-          f"switches: {rss1 - rss0:+.1f} MB (target < 50 MB)")
+    textured = BulletWorld(base.world.camera, rgb=True, textures=True)
+    for name, world in (("depth", base.world), ("textured RGB", textured)):
+        rss0 = _rss_mb()
+        for s in scenes:  # first loads: pybullet keeps each house's meshes and images for good
+            world.load_scene(s)
+        first = (_rss_mb() - rss0) / len(scenes)
+        rss0 = _rss_mb()
+        t = time.perf_counter()
+        for i in range(args.switches):
+            world.load_scene(scenes[i % len(scenes)])
+            world.render(0.0, 0.0, 0.0)
+        sw = (time.perf_counter() - t) / args.switches
+        rss1 = _rss_mb()
+        print(f"scene switch, {name} (pybullet rebuild): {sw * 1e3:.1f} ms; first load of a house "
+              f"keeps {first:+.2f} MB; RSS growth over {args.switches} switches after: "
+              f"{rss1 - rss0:+.1f} MB (target < 50 MB)")
+    textured.close()
     env.close()
 
 

@@ -29,10 +29,12 @@ from sb3_egonav.console import (
 )
 from sb3_egonav.envs.config import PRESET_TABLE, PRESETS, resolve_config
 from sb3_egonav.evaluation import episode_seed, evaluate, resolve_agent
+from sb3_egonav.evaluation.compare import compare_records
 from sb3_egonav.evaluation.evaluate import AGENT_HELP, AGENT_SPEC
 from sb3_egonav.evaluation.records import source_label
 from sb3_egonav.evaluation.video import labelled_frame, replay_record_video
 from sb3_egonav.make import VEC_ENV_CHOICES, make_env
+from sb3_egonav.metrics import METRIC_KEYS
 from sb3_egonav.odometry.dataset import DEPTH_ENCODINGS, SPLITS
 from sb3_egonav.odometry.export import export_odometer
 from sb3_egonav.pipelines.collect import collect_splits
@@ -43,7 +45,7 @@ from sb3_egonav.wrappers.localization import LOCALIZATION_KINDS, check_goal_marg
 
 __all__ = ["main", "COMMANDS", "UsageError", "DEFAULT_WORKERS"]
 
-COMMANDS = ("demo", "presets", "generate-episodes", "evaluate", "render", "collect-egomotion", "train-odometer",
+COMMANDS = ("demo", "presets", "generate-episodes", "evaluate", "compare", "render", "collect-egomotion", "train-odometer",
             "evaluate-odometer", "export-odometer", "train-policy", "export-policy", "reproduce", "zoo-train")
 
 #: Evaluation worker processes of every command that evaluates (one per core of a 2-core laptop).
@@ -214,6 +216,16 @@ def _presets(args: argparse.Namespace) -> int:
             cfg = resolve_config(name)
             for k, v in vars(cfg).items():
                 print(f"    {k} = {v!r}")
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    for path in (args.a, args.b):
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"no records file {path}")
+    names = tuple(args.names) if args.names else None
+    result = compare_records(args.a, args.b, keys=args.metrics, names=names, n_boot=args.n_boot, seed=args.seed)
+    print(result.table())
     return 0
 
 
@@ -497,6 +509,25 @@ def _add_evaluate(sub: Any) -> argparse.ArgumentParser:
     return e
 
 
+def _add_compare(sub: Any) -> argparse.ArgumentParser:
+    """The ``compare`` command."""
+    c = _sub(
+        sub, "compare", "compare two agents' records on the same episodes (paired differences and ratios)",
+        "Pair two records files (evaluate --records) by episode and print, per metric, both means on "
+        "the episodes both hold, A - B and A / B with paired 95% bootstrap intervals, and the episodes "
+        "each scores higher on. A partial run compares on the episodes it has finished.")
+    c.add_argument("a", metavar="A", help="records file of the agent compared")
+    c.add_argument("b", metavar="B", help="records file of the reference (e.g. the GT-localization agent)")
+    c.add_argument("--metrics", nargs="+", choices=METRIC_KEYS, default=["success", "spl", "softspl"],
+                   help="the metrics compared")
+    c.add_argument("--names", nargs=2, default=None, metavar=("NAME_A", "NAME_B"),
+                   help="the two sides' names in the header (default: the file names)")
+    c.add_argument("--n-boot", type=_positive, default=1000, help="bootstrap resamples")
+    c.add_argument("--seed", type=_non_negative, default=0, help="bootstrap seed")
+    c.set_defaults(func=_compare)
+    return c
+
+
 def _add_render(sub: Any) -> argparse.ArgumentParser:
     """The ``render`` command."""
     r = _sub(
@@ -531,6 +562,7 @@ def _build_parser() -> tuple[argparse.ArgumentParser, dict[str, argparse.Argumen
         "presets": _add_presets(sub),
         "generate-episodes": _add_generate_episodes(sub),
         "evaluate": _add_evaluate(sub),
+        "compare": _add_compare(sub),
         "render": _add_render(sub),
     }
     for name, (help_text, _, _) in _PIPELINE_COMMANDS.items():
@@ -938,7 +970,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if command is None:
         parser.print_help()
         return 0
-    if command != "presets":
+    if command not in ("presets", "compare"):
         import_pybullet()
     try:
         return int(args.func(args) or 0)

@@ -29,6 +29,7 @@ __all__ = [
     "success",
     "spl",
     "softspl",
+    "paired_difference",
     "paired_ratio",
     "path_length",
     "episode_metrics",
@@ -440,6 +441,17 @@ def _episode_key(record: Any) -> Any:
     return getattr(record, "scene_id", None), getattr(record, "episode_id", None)
 
 
+def _paired_values(a: list[Any], b: list[Any], key: str, who: str) -> np.ndarray:
+    """``(n, 2)`` values of ``key`` on paired records (checked to be the same episodes)."""
+    if not a or len(a) != len(b):
+        raise ValueError(f"{who} needs the same episodes on both sides, got {len(a)} and {len(b)} records")
+    for i, (ra, rb) in enumerate(zip(a, b)):
+        ka, kb = _episode_key(ra), _episode_key(rb)
+        if ka != (None, None) and kb != (None, None) and ka != kb:
+            raise ValueError(f"record {i}: episode {ka} is paired with another episode {kb}")
+    return np.array([[_record_value(ra, key, i), _record_value(rb, key, i)] for i, (ra, rb) in enumerate(zip(a, b))])
+
+
 def paired_ratio(
     records: Iterable[Any],
     reference: Iterable[Any],
@@ -461,15 +473,8 @@ def paired_ratio(
         ValueError: different episode counts or episodes, no records, a zero reference mean, or
             bad ``n_boot`` / ``confidence``.
     """
-    a, b = list(records), list(reference)
-    if not a or len(a) != len(b):
-        raise ValueError(f"paired_ratio needs the same episodes on both sides, got {len(a)} and {len(b)} records")
-    for i, (ra, rb) in enumerate(zip(a, b)):
-        ka, kb = _episode_key(ra), _episode_key(rb)
-        if ka != (None, None) and kb != (None, None) and ka != kb:
-            raise ValueError(f"record {i}: episode {ka} is paired with another episode {kb}")
+    values = _paired_values(list(records), list(reference), key, "paired_ratio")
     _check_bootstrap(n_boot, confidence)
-    values = np.array([[_record_value(ra, key, i), _record_value(rb, key, i)] for i, (ra, rb) in enumerate(zip(a, b))])
     if values[:, 1].mean() == 0.0:
         raise ValueError(f"the reference's mean {key} is 0: no ratio")
     boot = _bootstrap_means(values, int(n_boot), np.random.default_rng(seed))
@@ -478,4 +483,37 @@ def paired_ratio(
     alpha = (1.0 - float(confidence)) / 2.0
     low, high = np.nanquantile(ratios, [alpha, 1.0 - alpha])
     return {"ratio": float(values[:, 0].mean() / values[:, 1].mean()), "low": float(low), "high": float(high),
-            "n": float(len(a))}
+            "n": float(len(values))}
+
+
+def paired_difference(
+    records: Iterable[Any],
+    reference: Iterable[Any],
+    key: str = "success",
+    n_boot: int = 1000,
+    seed: int = 0,
+    confidence: float = 0.95,
+) -> dict[str, float]:
+    """Difference of a metric's mean over ``records`` and over ``reference`` on the same
+    episodes, with a paired percentile bootstrap interval, and the episodes each side scores
+    higher on: pairing removes the episodes' own spread (some goals are harder than others for
+    every agent), so it separates two agents that unpaired intervals leave overlapping.
+
+    Records pair as in :func:`paired_ratio`.
+
+    Returns:
+        ``{"difference", "low", "high", "n", "won", "lost"}``: ``won`` counts the episodes where
+        ``records`` scores higher, ``lost`` those where ``reference`` does.
+
+    Raises:
+        ValueError: different episode counts or episodes, no records, or bad ``n_boot`` /
+            ``confidence``.
+    """
+    values = _paired_values(list(records), list(reference), key, "paired_difference")
+    _check_bootstrap(n_boot, confidence)
+    diff = values[:, 0] - values[:, 1]
+    boot = _bootstrap_means(diff[:, None], int(n_boot), np.random.default_rng(seed))[:, 0]
+    alpha = (1.0 - float(confidence)) / 2.0
+    low, high = np.quantile(boot, [alpha, 1.0 - alpha])
+    return {"difference": float(diff.mean()), "low": float(low), "high": float(high), "n": float(len(diff)),
+            "won": float((diff > 0).sum()), "lost": float((diff < 0).sum())}

@@ -259,3 +259,19 @@ def test_collect_egomotion_takes_the_odometer_camera_size_together(tmp_path, cap
     _usage_error(capsys, ["collect-egomotion", str(tmp_path / "d"), "--agent", "random", "--odometer-width", "32"],
                  "give --odometer-width and --odometer-height together")
     assert not (tmp_path / "d").exists()
+
+
+def test_compare_pairs_two_evaluations_of_the_same_episodes(tmp_path, capsys) -> None:
+    expert, rand = tmp_path / "expert.jsonl", tmp_path / "random.jsonl"
+    common = ["--split", "tiny", "--size", "16", "--workers", "1", "--quiet"]
+    assert main(["evaluate", "expert", "--episodes", "3", "--records", str(expert), *common]) == 0
+    assert main(["evaluate", "random", "--episodes", "2", "--records", str(rand), *common]) == 0
+    capsys.readouterr()
+    assert main(["compare", str(expert), str(rand), "--names", "expert", "random", "--metrics", "success", "steps"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("2 episodes in both (1 only in A, 0 only in B); A: expert; B: random")
+    row = next(line for line in out.splitlines() if line.startswith("| success |"))
+    assert row.split("|")[2].strip() == "1.000" and row.split("|")[6].strip() == "2 / 0"  # the expert wins both
+    assert main(["compare", str(expert), str(tmp_path / "missing.jsonl")]) == 1
+    assert "no records file" in capsys.readouterr().err
+    _usage_error(capsys, ["compare", str(expert), str(rand), "--metrics", "luck"], "invalid choice")

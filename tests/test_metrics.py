@@ -249,3 +249,43 @@ def test_paired_ratio_of_success_on_the_same_episodes() -> None:
         paired_ratio(recs(ego), shuffled)
     with pytest.raises(ValueError, match="mean success is 0"):
         paired_ratio(recs(ego), recs(np.zeros(400)))
+
+
+def test_paired_difference_counts_and_interval() -> None:
+    from sb3_egonav.metrics import paired_difference
+
+    rng = np.random.default_rng(4)
+    gt = (rng.random(300) < 0.8).astype(float)
+    ego = gt.copy()
+    ego[np.flatnonzero(gt)[:30]] = 0.0  # 30 episodes lost
+    ego[np.flatnonzero(gt == 0)[:5]] = 1.0  # 5 won
+    recs = lambda v: [{"success": x, "scene_id": "s", "episode_id": str(i)} for i, x in enumerate(v)]  # noqa: E731
+    d = paired_difference(recs(ego), recs(gt))
+    assert d["difference"] == pytest.approx(-25 / 300) and (d["won"], d["lost"], d["n"]) == (5.0, 30.0, 300.0)
+    assert d["low"] < d["difference"] < d["high"] < 0.0
+    same = paired_difference(recs(gt), recs(gt))
+    assert (same["difference"], same["low"], same["high"], same["won"], same["lost"]) == (0.0, 0.0, 0.0, 0.0, 0.0)
+    # a constant shift of every episode's value is known exactly: every resample holds it
+    spl = rng.random(50)
+    shifted = paired_difference([{"spl": v + 0.25} for v in spl], [{"spl": v} for v in spl], key="spl")
+    assert shifted["low"] == pytest.approx(0.25) and shifted["high"] == pytest.approx(0.25)
+    with pytest.raises(ValueError, match="same episodes"):
+        paired_difference(recs(ego), recs(gt)[:-1])
+
+
+def test_paired_difference_interval_covers_the_true_difference() -> None:
+    # episodes of varied difficulty, two agents whose true success rates differ by 0.05: the
+    # 95% interval holds the true difference in about 95% of simulated evaluations
+    from sb3_egonav.metrics import paired_difference
+
+    rng = np.random.default_rng(5)
+    hits = 0
+    trials = 200
+    for _ in range(trials):
+        p = rng.uniform(0.3, 1.0, 200)  # each episode's success probability for the reference
+        u = rng.random(200)
+        b = (u < p).astype(float)
+        a = (u < p - 0.05).astype(float)  # the same draw: a correlated, weaker agent
+        d = paired_difference([{"success": x} for x in a], [{"success": x} for x in b], n_boot=400, seed=1)
+        hits += d["low"] <= -0.05 <= d["high"]
+    assert 0.88 * trials <= hits <= 0.99 * trials

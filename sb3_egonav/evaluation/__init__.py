@@ -47,6 +47,8 @@ _EXPORTS: dict[str, str] = {
     "collect_egomotion_stats": "egomotion_stats",
     "plot_egomotion_stats": "egomotion_stats",
     "evaluate_odometer": "odometry",
+    "compare_records": "compare",
+    "Comparison": "compare",
     "odometry_drift": "odometry",
 }
 

@@ -72,6 +72,9 @@ class EnvConfig:
     max_episode_steps: int = 500
     success_reward: float = 1.0
     slack_reward: float = -0.01
+    #: added to the reward of every step whose move collided (<= 0; 0 is the paper's reward): a
+    #: penalty keeps a policy from pushing against obstacles, the steps an odometer errs most on
+    collision_reward: float = 0.0
     nav_resolution: float = 0.05
     #: the radius within which STOP earns the success reward (None: ``success_distance``); a
     #: smaller one trains a policy to stop nearer the goal than the metrics' success radius, a
@@ -87,7 +90,8 @@ class EnvConfig:
         for name in (
             "hfov", "camera_height", "camera_tilt", "min_depth", "max_depth", "turn_angle",
             "forward_step", "noise_multiplier", "depth_noise", "rgb_noise", "agent_radius",
-            "agent_height", "success_distance", "success_reward", "slack_reward", "nav_resolution",
+            "agent_height", "success_distance", "success_reward", "slack_reward", "collision_reward",
+            "nav_resolution",
         ):
             v = getattr(self, name)
             need(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v),
@@ -123,6 +127,8 @@ class EnvConfig:
              f"reward_success_distance must be None or in (0, success_distance = {self.success_distance}] m, "
              f"got {r!r}")
         need(self.max_episode_steps >= 1, f"max_episode_steps must be >= 1, got {self.max_episode_steps}")
+        need(self.collision_reward <= 0.0,
+             f"collision_reward must be <= 0 (a penalty per collided step), got {self.collision_reward}")
         need(0 < self.nav_resolution <= 0.1, f"nav_resolution must be in (0, 0.1] m, got {self.nav_resolution}")
         need(self.renderer in ("tiny", "egl"), f"unknown renderer {self.renderer!r}; choose 'tiny' or 'egl'")
         for name in ("rgb", "sliding", "textures", "odometer_rgb"):

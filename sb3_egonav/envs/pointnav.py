@@ -64,8 +64,9 @@ class PointNavEnv(gym.Env):
       (the GPS+Compass reading), angle counter-clockwise from forward in ``(-pi, pi]``.
     * ``prev_action``: ``Discrete(5)``, the previous action; 4 (NO_ACTION) at the episode start.
 
-    **Reward** ``r_t = success_reward * 1[success] + (d_{t-1} - d_t) + slack_reward`` with ``d`` the
-    geodesic distance to the goal (paper: 1.0 and -0.01); with ``reward_success_distance`` set,
+    **Reward** ``r_t = success_reward * 1[success] + (d_{t-1} - d_t) + slack_reward
+    + collision_reward * 1[collided]`` with ``d`` the geodesic distance to the goal (paper: 1.0,
+    -0.01 and 0); with ``reward_success_distance`` set,
     the success reward needs STOP within that smaller radius (the metrics keep
     ``success_distance``).
 
@@ -364,7 +365,8 @@ class PointNavEnv(gym.Env):
         terminated = a == STOP
         truncated = (not terminated) and self._steps >= cfg.max_episode_steps
         rewarded = terminated and self._distance < cfg.stop_reward_radius
-        reward = pointnav_reward(prev_d, self._distance, rewarded, cfg.success_reward, cfg.slack_reward)
+        reward = pointnav_reward(prev_d, self._distance, rewarded, cfg.success_reward, cfg.slack_reward,
+                                 collided, cfg.collision_reward)
         obs = self._observe()
         info = self._info(np.asarray(ego, dtype=np.float64), collided)
         self._add_odometer_frame(info)

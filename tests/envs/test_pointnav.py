@@ -510,3 +510,26 @@ def test_textures_false_gives_flat_colours_and_the_same_depth():
     assert flat.sensor_contract()["textures"] is False and textured.sensor_contract()["textures"] is True
     flat.close()
     textured.close()
+
+
+def test_collision_reward_is_added_at_collided_steps_only():
+    # two envs on the same episode and actions; the only difference is the penalty
+    plain = PointNavEnv("challenge2021", "tiny", width=16, height=16)
+    penalised = PointNavEnv("challenge2021", "tiny", width=16, height=16, collision_reward=-0.1)
+    try:
+        plain.reset(seed=3)
+        penalised.reset(seed=3)
+        collided = 0
+        for k in range(60):  # forward runs with a turn now and then: into walls and furniture
+            a = TURN_LEFT if k % 12 == 11 else MOVE_FORWARD
+            _, r0, *_, i0 = plain.step(a)
+            _, r1, *_, i1 = penalised.step(a)
+            np.testing.assert_array_equal(i0["pose"], i1["pose"])
+            assert r1 - r0 == pytest.approx(-0.1 if i0["collided"] else 0.0, abs=1e-12)
+            collided += i0["collided"]
+    finally:
+        plain.close()
+        penalised.close()
+    assert collided >= 5
+    with pytest.raises(ValueError, match="collision_reward must be <= 0"):
+        PointNavEnv("habitat2019", "tiny", collision_reward=0.5)

@@ -30,3 +30,9 @@ def test_telescoping_sum():
     ds = [4.0, 3.75, 3.5, 3.6, 3.6, 3.1, 0.1]
     total = sum(pointnav_reward(a, b, False) for a, b in zip(ds[:-1], ds[1:]))
     assert total == pytest.approx((ds[0] - ds[-1]) - 0.01 * (len(ds) - 1))
+
+
+def test_collision_reward_is_added_when_the_move_collided():
+    assert pointnav_reward(2.0, 2.0, False, collided=True, collision_reward=-0.05) == pytest.approx(-0.06)
+    assert pointnav_reward(2.0, 2.0, False, collided=False, collision_reward=-0.05) == pytest.approx(-0.01)
+    assert pointnav_reward(2.0, 1.9, False, collided=True) == pytest.approx(0.09)  # the paper's: no penalty

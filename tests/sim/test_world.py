@@ -334,3 +334,29 @@ print("kept line", file=sys.stderr)
     assert out.returncode == 0, out.stderr
     assert "pybullet build time" not in out.stdout + out.stderr
     assert "kept line" in out.stderr
+
+
+def test_mesh_scenes_each_render_their_own_mesh_on_reload(tmp_path):
+    # pybullet hands back a mesh file it loaded before by its name: a world that switches
+    # between two user meshes must show each as a fresh world does, and reuse its files
+    from sb3_egonav.scenes import scene_from_mesh
+    from tests.scenes.meshes import flat_mesh, house_mesh
+
+    flat_mesh().export(tmp_path / "flat.obj")
+    house_mesh().export(tmp_path / "house.obj")
+    flat, house = scene_from_mesh(tmp_path / "flat.obj"), scene_from_mesh(tmp_path / "house.obj")
+    cam = CameraSpec(width=24, height=24, hfov=90.0, camera_height=1.0)
+    pose = (1.0, 1.0, 0.5)
+    world, fresh = BulletWorld(cam), BulletWorld(cam)
+    try:
+        fresh.load_scene(house)
+        reference = fresh.render(*pose)[0]
+        for spec in (flat, house, flat, house):
+            world.load_scene(spec)
+        np.testing.assert_array_equal(world.render(*pose)[0], reference)
+        world.load_scene(flat)
+        assert np.abs(world.render(*pose)[0] - reference).max() > 0.05  # the two meshes differ here
+        assert len([f for f in os.listdir(world._temp_dir()) if f.endswith(".obj")]) == 2
+    finally:
+        world.close()
+        fresh.close()

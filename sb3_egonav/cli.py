@@ -220,9 +220,6 @@ def _presets(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    for path in (args.a, args.b):
-        if not Path(path).is_file():
-            raise FileNotFoundError(f"no records file {path}")
     names = tuple(args.names) if args.names else None
     result = compare_records(args.a, args.b, keys=args.metrics, names=names, n_boot=args.n_boot, seed=args.seed)
     print(result.table())

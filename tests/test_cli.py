@@ -273,5 +273,6 @@ def test_compare_pairs_two_evaluations_of_the_same_episodes(tmp_path, capsys) ->
     row = next(line for line in out.splitlines() if line.startswith("| success |"))
     assert row.split("|")[2].strip() == "1.000" and row.split("|")[6].strip() == "2 / 0"  # the expert wins both
     assert main(["compare", str(expert), str(tmp_path / "missing.jsonl")]) == 1
-    assert "no records file" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert err.startswith("error: records file not found: ") and "missing.jsonl" in err
     _usage_error(capsys, ["compare", str(expert), str(rand), "--metrics", "luck"], "invalid choice")

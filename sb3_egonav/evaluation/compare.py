@@ -27,11 +27,11 @@ __all__ = ["Comparison", "compare_records", "pair_records"]
 RecordsArg = str | os.PathLike[str] | Iterable[EpisodeRecord]
 
 
-def _load(records: RecordsArg) -> tuple[list[EpisodeRecord], str]:
-    """The records and a label for them (the file name, or ``records``)."""
+def _load(records: RecordsArg, label: str) -> tuple[list[EpisodeRecord], str]:
+    """The records and a label for them (the file name, or ``label`` for records in memory)."""
     if isinstance(records, (str, os.PathLike)):
         return read_records(records, skip_partial_last=True), os.fspath(records)
-    return list(records), "records"
+    return list(records), label
 
 
 def _keyed(records: list[EpisodeRecord], label: str) -> dict[tuple[str, str], EpisodeRecord]:
@@ -61,9 +61,7 @@ def pair_records(
         ValueError: an episode recorded twice on one side, or no episode in common (the message
             names both sides' splits).
     """
-    a, label_a = _load(records)
-    b, label_b = _load(reference)
-    return _pair(a, label_a, b, label_b)
+    return _pair(*_load(records, "A"), *_load(reference, "B"))
 
 
 def _pair(
@@ -138,7 +136,7 @@ def compare_records(
         ValueError: no episode in common, an episode recorded twice, or bad bootstrap settings.
         KeyError: a metric that a record lacks.
     """
-    (a_all, label_a), (b_all, label_b) = _load(records), _load(reference)
+    (a_all, label_a), (b_all, label_b) = _load(records, "A"), _load(reference, "B")
     a, b, only_a, only_b = _pair(a_all, label_a, b_all, label_b)
     out: dict[str, dict[str, float | None]] = {}
     for key in keys:
@@ -151,7 +149,5 @@ def compare_records(
             ratio = paired_ratio(a, b, key, n_boot=n_boot, seed=seed, confidence=confidence)
             row.update(ratio=ratio["ratio"], ratio_low=ratio["low"], ratio_high=ratio["high"])
         out[key] = row
-    names = names if names is not None else (label_a if label_a != "records" else "A",
-                                             label_b if label_b != "records" else "B")
-    return Comparison(names=tuple(names), n=len(a), only_a=only_a, only_b=only_b, metrics=out,
+    return Comparison(names=tuple(names) if names is not None else (label_a, label_b), n=len(a), only_a=only_a, only_b=only_b, metrics=out,
                       confidence=float(confidence))

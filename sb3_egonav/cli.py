@@ -870,7 +870,8 @@ def _reproduce(args: argparse.Namespace) -> int:
 
         work = stage_work(args.size, args.tables, args.eval_episodes)
         print(f"timing each kind of work of --size {args.size} on this machine (a few minutes) ...", flush=True)
-        rates = measure_rates(args.size, n_workers=args.workers, device=args.device)
+        presets = list(dict.fromkeys(w.preset for w in work))  # the stages' presets, in order
+        rates = measure_rates(args.size, presets, n_workers=args.workers, device=args.device)
         print(format_estimate(work, rates, args.size))
         return 0
     reproduce(args.out_dir, args.size, args.eval_episodes, args.workers, args.tables, not args.no_progress,

@@ -61,6 +61,8 @@ class BCResult:
             probability ``beta``), in order: how the cloned policy improves.
         seconds: Wall time of the expert episodes (``"expert"``), the DAgger rounds' episodes
             (``"dagger"``) and the training epochs (``"train"``): where the time went.
+        steps: The work behind each of ``seconds``: steps of the expert episodes and of the
+            DAgger episodes, and step-epochs trained (steps in the dataset times its passes).
     """
 
     n_episodes: int
@@ -70,6 +72,7 @@ class BCResult:
     expert_success: float = 0.0
     mixed_success: list[float] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
+    steps: dict[str, int] = field(default_factory=dict)
 
 
 def _default_expert(env: gym.Env) -> Any:
@@ -390,10 +393,12 @@ def _sequence_outputs(
 
 
 class _Clock:
-    """Calls a function and adds its wall time to ``seconds[key]``."""
+    """Calls a function and adds its wall time to ``seconds[key]``; ``steps[key]`` counts the
+    work behind that time (added by the caller)."""
 
     def __init__(self) -> None:
         self.seconds: dict[str, float] = {"expert": 0.0, "dagger": 0.0, "train": 0.0}
+        self.steps: dict[str, int] = {"expert": 0, "dagger": 0, "train": 0}
 
     def __call__(self, key: str, fn: Callable[..., Any], *args: Any) -> Any:
         start = time.perf_counter()
@@ -401,6 +406,10 @@ class _Clock:
             return fn(*args)
         finally:
             self.seconds[key] += time.perf_counter() - start
+
+
+def _n_steps(episodes: list[_Episode]) -> int:
+    return sum(len(ep.labels) for ep in episodes)
 
 
 def _train(
@@ -568,6 +577,7 @@ def behaviour_cloning(model: RecurrentPPO, env_fn: Callable[[], gym.Env], *args:
         expert_success = float(np.mean(succ)) if succ else float("nan")
         losses = clock("train", _train, policy, data, epochs, batch_episodes, optimizer, value_coef,
                        max_grad_norm, rng)
+        clock.steps["expert"], clock.steps["train"] = _n_steps(data), epochs * _n_steps(data)
         if checkpoint_path is not None:
             model.save(checkpoint_path)
         if verbose:
@@ -581,6 +591,8 @@ def behaviour_cloning(model: RecurrentPPO, env_fn: Callable[[], gym.Env], *args:
             data += new
             losses += clock("train", _train, policy, data, dagger_epochs or epochs, batch_episodes, optimizer,
                             value_coef, max_grad_norm, rng)
+            clock.steps["dagger"] += _n_steps(new)
+            clock.steps["train"] += (dagger_epochs or epochs) * _n_steps(data)
             if checkpoint_path is not None:
                 model.save(checkpoint_path)
             if verbose:
@@ -591,12 +603,13 @@ def behaviour_cloning(model: RecurrentPPO, env_fn: Callable[[], gym.Env], *args:
         env.close()
     return BCResult(
         n_episodes=len(data),
-        n_steps=int(sum(len(ep.labels) for ep in data)),
+        n_steps=_n_steps(data),
         losses=losses,
         accuracy=accuracy,
         expert_success=expert_success,
         mixed_success=mixed_success,
         seconds=clock.seconds,
+        steps=clock.steps,
     )
 
 

@@ -1,18 +1,23 @@
 """How long ``sb3-egonav reproduce`` takes at a size, from rates measured on the machine.
 
 :func:`stage_work` counts what each stage of :func:`~sb3_egonav.pipelines.reproduce.reproduce`
-does at a size: egomotion pairs collected, odometer pairs x epochs, expert and DAgger episodes,
-cloning episodes x epochs, PPO steps, evaluation episodes. :func:`measure_rates` times a little
-of each kind of work here, through the functions the stages call, with the size's camera, env
-count and vector env (a few minutes on 2 cores); :func:`estimate` prices the one with the
+does at a size, in the preset it runs in: egomotion pairs collected, odometer pairs x epochs,
+expert and DAgger episodes, cloning episodes x epochs, PPO steps, evaluation episodes.
+:func:`measure_rates` times a little of each kind of work here in each of those presets (their
+noise models cost differently), through the functions the stages call, with the size's camera,
+env count and vector env (a few minutes on 2 cores); :func:`estimate` prices the one with the
 other. ``sb3-egonav reproduce OUT --size full --estimate`` prints it without running a stage;
 on a GPU machine, ``--device cuda`` measures that machine's rates.
 
 The figures are linear extrapolations of the rates, and the rates leave out start-up costs
-(each is the difference of two runs of different lengths). Two parts are bounds: DAgger
-episodes are timed with an untrained learner, which runs to the step cap (an upper bound), and
-an evaluation row lies between episodes as long as the expert's and episodes that all run to
-the env's step limit.
+(each is the difference of two runs of different sizes, after a warm-up run that pays what the
+process pays once). Episodes are priced by the step: an
+expert episode at the expert's mean length, while a DAgger episode (and its share of the
+cloning epochs) and an evaluation episode are bounds, from the expert's length to the DAgger
+step cap or the env's step limit. A DAgger step is priced as the expert labelling a step of the
+cloned policy (an evaluation step of each), since a probe's barely cloned learner stops within a
+few steps. PPO is timed from a cloned policy, as the stages train it: a policy that stops at
+random resets its env every few steps, and resets cost more than steps.
 """
 
 from __future__ import annotations
@@ -34,8 +39,10 @@ from sb3_egonav.evaluation.evaluate import evaluate
 from sb3_egonav.odometry.dataset import SPLITS as DATA_SPLITS
 from sb3_egonav.pipelines.collect import ENV_SPLIT_OF, collect_egomotion
 from sb3_egonav.pipelines.reproduce import (
+    _ODOMETER_PRESET,
     _POLICIES,
     _SETTINGS,
+    _TABLE_PRESET,
     TABLES,
     ReproduceSize,
     _check_tables,
@@ -48,33 +55,60 @@ from sb3_egonav.pipelines.train_odometer import train_odometer
 from sb3_egonav.pipelines.train_policy import train_policy
 from sb3_egonav.scenes import scene_ids
 
-__all__ = ["EVAL_KINDS", "Rates", "StageWork", "estimate", "format_estimate", "measure_rates", "stage_work"]
+__all__ = ["EVAL_KINDS", "PRESETS", "Rates", "StageWork", "estimate", "format_estimate", "measure_rates", "stage_work"]
 
 #: How an evaluation row's steps are priced: a policy alone, with a learned odometer, with the
 #: odometer refined by registration (``+gicp``), or the classic agent with an odometer.
 EVAL_KINDS = ("policy", "odometer", "gicp", "classic")
+#: The presets the reproduction's stages run in (the noiseless table's and the noisy one's).
+PRESETS = tuple(dict.fromkeys((*_TABLE_PRESET.values(), *_ODOMETER_PRESET.values())))
 
 
 @dataclass(frozen=True)
 class StageWork:
-    """One stage of the reproduction (named as in ``timings.json``) and its work, in units
-    (``collect_pairs``, ``vo_pair_epochs``, ``expert_episodes``, ``dagger_episodes``,
-    ``clone_episode_epochs``, ``ppo_steps``, ``ppo_steps_odometer``, ``eval_episodes:<kind>``)."""
+    """One stage of the reproduction (named as in ``timings.json``), the env preset it runs in,
+    and its work, in units (``collect_pairs``, ``vo_pair_epochs``, ``expert_episodes``,
+    ``dagger_episodes``, ``clone_expert_episode_epochs``, ``clone_dagger_episode_epochs``,
+    ``ppo_steps``, ``ppo_steps_odometer``, ``eval_episodes:<kind>``); ``dagger_max_steps`` is
+    the DAgger episodes' step cap (``None``: the env's step limit)."""
 
     stage: str
     units: dict[str, float]
+    preset: str = "noisy"
+    dagger_max_steps: int | None = None
 
 
 @dataclass(frozen=True)
 class Rates:
-    """Seconds per unit of work on one machine (evaluation: seconds per env step of each kind,
-    the eval workers together), the expert's mean episode length and the env's step limit."""
+    """Seconds per unit of work on one machine, keyed ``<rate>@<preset>`` (the rates:
+    ``collect_pairs``, ``vo_pair_epochs``, ``expert_step``, ``dagger_step``,
+    ``clone_step_epoch``, ``ppo_steps``, ``ppo_steps_odometer``, and ``eval_step:<kind>``, the
+    eval workers together), and per preset the expert's mean episode length and the env's step
+    limit."""
 
     seconds_per: dict[str, float]
-    expert_steps: float
-    max_steps: int
+    expert_steps: dict[str, float]
+    max_steps: dict[str, int]
     machine: str = ""
     probe_seconds: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.expert_steps, dict) and isinstance(self.max_steps, dict)
+                and set(self.expert_steps) == set(self.max_steps)):
+            raise ValueError("expert_steps and max_steps must map the same presets to numbers (rates from before "
+                             f"the per-preset rates: measure them again), got {self.expert_steps!r} and "
+                             f"{self.max_steps!r}")
+
+    def rate(self, name: str, preset: str) -> float:
+        """Seconds per unit of ``name`` in ``preset``.
+
+        Raises:
+            KeyError: no such rate was measured (naming it).
+        """
+        key = f"{name}@{preset}"
+        if key not in self.seconds_per:
+            raise KeyError(f"no rate {key!r} was measured (have: {', '.join(sorted(self.seconds_per))})")
+        return self.seconds_per[key]
 
     def to_json(self) -> str:
         """The rates as JSON (for :meth:`from_json`: measure on one machine, estimate anywhere)."""
@@ -102,10 +136,12 @@ def _eval_kind(agent: str, odometer: str | None) -> str:
 
 
 def _clone_work(sz: ReproduceSize) -> dict[str, float]:
-    """The cloning's work at ``sz``: expert and DAgger episodes, and episode-epochs of training."""
-    n, per_round = sz.bc_episodes, sz.dagger_episodes or sz.bc_episodes
-    epochs = sz.bc_epochs * n + sum(sz.dagger_epochs * (n + i * per_round) for i in range(1, sz.dagger_iters + 1))
-    return {"expert_episodes": n, "dagger_episodes": sz.dagger_iters * per_round, "clone_episode_epochs": epochs}
+    """The cloning's work at ``sz``: expert and DAgger episodes, and the episode-epochs of
+    training on each (every round trains on all the episodes so far)."""
+    n, per_round, rounds = sz.bc_episodes, sz.dagger_episodes or sz.bc_episodes, range(1, sz.dagger_iters + 1)
+    return {"expert_episodes": n, "dagger_episodes": sz.dagger_iters * per_round,
+            "clone_expert_episode_epochs": sz.bc_epochs * n + sz.dagger_epochs * n * sz.dagger_iters,
+            "clone_dagger_episode_epochs": sum(sz.dagger_epochs * i * per_round for i in rounds)}
 
 
 def stage_work(size: str | ReproduceSize, tables: Sequence[str] = TABLES, eval_episodes: int | None = None
@@ -118,19 +154,20 @@ def stage_work(size: str | ReproduceSize, tables: Sequence[str] = TABLES, eval_e
     sz = _resolve_size(size)
     _check_tables(tables)
     train, val = _pairs(sz)
-    work = [StageWork(f"odometer {s}", {"collect_pairs": train + val, "vo_pair_epochs": (train + val) * sz.vo_epochs})
-            for s in _SETTINGS]
+    work = [StageWork(f"odometer {s}", {"collect_pairs": train + val, "vo_pair_epochs": (train + val) * sz.vo_epochs},
+                      _ODOMETER_PRESET[s]) for s in _SETTINGS]
     needed = _needed_policies(tables, sz)
-    for name, _preset, localization, _aux, _odo in _POLICIES:
+    for name, preset, localization, _aux, _odo in _POLICIES:
         if name in needed:  # a policy warm-started from another one is not cloned
             ppo = "ppo_steps_odometer" if localization == "ego" else "ppo_steps"
             own = sz.for_policy(name)
             clone = _clone_work(own) if sz.parent(name) is None else {}
-            work.append(StageWork(f"policy {name}", {**clone, ppo: own.ppo_timesteps}))
+            work.append(StageWork(f"policy {name}", {**clone, ppo: own.ppo_timesteps}, preset, own.dagger_max_steps))
     episodes = sz.eval_episodes if eval_episodes is None else int(eval_episodes)
     for table in tables:
         for label, agent, _loc, odo, _extra in _rows(table, sz):
-            work.append(StageWork(f"eval {table}: {label}", {f"eval_episodes:{_eval_kind(agent, odo)}": episodes}))
+            work.append(StageWork(f"eval {table}: {label}", {f"eval_episodes:{_eval_kind(agent, odo)}": episodes},
+                                  _TABLE_PRESET[table]))
     return work
 
 
@@ -146,30 +183,45 @@ def estimate(work: Sequence[StageWork], rates: Rates) -> list[tuple[str, float, 
         low = high = 0.0
         for unit, amount in stage.units.items():
             if amount:
-                lo, hi = _price(unit, amount, rates)
+                lo, hi = _price(unit, amount, stage, rates)
                 low, high = low + lo, high + hi
         out.append((stage.stage, low, high))
     return out
 
 
-def _price(unit: str, amount: float, rates: Rates) -> tuple[float, float]:
-    """``(low, high)`` seconds of ``amount`` units: evaluation episodes from the expert's length
-    to the step limit, any other unit at its one rate."""
+def _per_unit(unit: str, stage: StageWork, rates: Rates) -> tuple[str, float, float]:
+    """The rate that prices ``unit`` and the shortest and longest episode it stands for
+    (1 and 1 for a unit that is not an episode)."""
+    if stage.preset not in rates.expert_steps:
+        raise KeyError(f"no rates were measured in preset {stage.preset!r} (have: {', '.join(rates.expert_steps)})")
+    expert, limit = rates.expert_steps[stage.preset], rates.max_steps[stage.preset]
+    cap = limit if stage.dagger_max_steps is None else min(stage.dagger_max_steps, limit)
+    dagger = (min(expert, cap), cap)  # a DAgger episode is cut at the cap
+    episodic = {"expert_episodes": ("expert_step", expert, expert), "dagger_episodes": ("dagger_step", *dagger),
+                "clone_expert_episode_epochs": ("clone_step_epoch", expert, expert),
+                "clone_dagger_episode_epochs": ("clone_step_epoch", *dagger)}
     if unit.startswith("eval_episodes:"):
-        per_step = rates.seconds_per[f"eval_step:{unit.partition(':')[2]}"]
-        return amount * rates.expert_steps * per_step, amount * rates.max_steps * per_step
-    cost = amount * rates.seconds_per[unit]
-    return cost, cost
+        return f"eval_step:{unit.partition(':')[2]}", expert, limit
+    return episodic.get(unit, (unit, 1.0, 1.0))
 
 
-_UNIT_NAMES = {
-    "collect_pairs": ("egomotion collection", "pairs", 1e3),
-    "vo_pair_epochs": ("odometer training", "pair-epochs", 1e3),
-    "expert_episodes": ("expert episodes", "episodes", 1.0),
-    "dagger_episodes": ("DAgger episodes", "episodes", 1.0),
-    "clone_episode_epochs": ("cloning", "episode-epochs", 1.0),
-    "ppo_steps": ("PPO", "steps", 1e3),
-    "ppo_steps_odometer": ("PPO, odometer in the loop", "steps", 1e3),
+def _price(unit: str, amount: float, stage: StageWork, rates: Rates) -> tuple[float, float]:
+    """``(low, high)`` seconds of ``amount`` units of ``stage``: episodes by the step, from the
+    shortest to the longest they stand for; any other unit at its one rate."""
+    name, shortest, longest = _per_unit(unit, stage, rates)
+    per = rates.rate(name, stage.preset)
+    return amount * shortest * per, amount * longest * per
+
+
+_UNIT_NAMES = {  # unit: (name, what one unit is, whether its rate is per step)
+    "collect_pairs": ("egomotion collection", "pairs", False),
+    "vo_pair_epochs": ("odometer training", "pair-epochs", False),
+    "expert_episodes": ("expert episodes", "episodes", True),
+    "dagger_episodes": ("DAgger episodes", "episodes", True),
+    "clone_expert_episode_epochs": ("cloning, expert episodes", "episode-epochs", True),
+    "clone_dagger_episode_epochs": ("cloning, DAgger episodes", "episode-epochs", True),
+    "ppo_steps": ("PPO", "steps", False),
+    "ppo_steps_odometer": ("PPO, odometer in the loop", "steps", False),
 }
 
 
@@ -178,49 +230,61 @@ def _hours(low: float, high: float) -> str:
     return f"{low / 3600:.2f}" if same else f"{low / 3600:.2f}-{high / 3600:.2f}"
 
 
+def _kind_rows(work: Sequence[StageWork], rates: Rates) -> list[str]:
+    """One Markdown row per kind of work and preset: the amount, the measured rate, the hours."""
+    kinds: dict[tuple[str, str], list[float]] = {}
+    for stage in work:
+        for unit, amount in stage.units.items():
+            if amount:
+                acc = kinds.setdefault((unit, stage.preset), [0.0, 0.0, 0.0])
+                lo, hi = _price(unit, amount, stage, rates)
+                acc[0], acc[1], acc[2] = acc[0] + amount, acc[1] + lo, acc[2] + hi
+    lines = []
+    for (unit, preset), (amount, low, high) in kinds.items():
+        if unit.startswith("eval_episodes:"):
+            name, what, per_step = f"evaluation ({unit.partition(':')[2]})", "episodes", True
+        else:
+            name, what, per_step = _UNIT_NAMES[unit]
+        rate_name = _per_unit(unit, StageWork("", {}, preset), rates)[0]
+        sec = rates.rate(rate_name, preset)
+        one = "step" if per_step else what[:-1]
+        rate = f"{sec * 1e3:.2f} ms/{one}" if sec < 1 else f"{sec:.2f} s/{one}"
+        lines.append(f"| {name} | {preset} | {amount:,.0f} {what} | {rate} | {_hours(low, high)} |")
+    return lines
+
+
 def format_estimate(work: Sequence[StageWork], rates: Rates, size: str) -> str:
     """The estimate as Markdown: hours per stage (the rows of a table together), then per kind
-    of work with its amount and measured rate, and the total."""
+    of work and preset with its amount and measured rate, and the total."""
     rows = estimate(work, rates)
     stages: dict[str, list[float]] = {}
     for stage, low, high in rows:
         acc = stages.setdefault(stage.split(":")[0] if stage.startswith("eval") else stage, [0.0, 0.0])
         acc[0], acc[1] = acc[0] + low, acc[1] + high
-    kinds: dict[str, list[float]] = {}
-    for stage in work:
-        for unit, amount in stage.units.items():
-            if amount:
-                kinds.setdefault(unit, [0.0])[0] += amount
     lines = [f"Expected time of `reproduce --size {size}` (rates measured in {rates.probe_seconds:.0f} s on "
              f"{rates.machine}):", "", "| stage | hours |", "|---|---|"]
     lines += [f"| {k} | {_hours(*v)} |" for k, v in stages.items()]
     total_low, total_high = sum(r[1] for r in rows), sum(r[2] for r in rows)
     lines += [f"| **total** | **{_hours(total_low, total_high)}** |", "",
-              "| work | amount | measured rate | hours |", "|---|---|---|---|"]
-    for unit, (amount,) in kinds.items():
-        if unit.startswith("eval_episodes:"):
-            kind = unit.partition(":")[2]
-            per_step = rates.seconds_per[f"eval_step:{kind}"]
-            span = _hours(*_price(unit, amount, rates))
-            lines.append(f"| evaluation ({kind}) | {amount:,.0f} episodes | {per_step * 1e3:.2f} ms/step | {span} |")
-        else:
-            name, what, per = _UNIT_NAMES[unit]
-            sec = rates.seconds_per[unit]
-            rate = f"{sec * 1e3:.2f} ms/{what[:-1]}" if per > 1 else f"{sec:.2f} s/{what[:-1]}"
-            lines.append(f"| {name} | {amount:,.0f} {what} | {rate} | {_hours(*_price(unit, amount, rates))} |")
-    lines.append(f"\nEvaluation: from episodes of the expert's mean length ({rates.expert_steps:.0f} steps) to "
-                 f"episodes that all run to the step limit ({rates.max_steps}).")
+              "| work | preset | amount | measured rate | hours |", "|---|---|---|---|---|"]
+    lines += _kind_rows(work, rates)
+    lengths = ", ".join(f"{rates.expert_steps[p]:.0f} in {p}" for p in sorted(rates.expert_steps))
+    lines.append(f"\nEpisodes by the step: the expert's mean length ({lengths}); DAgger episodes up to their "
+                 f"step cap and evaluation episodes up to the env's step limit.")
     return "\n".join(lines) + "\n"
 
 
 # ---------------------------------------------------------------------- measuring
-def _difference(run: Callable[[int], float], n: int, units: Callable[[int], float]) -> float:
-    """Seconds per unit from ``run(n)`` and ``run(3 n)`` (which return seconds): their difference
-    over the difference of their ``units``, which leaves out what both pay once; the longer
-    run's mean where the machine's noise makes the difference meaningless."""
-    short, long = run(n), run(3 * n)
-    extra = units(3 * n) - units(n)
-    return (long - short) / extra if long > short else long / units(3 * n)
+def _marginal(run: Callable[[int, str], tuple[float, float]], short: int, long: int) -> float:
+    """Seconds per unit of work from ``run(short, "short")`` and ``run(long, "long")``, which
+    return ``(seconds, units done)``: the difference of their times over that of their units,
+    which leaves out what both pay once. A first ``run(short, "warm")``, not counted, pays what
+    the process pays once (imports, the first pass of a network), which would otherwise fall on
+    the shorter run only. Where the machine's noise makes the difference meaningless, the
+    longer run's mean."""
+    run(short, "warm")
+    (t1, u1), (t2, u2) = run(short, "short"), run(long, "long")
+    return (t2 - t1) / (u2 - u1) if t2 > t1 and u2 > u1 else t2 / max(u2, 1.0)
 
 
 class _RolloutClock(BaseCallback):
@@ -260,36 +324,41 @@ class _Probe:
         return {"width": self.size.resolution, "height": self.size.resolution}
 
 
+_VAL_PAIRS = 8  # per val split of the probes' datasets: the odometer probe validates on them
+
+
 def _probe_collection(p: _Probe, pairs: int) -> None:
-    """Seconds per egomotion pair (2 houses, ``pairs`` and 3x as many per house), then the
-    small val splits the odometer probe validates on."""
+    """Seconds per egomotion pair (2 houses, ``pairs`` and 3x as many per house), each dataset
+    with the same small val splits, which the odometer probe validates on."""
 
-    def run(n: int) -> float:
+    def run(n: int, name: str) -> tuple[float, float]:
         start = time.perf_counter()
-        collect_egomotion(p.root / f"ego{n}", p.preset, "train", pairs_per_scene=n, scenes=2, n_workers=p.n_workers,
-                          progress=False, **p.env_kwargs)
-        return time.perf_counter() - start
+        collect_egomotion(p.root / f"ego_{name}", p.preset, "train", pairs_per_scene=n, scenes=2,
+                          n_workers=p.n_workers, progress=False, **p.env_kwargs)
+        return time.perf_counter() - start, 2.0 * n
 
-    p.seconds["collect_pairs"] = _difference(run, pairs, lambda n: 2.0 * n)
-    for split in ("val-seen", "val-unseen"):
-        collect_egomotion(p.root / f"ego{3 * pairs}", p.preset, split, pairs_per_scene=max(4, pairs // 2), scenes=1,
-                          n_workers=1, progress=False, **p.env_kwargs)
+    p.seconds["collect_pairs"] = _marginal(run, pairs, 3 * pairs)
+    for name in ("short", "long"):
+        for split in ("val-seen", "val-unseen"):
+            collect_egomotion(p.root / f"ego_{name}", p.preset, split, pairs_per_scene=_VAL_PAIRS, scenes=1,
+                              n_workers=1, progress=False, **p.env_kwargs)
 
 
-def _probe_odometer(p: _Probe, pairs: int) -> None:
+def _probe_odometer(p: _Probe, pairs: int, epochs: int) -> None:
     """Seconds per pair and epoch of the odometer's training (its val pairs counted as pairs):
-    runs of one and of three epochs."""
-    data = p.root / f"ego{3 * pairs}"
-    n_pairs = 2 * 3 * pairs + 2 * max(4, pairs // 2)
+    ``epochs`` epochs on each of the collection probe's two datasets, whose difference leaves
+    out what every epoch pays once (its validation, its checkpoint), which a small dataset's
+    epoch would otherwise mostly be."""
 
-    def run(epochs: int) -> float:
+    def run(n: int, name: str) -> tuple[float, float]:
+        data = p.root / ("ego_long" if name == "long" else "ego_short")
         start = time.perf_counter()
-        train_odometer(data, p.root / f"vo{epochs}.pt", model="paper", epochs=epochs, seed=0, progress=False,
+        train_odometer(data, p.root / f"vo_{name}.pt", model="paper", epochs=epochs, seed=0, progress=False,
                        device=p.device, **dict(p.size.vo_kwargs))
-        return time.perf_counter() - start
+        return time.perf_counter() - start, float(epochs * (2 * n + 2 * _VAL_PAIRS))
 
-    p.seconds["vo_pair_epochs"] = _difference(run, 1, lambda epochs: float(epochs * n_pairs))
-    p.odometer = p.root / "vo3.pt"
+    p.seconds["vo_pair_epochs"] = _marginal(run, pairs, 3 * pairs)
+    p.odometer = p.root / "vo_long.pt"
     _finish_odometer(p.odometer, p.size)  # priced in the loop as the reproduction uses it
 
 
@@ -299,85 +368,103 @@ def _policy_kwargs(p: _Probe) -> dict[str, Any]:
                 eval_freq=0, checkpoint_freq=0, progress=False, device=p.device, env_kwargs=p.env_kwargs, seed=0)
 
 
-def _probe_cloning(p: _Probe, episodes: int) -> None:
-    """Seconds per expert episode, DAgger episode (an untrained learner: to the step cap) and
-    cloning episode-epoch: cloning with one DAgger round, at ``episodes`` and 3x as many."""
-    sz, runs = p.size, {}
-    bc = {"epochs": 1, "dagger_iters": 1, "dagger_epochs": 1, "beta": sz.dagger_beta,
-          "dagger_max_steps": sz.dagger_max_steps, "batch_episodes": 16, "n_workers": sz.n_envs}
-    for n in (episodes, 3 * episodes):
-        out = p.root / f"bc{n}"
-        train_policy(localization="gt", total_timesteps=0, warm_start_bc_episodes=n, out_dir=out,
-                     bc_kwargs={**bc, "dagger_episodes": n}, **_policy_kwargs(p))
-        runs[n] = json.loads((out / "bc.json").read_text())
-    short, long = runs[episodes], runs[3 * episodes]
-    extra = {"expert": 2 * episodes, "dagger": 2 * episodes, "train": 3 * 2 * episodes}  # 1 + 2 episode-epochs
-    for key, unit in (("expert", "expert_episodes"), ("dagger", "dagger_episodes"), ("train", "clone_episode_epochs")):
-        diff = long["seconds"][key] - short["seconds"][key]
-        p.seconds[unit] = diff / extra[key] if diff > 0 else long["seconds"][key] / (3 * extra[key] / 2)
-    p.policy = p.root / f"bc{3 * episodes}" / "final_model.zip"
+def _probe_cloning(p: _Probe, episodes: int, epochs: int) -> None:
+    """Seconds per cloning step-epoch: cloning ``episodes`` and 3x as many expert episodes for
+    ``epochs`` epochs, the difference of their training times over that of their step-epochs
+    (``bc.json``). The expert's and the DAgger learner's steps are priced from the evaluation
+    probe (a short probe's DAgger learner stops within a few steps, unlike a cloned one)."""
+    bc = {"epochs": epochs, "dagger_iters": 0, "batch_episodes": 16, "n_workers": p.size.n_envs}
+
+    def run(n: int, name: str) -> tuple[float, float]:
+        out = p.root / f"bc_{name}"
+        train_policy(localization="gt", total_timesteps=0, warm_start_bc_episodes=n, out_dir=out, bc_kwargs=bc,
+                     **_policy_kwargs(p))
+        result = json.loads((out / "bc.json").read_text())
+        return result["seconds"]["train"], float(result["steps"]["train"])
+
+    p.seconds["clone_step_epoch"] = _marginal(run, episodes, 3 * episodes)
+    p.policy = p.root / "bc_long" / "final_model.zip"
 
 
 def _probe_ppo(p: _Probe, rollouts: int) -> None:
     """PPO seconds per env step, with GT and with the probe's odometer in the loop, from the
-    second of ``rollouts`` rollouts on."""
+    second of ``rollouts`` rollouts on, started from the cloning probe's policy."""
     sz = p.size
     steps = rollouts * 128 * (sz.ppo_envs or sz.n_envs)
     for unit, extra in (("ppo_steps", {"localization": "gt"}),
                         ("ppo_steps_odometer", {"localization": "ego", "odometer": str(p.odometer),
                                                 "vec_localization": sz.vec_localization})):
         clock = _RolloutClock()
-        train_policy(total_timesteps=steps, out_dir=p.root / unit, extra_callbacks=[clock], **extra, **_policy_kwargs(p))
+        train_policy(total_timesteps=steps, out_dir=p.root / unit, extra_callbacks=[clock], init_from=p.policy,
+                     **extra, **_policy_kwargs(p))
         p.seconds[unit] = clock.seconds / max(clock.steps, 1)
 
 
 def _probe_evaluation(p: _Probe, episodes: int) -> None:
-    """Seconds per evaluation step of each kind, ``n_workers`` processes together (in-process
-    runs of 1 and ``1 + episodes`` episodes, cut at 100 steps; their difference), and the
-    expert's mean episode length."""
-    expert = evaluate("expert", preset=p.preset, split="val", n_episodes=2 * episodes, n_workers=1, progress=False,
+    """Seconds per evaluation step of each kind and of the expert, ``n_workers`` processes
+    together (in-process runs of 1 and ``1 + episodes`` episodes, cut at 100 steps; their
+    difference, after a warm-up), the expert's mean episode length (``10 x episodes`` of them, uncut), and a
+    DAgger step's price: the expert labelling a step the cloned policy takes."""
+    expert = evaluate("expert", preset=p.preset, split="val", n_episodes=10 * episodes, n_workers=1, progress=False,
                       env_kwargs=p.env_kwargs)
     p.seconds["_expert_steps"] = sum(len(r.actions) for r in expert.records) / len(expert.records)
     cases = {"policy": (str(p.policy), "gt", None), "odometer": (str(p.policy), "ego", str(p.odometer)),
-             "gicp": (str(p.policy), "ego", f"{p.odometer}+gicp"), "classic": ("classic", "ego", str(p.odometer))}
+             "gicp": (str(p.policy), "ego", f"{p.odometer}+gicp"), "classic": ("classic", "ego", str(p.odometer)),
+             "expert": ("expert", "gt", None)}
     for kind, (agent, localization, odometer) in cases.items():
-        done = []
-        for n in (1, 1 + episodes):
+
+        def run(n: int, _name: str, agent: str = agent, localization: str = localization,
+                odometer: str | None = odometer) -> tuple[float, float]:
             start = time.perf_counter()
             res = evaluate(agent, preset=p.preset, split="val", localization=localization, odometer=odometer,
                            n_episodes=n, n_workers=1, progress=False, device=p.device,
                            env_kwargs={**p.env_kwargs, "max_episode_steps": 100})
-            done.append((time.perf_counter() - start, sum(len(r.actions) for r in res.records)))
-        (t1, s1), (t2, s2) = done
-        per_step = (t2 - t1) / (s2 - s1) if t2 > t1 and s2 > s1 else t2 / s2
+            return time.perf_counter() - start, float(sum(len(r.actions) for r in res.records))
+
+        per_step = _marginal(run, 1, 1 + episodes)
         p.seconds[f"eval_step:{kind}"] = per_step / max(1, min(p.n_workers, os.cpu_count() or 1))
+    p.seconds["expert_step"] = p.seconds.pop("eval_step:expert")
+    p.seconds["dagger_step"] = p.seconds["expert_step"] + p.seconds["eval_step:policy"]
 
 
-def measure_rates(size: str | ReproduceSize = "full", preset: str = "noisy", n_workers: int = 2,
+def measure_rates(size: str | ReproduceSize = "full", presets: str | Sequence[str] = PRESETS, n_workers: int = 2,
                   device: str = "auto", work_dir: str | Path | None = None, scale: float = 1.0) -> Rates:
     """Measure the rates of every kind of work of ``reproduce`` at ``size`` on this machine.
 
     Args:
         size: a size name or :class:`~sb3_egonav.pipelines.reproduce.ReproduceSize` (its camera,
             envs, vector env and cloning settings are what is timed).
-        preset: the env preset the probes run in (``noisy``, the costlier of the two tables').
+        presets: the env presets to time each kind of work in (default: both tables'; the
+            presets of :func:`stage_work`'s stages are the ones its estimate needs).
         n_workers: the evaluation and collection worker processes of the run to estimate.
         device: torch device of the training and evaluation probes.
         work_dir: where the probes write (default: a temporary folder, removed after).
         scale: multiplies every probe's length (more is steadier, and slower).
+
+    Raises:
+        ValueError: a ``scale`` that is not positive, or an unknown preset.
     """
     sz = _resolve_size(size)
+    presets = [presets] if isinstance(presets, str) else list(presets)
     if not scale > 0:
         raise ValueError(f"scale must be > 0, got {scale}")
+    limits = {preset: resolve_config(preset).max_episode_steps for preset in presets}  # an unknown one: now
     start = time.perf_counter()
+    seconds, expert_steps = {}, {}
+    pairs = max(8, round(200 * scale))
     with tempfile.TemporaryDirectory(prefix="sb3_egonav_estimate_") as tmp:
-        p = _Probe(sz, Path(work_dir or tmp), preset, int(n_workers), device)
-        _probe_collection(p, max(8, round(60 * scale)))
-        _probe_odometer(p, max(8, round(60 * scale)))
-        _probe_cloning(p, max(2, round(4 * scale)))
-        _probe_ppo(p, max(3, round(3 * scale)))
-        _probe_evaluation(p, max(2, round(3 * scale)))
-    expert_steps = p.seconds.pop("_expert_steps")
+        odometer: tuple[float, Path] | None = None
+        for preset in presets:
+            p = _Probe(sz, Path(work_dir or tmp) / preset, preset, int(n_workers), device)
+            _probe_collection(p, pairs)
+            if odometer is None:  # the same network on the same arrays whatever the preset: timed once
+                _probe_odometer(p, pairs, max(2, round(10 * scale)))
+                odometer = p.seconds["vo_pair_epochs"], p.odometer
+            p.seconds["vo_pair_epochs"], p.odometer = odometer
+            _probe_cloning(p, max(2, round(8 * scale)), max(1, round(3 * scale)))
+            _probe_ppo(p, max(3, round(3 * scale)))
+            _probe_evaluation(p, max(2, round(3 * scale)))
+            expert_steps[preset] = p.seconds.pop("_expert_steps")
+            seconds.update({f"{k}@{preset}": v for k, v in p.seconds.items()})
     machine = f"{platform.node() or 'this machine'}, {os.cpu_count()} cores, device {device}"
-    return Rates(p.seconds, expert_steps, resolve_config(preset).max_episode_steps, machine,
-                 time.perf_counter() - start)
+    return Rates(seconds, expert_steps, limits, machine, time.perf_counter() - start)

@@ -174,6 +174,11 @@ def _dagger_weights(n_workers: int) -> dict[str, th.Tensor]:
                             beta=0.8, dagger_max_steps=60, seed=0, n_workers=n_workers)
     assert res.n_episodes == 5 and len(res.mixed_success) == 1
     assert set(res.seconds) == {"expert", "dagger", "train"} and all(t > 0 for t in res.seconds.values())
+    # the work behind those times: the episodes' steps, and one epoch on the expert's before
+    # one on all of them
+    expert, dagger = res.steps["expert"], res.steps["dagger"]
+    assert expert + dagger == res.n_steps and 0 < dagger <= 3 * 60
+    assert res.steps["train"] == expert + (expert + dagger)
     return {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
 
 

@@ -21,15 +21,21 @@ def test_the_work_of_every_stage():
     work = {w.stage: w.units for w in est.stage_work(SIZE)}
     # 2 houses x 10 train pairs, (2 val-seen + 2 val-unseen houses) x 2 val pairs; 3 epochs of all
     assert work["odometer noisy"] == {"collect_pairs": 28, "vo_pair_epochs": 84}
-    clone = 4 * 5 + 2 * (5 + 3) + 2 * (5 + 6)
-    assert work["policy gt"] == {"expert_episodes": 5, "dagger_episodes": 6, "clone_episode_epochs": clone,
-                                 "ppo_steps": 1000}
+    # expert episodes: 4 epochs of 5, then 2 epochs in each of the 2 rounds; DAgger episodes:
+    # 2 epochs of 3 in round 1 and of 6 in round 2
+    clone = {"clone_expert_episode_epochs": 4 * 5 + 2 * 5 + 2 * 5, "clone_dagger_episode_epochs": 2 * 3 + 2 * 6}
+    assert work["policy gt"] == {"expert_episodes": 5, "dagger_episodes": 6, **clone, "ppo_steps": 1000}
     # warm-started from another policy (the smoke size's warm starts): PPO only, no cloning
     assert work["policy ego_noisy"] == {"ppo_steps_odometer": 1000} and work["policy gt_noisy"] == {"ppo_steps": 1000}
-    assert work["policy none"]["clone_episode_epochs"] == clone
+    assert work["policy none"]["clone_dagger_episode_epochs"] == clone["clone_dagger_episode_epochs"]
     full = {w.stage: w.units for w in est.stage_work(replace(SIZE, warm_starts=()))}
-    assert full["policy ego_noisy"] == {"expert_episodes": 5, "dagger_episodes": 6, "clone_episode_epochs": clone,
-                                        "ppo_steps_odometer": 1000}
+    assert full["policy ego_noisy"] == {"expert_episodes": 5, "dagger_episodes": 6, **clone, "ppo_steps_odometer": 1000}
+    # each stage in the preset it runs in, policies with their DAgger cap
+    presets = {w.stage: (w.preset, w.dagger_max_steps) for w in est.stage_work(SIZE)}
+    assert presets["odometer noiseless"][0] == presets["policy gt"][0] == "habitat2019"
+    assert presets["policy gt_noisy"] == ("noisy", SIZE.dagger_max_steps)
+    assert presets["eval noisy: GT-localization, old policy"] == ("noisy", None)
+    assert presets["eval noiseless: GT-localization"][0] == "habitat2019"
     assert work["eval noisy: estimated, classic (re-trained odometer)"] == {"eval_episodes:classic": 7}
     assert work["eval noiseless: GT-localization"] == {"eval_episodes:policy": 7}
     assert work["eval noisy: estimated, re-trained odometer + policy"] == {"eval_episodes:odometer": 7}
@@ -47,36 +53,56 @@ def test_the_work_of_every_stage():
 
 
 def test_the_work_is_priced_by_the_rates():
-    rates = est.Rates({"collect_pairs": 0.5, "vo_pair_epochs": 0.01, "ppo_steps": 0.002, "eval_step:policy": 0.004},
-                      expert_steps=50.0, max_steps=500)
-    work = [est.StageWork("odometer x", {"collect_pairs": 28, "vo_pair_epochs": 84}),
-            est.StageWork("policy x", {"ppo_steps": 1000, "expert_episodes": 0}),
-            est.StageWork("eval t: row", {"eval_episodes:policy": 7})]
+    """Each unit at its preset's rate; episodes by the step, at the expert's length or between it
+    and the DAgger cap (or the env's step limit)."""
+    rates = est.Rates({"collect_pairs@a": 0.5, "vo_pair_epochs@a": 0.01, "ppo_steps@b": 0.002,
+                       "eval_step:policy@b": 0.004, "expert_step@b": 0.001, "dagger_step@b": 0.003,
+                       "clone_step_epoch@b": 0.0002, "collect_pairs@b": 9.0},
+                      expert_steps={"a": 40.0, "b": 50.0}, max_steps={"a": 400, "b": 500})
+    work = [est.StageWork("odometer x", {"collect_pairs": 28, "vo_pair_epochs": 84}, "a"),
+            est.StageWork("policy x", {"ppo_steps": 1000, "expert_episodes": 0}, "b"),
+            est.StageWork("eval t: row", {"eval_episodes:policy": 7}, "b"),
+            est.StageWork("policy y", {"expert_episodes": 10, "dagger_episodes": 4, "clone_expert_episode_epochs": 30,
+                                       "clone_dagger_episode_epochs": 8}, "b", dagger_max_steps=200)]
     rows = est.estimate(work, rates)
-    assert rows[0] == ("odometer x", pytest.approx(14.84), pytest.approx(14.84))
+    assert rows[0] == ("odometer x", pytest.approx(14.84), pytest.approx(14.84))  # preset a's rates, not b's
     assert rows[1] == ("policy x", pytest.approx(2.0), pytest.approx(2.0))  # no price needed for no work
     assert rows[2] == ("eval t: row", pytest.approx(7 * 50 * 0.004), pytest.approx(7 * 500 * 0.004))
+    fixed = 10 * 50 * 0.001 + 30 * 50 * 0.0002
+    assert rows[3] == ("policy y", pytest.approx(fixed + 4 * 50 * 0.003 + 8 * 50 * 0.0002),
+                       pytest.approx(fixed + 4 * 200 * 0.003 + 8 * 200 * 0.0002))
     table = est.format_estimate(work, rates, "smoke")
     assert "| eval t |" in table and "**total**" in table
-    assert f"{(14.84 + 2 + 1.4) / 3600:.2f}-{(14.84 + 2 + 14) / 3600:.2f}" in table
-    assert "| PPO | 1,000 steps | 2.00 ms/step |" in table and "| egomotion collection | 28 pairs | 500.00 ms/pair |" in table
-    with pytest.raises(KeyError, match="eval_step:classic"):
-        est.estimate([est.StageWork("eval t: c", {"eval_episodes:classic": 1})], rates)
+    assert f"{(14.84 + 2 + 1.4 + rows[3][1]) / 3600:.2f}-{(14.84 + 2 + 14 + rows[3][2]) / 3600:.2f}" in table
+    assert "| PPO | b | 1,000 steps | 2.00 ms/step |" in table
+    assert "| egomotion collection | a | 28 pairs | 500.00 ms/pair |" in table
+    assert "| DAgger episodes | b | 4 episodes | 3.00 ms/step |" in table and "50 in b" in table
+    with pytest.raises(KeyError, match="no rates were measured in preset 'c'"):
+        est.estimate([est.StageWork("odometer z", {"collect_pairs": 1}, "c")], rates)
+    with pytest.raises(KeyError, match="eval_step:classic@b"):
+        est.estimate([est.StageWork("eval t: c", {"eval_episodes:classic": 1}, "b")], rates)
     assert est.Rates.from_json(rates.to_json()) == rates
+    with pytest.raises(ValueError, match="measure them again"):  # one length for every preset: the old format
+        est.Rates.from_json('{"seconds_per": {}, "expert_steps": 80.0, "max_steps": 500}')
 
 
 def test_rates_measured_on_this_machine_price_every_stage(tmp_path):
     """Every kind of work the stages do is timed (a tiny probe), at a positive, finite rate."""
     size = replace(SIZES["smoke"], resolution=40, n_envs=1, dagger_max_steps=20)
-    rates = est.measure_rates(size, n_workers=1, device="cpu", work_dir=tmp_path, scale=0.01)
-    units = {u.replace("eval_episodes:", "eval_step:") for w in est.stage_work(size) for u in w.units}
-    assert units <= set(rates.seconds_per), sorted(units - set(rates.seconds_per))
+    work = est.stage_work(size, ["noisy"])  # its old-policy rows need the noiseless stages too
+    presets = list(dict.fromkeys(w.preset for w in work))
+    assert presets == ["habitat2019", "noisy"]
+    rates = est.measure_rates(size, presets, n_workers=1, device="cpu", work_dir=tmp_path, scale=0.01)
+    needed = {f"{est._per_unit(u, w, rates)[0]}@{w.preset}" for w in work for u in w.units}
+    assert needed <= set(rates.seconds_per), sorted(needed - set(rates.seconds_per))
     assert all(0 < v < 60 and math.isfinite(v) for v in rates.seconds_per.values()), rates.seconds_per
-    assert 5 < rates.expert_steps < rates.max_steps == 500
-    rows = est.estimate(est.stage_work(size), rates)
+    assert 5 < rates.expert_steps["noisy"] < rates.max_steps["noisy"] == 500
+    rows = est.estimate(work, rates)
     assert all(0 < low <= high for _, low, high in rows)
     with pytest.raises(ValueError, match="scale"):
         est.measure_rates(size, scale=0)
+    with pytest.raises(ValueError, match="unknown preset 'nosy'"):
+        est.measure_rates(size, "nosy")
 
 
 def test_the_command_line_prints_the_estimate_without_running_a_stage(tmp_path, monkeypatch, capsys):
@@ -84,15 +110,16 @@ def test_the_command_line_prints_the_estimate_without_running_a_stage(tmp_path, 
 
     seen = {}
 
-    def fake_rates(size, n_workers, device):
-        seen.update(size=size, n_workers=n_workers, device=device)
-        return est.Rates({k: 1e-3 for k in ("collect_pairs", "vo_pair_epochs", "expert_episodes", "dagger_episodes",
-                                            "clone_episode_epochs", "ppo_steps", "ppo_steps_odometer")}
-                         | {f"eval_step:{k}": 1e-3 for k in est.EVAL_KINDS}, 60.0, 500, "a test machine", 1.0)
+    def fake_rates(size, presets, n_workers, device):
+        seen.update(size=size, presets=presets, n_workers=n_workers, device=device)
+        names = ("collect_pairs", "vo_pair_epochs", "expert_step", "dagger_step", "clone_step_epoch", "ppo_steps",
+                 "ppo_steps_odometer", *(f"eval_step:{k}" for k in est.EVAL_KINDS))
+        return est.Rates({f"{k}@{p}": 1e-3 for k in names for p in presets}, dict.fromkeys(presets, 60.0),
+                         dict.fromkeys(presets, 500), "a test machine", 1.0)
 
     monkeypatch.setattr(est, "measure_rates", fake_rates)
     assert cli.main(["reproduce", str(tmp_path / "out"), "--size", "full", "--estimate", "--device", "cpu"]) == 0
     out = capsys.readouterr().out
     assert "reproduce --size full" in out and "a test machine" in out and "| policy gt |" in out
-    assert seen == {"size": "full", "n_workers": 2, "device": "cpu"}
+    assert seen == {"size": "full", "presets": ["habitat2019", "noisy"], "n_workers": 2, "device": "cpu"}
     assert not (tmp_path / "out").exists()

@@ -38,6 +38,9 @@ RENDERERS = ("tiny", "egl")
 
 # For each face: (axis, sign). Vertices of a face in counter-clockwise order seen from outside.
 _FACES = [(0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1)]
+#: A frame with non-finite depths is rendered again up to this many times, each time this many
+#: metres further along x and y (see :meth:`BulletWorld.render`).
+_NUDGES, _NUDGE = 3, 1e-6
 
 
 def _flush_c_stdout() -> None:
@@ -506,13 +509,8 @@ class BulletWorld:
         up = (-cy * st, -sy * st, ct)
         return self._p.computeViewMatrix(eye, target, up)
 
-    def render(self, x: float, y: float, yaw: float) -> tuple[np.ndarray, np.ndarray | None]:
-        """Render the camera at pose ``(x, y, yaw)``.
-
-        Returns:
-            ``(depth, rgb)``: depth ``float32 (H, W)`` in metres along the optical axis (``far``
-            where nothing was hit), and RGB ``uint8 (H, W, 3)`` or ``None`` when RGB is off.
-        """
+    def _capture(self, x: float, y: float, yaw: float) -> tuple[Any, np.ndarray]:
+        """pybullet's RGBA buffer and the ``(H, W)`` z-buffer of the camera at ``(x, y, yaw)``."""
         cam = self.camera
         _, _, rgba, zbuf, _ = self.client.getCameraImage(
             cam.width,
@@ -522,7 +520,24 @@ class BulletWorld:
             renderer=self._renderer,
             flags=self._p.ER_NO_SEGMENTATION_MASK,
         )
-        zbuf = np.asarray(zbuf, dtype=np.float32).reshape(cam.height, cam.width)
+        return rgba, np.asarray(zbuf, dtype=np.float32).reshape(cam.height, cam.width)
+
+    def render(self, x: float, y: float, yaw: float) -> tuple[np.ndarray, np.ndarray | None]:
+        """Render the camera at pose ``(x, y, yaw)``.
+
+        Returns:
+            ``(depth, rgb)``: depth ``float32 (H, W)`` in metres along the optical axis (``far``
+            where nothing was hit), and RGB ``uint8 (H, W, 3)`` or ``None`` when RGB is off.
+        """
+        cam = self.camera
+        rgba, zbuf = self._capture(x, y, yaw)
+        for k in range(1, _NUDGES + 1):
+            if np.isfinite(zbuf).all():
+                break
+            # At a few exact poses pybullet's TinyRenderer writes NaN depths for a band of pixels
+            # (seen: a 7-column band in house val_004); a micrometre away it does not, and the
+            # image is the same to well under a millimetre.
+            rgba, zbuf = self._capture(x + k * _NUDGE, y + k * _NUDGE, yaw)
         zn, zf = self._zn, self._zf
         depth = (zf * zn) / (zf - (zf - zn) * zbuf)
         if self._plane_depth is not None:

@@ -360,3 +360,26 @@ def test_mesh_scenes_each_render_their_own_mesh_on_reload(tmp_path):
     finally:
         world.close()
         fresh.close()
+
+
+def test_a_pose_where_tinyrenderer_writes_nan_depths_renders_finite():
+    """At this pose in house val_004 (an evaluation episode's step 484 ran into it) pybullet's
+    TinyRenderer writes NaN into a 7-column band of the z-buffer; the world renders it a
+    micrometre away, which matches a render 10 micrometres away."""
+    from sb3_egonav.make import make_env
+
+    env = make_env("habitat2019", "val", seed=0, width=64, height=64)
+    try:
+        env.reset(seed=0, options={"episode_index": 325})
+        world = env.unwrapped.world
+        pose = (7.577497398216241, 7.605752031391351, -2.5886292566971387)
+        _, raw = world._capture(*pose)
+        if np.isfinite(raw).all():
+            pytest.skip("this pybullet build renders the pose without NaN depths")
+        depth, _ = world.render(*pose)
+        reference, _ = world.render(pose[0] + 1e-5, pose[1] - 1e-5, pose[2])
+    finally:
+        env.close()
+    assert np.isfinite(depth).all() and np.isfinite(reference).all()
+    close = np.abs(depth - reference) < 1e-3
+    assert close.mean() > 0.99, np.abs(depth - reference).max()

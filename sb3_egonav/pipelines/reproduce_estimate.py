@@ -189,27 +189,37 @@ def estimate(work: Sequence[StageWork], rates: Rates) -> list[tuple[str, float, 
     return out
 
 
-def _per_unit(unit: str, stage: StageWork, rates: Rates) -> tuple[str, float, float]:
-    """The rate that prices ``unit`` and the shortest and longest episode it stands for
-    (1 and 1 for a unit that is not an episode)."""
+#: The per-step rate that prices each unit counted in episodes (evaluation: ``eval_step:<kind>``).
+_EPISODE_RATES = {"expert_episodes": "expert_step", "dagger_episodes": "dagger_step",
+                  "clone_expert_episode_epochs": "clone_step_epoch", "clone_dagger_episode_epochs": "clone_step_epoch"}
+
+
+def _rate_name(unit: str) -> str:
+    """The rate that prices ``unit``: a per-step rate for a unit counted in episodes, else its own."""
+    if unit.startswith("eval_episodes:"):
+        return f"eval_step:{unit.partition(':')[2]}"
+    return _EPISODE_RATES.get(unit, unit)
+
+
+def _episode_lengths(unit: str, stage: StageWork, rates: Rates) -> tuple[float, float]:
+    """The shortest and longest episode ``unit`` stands for in ``stage`` (1 and 1 for a unit
+    that is not an episode)."""
     if stage.preset not in rates.expert_steps:
         raise KeyError(f"no rates were measured in preset {stage.preset!r} (have: {', '.join(rates.expert_steps)})")
     expert, limit = rates.expert_steps[stage.preset], rates.max_steps[stage.preset]
     cap = limit if stage.dagger_max_steps is None else min(stage.dagger_max_steps, limit)
-    dagger = (min(expert, cap), cap)  # a DAgger episode is cut at the cap
-    episodic = {"expert_episodes": ("expert_step", expert, expert), "dagger_episodes": ("dagger_step", *dagger),
-                "clone_expert_episode_epochs": ("clone_step_epoch", expert, expert),
-                "clone_dagger_episode_epochs": ("clone_step_epoch", *dagger)}
     if unit.startswith("eval_episodes:"):
-        return f"eval_step:{unit.partition(':')[2]}", expert, limit
-    return episodic.get(unit, (unit, 1.0, 1.0))
+        return expert, limit
+    if unit in ("dagger_episodes", "clone_dagger_episode_epochs"):
+        return min(expert, cap), cap  # a DAgger episode is cut at the cap
+    return (expert, expert) if unit in _EPISODE_RATES else (1.0, 1.0)
 
 
 def _price(unit: str, amount: float, stage: StageWork, rates: Rates) -> tuple[float, float]:
     """``(low, high)`` seconds of ``amount`` units of ``stage``: episodes by the step, from the
     shortest to the longest they stand for; any other unit at its one rate."""
-    name, shortest, longest = _per_unit(unit, stage, rates)
-    per = rates.rate(name, stage.preset)
+    shortest, longest = _episode_lengths(unit, stage, rates)
+    per = rates.rate(_rate_name(unit), stage.preset)
     return amount * shortest * per, amount * longest * per
 
 
@@ -245,8 +255,7 @@ def _kind_rows(work: Sequence[StageWork], rates: Rates) -> list[str]:
             name, what, per_step = f"evaluation ({unit.partition(':')[2]})", "episodes", True
         else:
             name, what, per_step = _UNIT_NAMES[unit]
-        rate_name = _per_unit(unit, StageWork("", {}, preset), rates)[0]
-        sec = rates.rate(rate_name, preset)
+        sec = rates.rate(_rate_name(unit), preset)
         one = "step" if per_step else what[:-1]
         rate = f"{sec * 1e3:.2f} ms/{one}" if sec < 1 else f"{sec:.2f} s/{one}"
         lines.append(f"| {name} | {preset} | {amount:,.0f} {what} | {rate} | {_hours(low, high)} |")

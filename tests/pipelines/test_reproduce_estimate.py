@@ -93,7 +93,7 @@ def test_rates_measured_on_this_machine_price_every_stage(tmp_path):
     presets = list(dict.fromkeys(w.preset for w in work))
     assert presets == ["habitat2019", "noisy"]
     rates = est.measure_rates(size, presets, n_workers=1, device="cpu", work_dir=tmp_path, scale=0.01)
-    needed = {f"{est._per_unit(u, w, rates)[0]}@{w.preset}" for w in work for u in w.units}
+    needed = {f"{est._rate_name(u)}@{w.preset}" for w in work for u in w.units}
     assert needed <= set(rates.seconds_per), sorted(needed - set(rates.seconds_per))
     assert all(0 < v < 60 and math.isfinite(v) for v in rates.seconds_per.values()), rates.seconds_per
     assert 5 < rates.expert_steps["noisy"] < rates.max_steps["noisy"] == 500

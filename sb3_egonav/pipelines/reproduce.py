@@ -53,11 +53,10 @@ written here at the end. On a cluster ``out_dir`` must be an absolute path on a 
 every node sees. Resuming works the same with either backend (a run started locally goes on
 with Ray, and back).
 
-``quick`` takes two to three hours on 2 CPU cores, as fast as the machine runs that day
-(``reproduce --size quick --estimate`` measures it there); ``full`` is the recipe at a size where the
-numbers settle, its PPO on the fast path (16 batched envs); how long it takes on a machine is
-measured there by ``reproduce --size full --estimate``
-(:mod:`~sb3_egonav.pipelines.reproduce_estimate`).
+``quick`` takes two to three hours on 2 CPU cores, as fast as the machine runs that day;
+``full`` is the recipe at a size where the numbers settle, its PPO on the fast path (16 batched
+envs). How long a size takes on a machine is measured there by ``reproduce --size SIZE
+--estimate`` (:mod:`~sb3_egonav.pipelines.reproduce_estimate`).
 """
 
 from __future__ import annotations

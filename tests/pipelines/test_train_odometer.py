@@ -45,22 +45,38 @@ def test_training_beats_predicting_the_mean(synthetic: Path, tmp_path: Path) -> 
     assert odo.trained_on["preset"] == "synthetic"
 
 
-def test_resume_continues_from_the_last_epoch(synthetic: Path, tmp_path: Path) -> None:
+def test_resume_continues_from_the_last_epoch(synthetic: Path, tmp_path: Path, monkeypatch) -> None:
+    """A run stopped after its second epoch and resumed ends with the weights and history of an
+    uninterrupted run (the batch order, flips and optimiser state are restored)."""
+    from sb3_egonav.pipelines import train_odometer as module
+
     torch.set_num_threads(1)
     kw = dict(epochs=3, batch_size=64, lr=1e-3, progress=False, model="resnet",
               model_kwargs={"base_width": 8, "blocks": [1, 1]})
+    full_path = train_odometer(synthetic, tmp_path / "full.pt", **kw)
+    full = Odometer.load(full_path)
+
+    epoch = module._epoch
+
+    def stop_at_the_third(run, number, *args, **kwargs):
+        if number == 2:
+            raise KeyboardInterrupt
+        return epoch(run, number, *args, **kwargs)
+
     out = tmp_path / "vo.pt"
-    # an interrupted run: pretend only 2 of the 3 epochs were done by training 2 with the same
-    # schedule length, then resume
+    monkeypatch.setattr(module, "_epoch", stop_at_the_third)
+    with pytest.raises(KeyboardInterrupt):
+        train_odometer(synthetic, out, **kw)
+    assert len(Odometer.load(out).train_info["history"]) == 2
+    monkeypatch.setattr(module, "_epoch", epoch)
     train_odometer(synthetic, out, **kw)
-    full = Odometer.load(out).train_info["history"]
-    state = torch.load(str(out) + ".train_state", weights_only=False)
-    state["epoch"] = 1
-    state["history"] = state["history"][:2]
-    torch.save(state, str(out) + ".train_state")
-    train_odometer(synthetic, out, **kw)
-    resumed = Odometer.load(out).train_info["history"]
-    assert len(resumed) == 3 and resumed[:2] == full[:2]
+    resumed = Odometer.load(out)
+    strip = [{k: v for k, v in h.items() if k != "seconds"} for h in full.train_info["history"]]
+    assert [{k: v for k, v in h.items() if k != "seconds"} for h in resumed.train_info["history"]] == strip
+    want, got = full.model.state_dict(), resumed.model.state_dict()
+    assert want.keys() == got.keys()
+    for key in want:
+        assert torch.equal(want[key], got[key]), key
     with pytest.raises(ValueError, match="another configuration"):
         train_odometer(synthetic, out, **{**kw, "lr": 2e-3})
 

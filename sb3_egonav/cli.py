@@ -155,7 +155,7 @@ def _demo(args: argparse.Namespace) -> int:
         records_path=records,
         agent_name=name,
         env_kwargs=env_kwargs,
-        progress=not args.quiet,
+        progress=not args.no_progress,
         resume=not args.no_resume,
     )
     resumed = res.extra.get("resumed", 0)
@@ -336,7 +336,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     res = evaluate(args.agent, preset=args.preset, split=args.split, localization=args.localization,
                    odometer=args.odometer, n_episodes=args.episodes, seed=args.seed,
                    n_workers=args.workers, records_path=args.records, env_kwargs=env_kwargs,
-                   agent_name=args.name, deterministic=args.deterministic, progress=not args.quiet,
+                   agent_name=args.name, deterministic=args.deterministic, progress=not args.no_progress,
                    resume=not args.no_resume, backend="local" if args.ray is None else "ray",
                    ray_address=None if args.ray in (None, "local") else args.ray,
                    stop_within=args.stop_within)
@@ -380,6 +380,12 @@ def _sub(sub: Any, name: str, help_text: str, description: str | None = None) ->
     """A subcommand parser with the command line's conventions."""
     return sub.add_parser(name, help=help_text, description=description or help_text,
                           formatter_class=HelpFormatter, allow_abbrev=False, epilog=EXIT_STATUS_HELP)
+
+
+def _add_no_progress(p: argparse.ArgumentParser) -> None:
+    """``--no-progress`` (alias ``--quiet``): every long-running command takes both spellings."""
+    p.add_argument("--no-progress", "--quiet", dest="no_progress", action="store_true",
+                   help="no progress bars (for logs and scripts)")
 
 
 def _add_scene_flags(p: argparse.ArgumentParser, habitat: bool = True, sampled: bool = True) -> None:
@@ -429,7 +435,7 @@ def _add_demo(sub: Any) -> argparse.ArgumentParser:
     d.add_argument("--no-video", action="store_true", help="skip the episode video")
     d.add_argument("--no-resume", action="store_true",
                    help="start over, replacing the records in --out, instead of resuming from them")
-    d.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_no_progress(d)
     _add_scene_flags(d)
     d.set_defaults(func=_demo)
     return d
@@ -500,7 +506,7 @@ def _add_evaluate(sub: Any) -> argparse.ArgumentParser:
     e.add_argument("--name", default=None, help="row name in the table (default: from the agent)")
     e.add_argument("--deterministic", action="store_true",
                    help="argmax actions for a policy (default: sampled, seeded per episode, as habitat)")
-    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_no_progress(e)
     _add_scene_flags(e)
     e.set_defaults(func=_evaluate)
     return e
@@ -621,6 +627,7 @@ def _add_collect_egomotion(p: argparse.ArgumentParser) -> None:
                    help="share of the train trajectories that are a blind walk colliding often (forward runs "
                    "with turns) instead of the expert's, for odometers that hold where the agent bumps into "
                    "things (default 0); the val splits keep the expert's")
+    _add_no_progress(p)
     p.set_defaults(func=_collect_egomotion)
 
 
@@ -638,7 +645,8 @@ def _collect_egomotion(args: argparse.Namespace) -> int:
                    seed=args.seed, depth_encoding=args.depth_encoding,
                    train_gaps=args.gaps, train_walk_share=args.walk_share,
                    backend="local" if args.ray is None else "ray",
-                   ray_address=None if args.ray in (None, "local") else args.ray, **overrides)
+                   ray_address=None if args.ray in (None, "local") else args.ray,
+                   progress=not args.no_progress, **overrides)
     return 0
 
 
@@ -666,6 +674,7 @@ def _add_train_odometer(p: argparse.ArgumentParser) -> None:
     p.add_argument("--init-from", default=None,
                    help="fine-tune this odometer checkpoint (a path or pretrained:<name>) instead of "
                    "training from random weights")
+    _add_no_progress(p)
     p.set_defaults(func=_train_odometer)
 
 
@@ -686,7 +695,7 @@ def _train_odometer(args: argparse.Namespace) -> int:
         action_conditioning=not args.no_action, channels=args.channels, dropout=args.dropout,
         seed=args.seed, resume=not args.no_resume, log_dir=args.log_dir, model_kwargs=model_kwargs,
         geometric_inputs=args.geometric_inputs, refine_iterations=args.refine_iterations,
-        init_from=args.init_from,
+        init_from=args.init_from, progress=not args.no_progress,
     )
     print(f"wrote {path}")
     return 0
@@ -763,7 +772,7 @@ def _add_train_policy(p: argparse.ArgumentParser) -> None:
     p.add_argument("--eval-freq", type=_non_negative, default=50_000, help="env steps between evaluations")
     p.add_argument("--eval-episodes", type=_positive, default=20, help="val episodes per evaluation")
     p.add_argument("--no-resume", action="store_true", help="start over instead of resuming the latest checkpoint")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_no_progress(p)
     p.add_argument("--device", default="auto", help="torch device")
     p.add_argument("--env-kwargs", nargs="*", default=[], metavar="KEY=VALUE", help="env arguments")
     p.add_argument("--ppo-kwargs", nargs="*", default=[], metavar="KEY=VALUE", help="RecurrentPPO arguments")
@@ -849,7 +858,7 @@ def _add_reproduce(p: argparse.ArgumentParser) -> None:
                    "needs the ray extra")
     p.add_argument("--tables", nargs="+", choices=sorted(TABLES), default=["noiseless", "noisy"],
                    help="which tables to make")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    _add_no_progress(p)
     p.add_argument("--estimate", action="store_true",
                    help="run no stage: time a little of each kind of work here (a few minutes) and print the "
                    "size's expected time per stage")

@@ -98,6 +98,36 @@ def test_evaluate_takes_a_bundled_policy_by_name(tmp_path, capsys) -> None:
     assert "SPL" in capsys.readouterr().out and rec.stat().st_size > 0
 
 
+def test_every_long_running_command_takes_no_progress_and_quiet() -> None:
+    """One spelling for scripts and logs: ``--no-progress`` and its alias ``--quiet`` set the same
+    flag on every command that shows progress bars."""
+    from sb3_egonav.cli import _build_parser, _pipeline_parser
+
+    _, parsers = _build_parser()
+    commands = {"demo": parsers["demo"], "evaluate": parsers["evaluate"]}
+    commands.update({name: _pipeline_parser(name) for name in
+                     ("collect-egomotion", "train-odometer", "train-policy", "reproduce")})
+    positional = {"demo": [], "evaluate": ["expert"], "collect-egomotion": ["out"],
+                  "train-odometer": ["data", "out.pt"], "train-policy": [], "reproduce": ["out"]}
+    for name, parser in commands.items():
+        assert not parser.parse_args(positional[name]).no_progress, name
+        for flag in ("--no-progress", "--quiet"):
+            assert parser.parse_args([*positional[name], flag]).no_progress, (name, flag)
+
+
+def test_collect_and_train_odometer_pass_no_progress_on(tmp_path, monkeypatch) -> None:
+    from sb3_egonav import cli
+    from sb3_egonav.pipelines import train_odometer
+
+    seen: dict[str, bool] = {}
+    monkeypatch.setattr(cli, "collect_splits", lambda *a, **kw: seen.setdefault("collect", kw["progress"]))
+    monkeypatch.setattr(train_odometer, "train_odometer",
+                        lambda *a, **kw: seen.setdefault("train", kw["progress"]) and None)
+    assert cli.main(["collect-egomotion", str(tmp_path / "ds"), "--no-progress"]) == 0
+    assert cli.main(["train-odometer", str(tmp_path / "ds"), str(tmp_path / "vo.pt"), "--quiet"]) == 0
+    assert seen == {"collect": False, "train": False}
+
+
 def test_every_flag_has_help_and_no_flag_is_abbreviated(capsys) -> None:
     import argparse
 

@@ -53,7 +53,7 @@ written here at the end. On a cluster ``out_dir`` must be an absolute path on a 
 every node sees. Resuming works the same with either backend (a run started locally goes on
 with Ray, and back).
 
-``quick`` takes two to three hours on 2 CPU cores, as fast as the machine runs that day;
+``quick`` takes two to four hours on 2 CPU cores, as fast as the machine runs that day;
 ``full`` is the recipe at a size where the numbers settle, its PPO on the fast path (16 batched
 envs). How long a size takes on a machine is measured there by ``reproduce --size SIZE
 --estimate`` (:mod:`~sb3_egonav.pipelines.reproduce_estimate`).
@@ -156,7 +156,7 @@ SIZES = {
     # cloning + DAgger, then PPO for every policy (those of _WARM_STARTS by PPO alone from their
     # parent), PPO on the fast path, most of it for the GT policy that three others start from;
     # odometers with geometric inputs; 400 episodes a row (what parts the neighbours' intervals
-    # on val), without the rows beyond the paper: two to three hours on 2 CPU cores
+    # on val), without the rows beyond the paper: two to four hours on 2 CPU cores
     "quick": ReproduceSize(pairs_per_scene=750, val_pairs_per_scene=40, vo_epochs=25, bc_episodes=400,
                            dagger_iters=2, dagger_episodes=200, ppo_timesteps=150_000, eval_episodes=400,
                            bc_epochs=5, dagger_max_steps=300, critic_warmup_steps=20_000,

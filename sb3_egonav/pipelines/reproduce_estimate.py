@@ -16,8 +16,11 @@ expert episode at the expert's mean length, while a DAgger episode (and its shar
 cloning epochs) and an evaluation episode are bounds, from the expert's length to the DAgger
 step cap or the env's step limit. A DAgger step is priced as the expert labelling a step of the
 cloned policy (an evaluation step of each), since a probe's barely cloned learner stops within a
-few steps. PPO is timed from a cloned policy, as the stages train it: a policy that stops at
-random resets its env every few steps, and resets cost more than steps.
+few steps. The expert and the learner are timed in the houses the cloning runs in (the size's
+``train_split``), the rows in those they are evaluated in: the train houses are larger, so there
+the expert's episodes are longer and its steps dearer. PPO is timed from a cloned policy, as the
+stages train it: a policy that stops at random resets its env every few steps, and resets cost
+more than steps.
 """
 
 from __future__ import annotations
@@ -83,14 +86,16 @@ class Rates:
     """Seconds per unit of work on one machine, keyed ``<rate>@<preset>`` (the rates:
     ``collect_pairs``, ``vo_pair_epochs``, ``expert_step``, ``dagger_step``,
     ``clone_step_epoch``, ``ppo_steps``, ``ppo_steps_odometer``, and ``eval_step:<kind>``, the
-    eval workers together), and per preset the expert's mean episode length and the env's step
-    limit."""
+    eval workers together), and per preset the expert's mean episode length in the houses the
+    cloning runs in (``expert_steps``) and in those the rows are evaluated in
+    (``eval_expert_steps``; ``None``: the same), and the env's step limit."""
 
     seconds_per: dict[str, float]
     expert_steps: dict[str, float]
     max_steps: dict[str, int]
     machine: str = ""
     probe_seconds: float = 0.0
+    eval_expert_steps: dict[str, float] | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.expert_steps, dict) and isinstance(self.max_steps, dict)
@@ -98,6 +103,8 @@ class Rates:
             raise ValueError("expert_steps and max_steps must map the same presets to numbers (rates from before "
                              f"the per-preset rates: measure them again), got {self.expert_steps!r} and "
                              f"{self.max_steps!r}")
+        if self.eval_expert_steps is not None and set(self.eval_expert_steps) != set(self.expert_steps):
+            raise ValueError(f"eval_expert_steps must map the presets of expert_steps, got {self.eval_expert_steps!r}")
 
     def rate(self, name: str, preset: str) -> float:
         """Seconds per unit of ``name`` in ``preset``.
@@ -209,7 +216,7 @@ def _episode_lengths(unit: str, stage: StageWork, rates: Rates) -> tuple[float, 
     expert, limit = rates.expert_steps[stage.preset], rates.max_steps[stage.preset]
     cap = limit if stage.dagger_max_steps is None else min(stage.dagger_max_steps, limit)
     if unit.startswith("eval_episodes:"):
-        return expert, limit
+        return (rates.eval_expert_steps or rates.expert_steps)[stage.preset], limit
     if unit in ("dagger_episodes", "clone_dagger_episode_epochs"):
         return min(expert, cap), cap  # a DAgger episode is cut at the cap
     return (expert, expert) if unit in _EPISODE_RATES else (1.0, 1.0)
@@ -277,9 +284,12 @@ def format_estimate(work: Sequence[StageWork], rates: Rates, size: str) -> str:
     lines += [f"| **total** | **{_hours(total_low, total_high)}** |", "",
               "| work | preset | amount | measured rate | hours |", "|---|---|---|---|---|"]
     lines += _kind_rows(work, rates)
+    evaluation = rates.eval_expert_steps or rates.expert_steps
     lengths = ", ".join(f"{rates.expert_steps[p]:.0f} in {p}" for p in sorted(rates.expert_steps))
-    lines.append(f"\nEpisodes by the step: the expert's mean length ({lengths}); DAgger episodes up to their "
-                 f"step cap and evaluation episodes up to the env's step limit.")
+    eval_lengths = ", ".join(f"{evaluation[p]:.0f} in {p}" for p in sorted(evaluation))
+    lines.append(f"\nEpisodes by the step: the expert's mean length in the cloning's houses ({lengths}) and "
+                 f"in the evaluation's ({eval_lengths}); DAgger episodes up to their step cap and evaluation "
+                 "episodes up to the env's step limit.")
     return "\n".join(lines) + "\n"
 
 
@@ -410,22 +420,27 @@ def _probe_ppo(p: _Probe, rollouts: int) -> None:
 
 
 def _probe_evaluation(p: _Probe, episodes: int) -> None:
-    """Seconds per evaluation step of each kind and of the expert, ``n_workers`` processes
-    together (in-process runs of 1 and ``1 + episodes`` episodes, cut at 100 steps; their
-    difference, after a warm-up), the expert's mean episode length (``10 x episodes`` of them, uncut), and a
-    DAgger step's price: the expert labelling a step the cloned policy takes."""
-    expert = evaluate("expert", preset=p.preset, split="val", n_episodes=10 * episodes, n_workers=1, progress=False,
-                      env_kwargs=p.env_kwargs)
-    p.seconds["_expert_steps"] = sum(len(r.actions) for r in expert.records) / len(expert.records)
-    cases = {"policy": (str(p.policy), "gt", None), "odometer": (str(p.policy), "ego", str(p.odometer)),
-             "gicp": (str(p.policy), "ego", f"{p.odometer}+gicp"), "classic": ("classic", "ego", str(p.odometer)),
-             "expert": ("expert", "gt", None)}
-    for kind, (agent, localization, odometer) in cases.items():
+    """Seconds per evaluation step of each kind, ``n_workers`` processes together (in-process
+    runs of 1 and ``1 + episodes`` episodes, cut at 100 steps; their difference, after a
+    warm-up), in the size's evaluation split; the expert's mean episode length (``10 x
+    episodes`` of them, uncut) in both splits; the expert's step and a DAgger step (the expert
+    labelling a step the cloned policy takes) in the training split, where the cloning runs."""
+    train, evaluation = p.size.train_split, p.size.eval_split
+    for key, split in (("_expert_steps", train), ("_eval_expert_steps", evaluation)):
+        expert = evaluate("expert", preset=p.preset, split=split, n_episodes=10 * episodes, n_workers=1,
+                          progress=False, env_kwargs=p.env_kwargs)
+        p.seconds[key] = sum(len(r.actions) for r in expert.records) / len(expert.records)
+    policy, odometer_path = str(p.policy), str(p.odometer)
+    cases = {"policy": (policy, "gt", None, evaluation), "odometer": (policy, "ego", odometer_path, evaluation),
+             "gicp": (policy, "ego", f"{odometer_path}+gicp", evaluation),
+             "classic": ("classic", "ego", odometer_path, evaluation),
+             "expert": ("expert", "gt", None, train), "learner": (policy, "gt", None, train)}
+    for kind, (agent, localization, odometer, split) in cases.items():
 
         def run(n: int, _name: str, agent: str = agent, localization: str = localization,
-                odometer: str | None = odometer) -> tuple[float, float]:
+                odometer: str | None = odometer, split: str = split) -> tuple[float, float]:
             start = time.perf_counter()
-            res = evaluate(agent, preset=p.preset, split="val", localization=localization, odometer=odometer,
+            res = evaluate(agent, preset=p.preset, split=split, localization=localization, odometer=odometer,
                            n_episodes=n, n_workers=1, progress=False, device=p.device,
                            env_kwargs={**p.env_kwargs, "max_episode_steps": 100})
             return time.perf_counter() - start, float(sum(len(r.actions) for r in res.records))
@@ -433,7 +448,7 @@ def _probe_evaluation(p: _Probe, episodes: int) -> None:
         per_step = _marginal(run, 1, 1 + episodes)
         p.seconds[f"eval_step:{kind}"] = per_step / max(1, min(p.n_workers, os.cpu_count() or 1))
     p.seconds["expert_step"] = p.seconds.pop("eval_step:expert")
-    p.seconds["dagger_step"] = p.seconds["expert_step"] + p.seconds["eval_step:policy"]
+    p.seconds["dagger_step"] = p.seconds["expert_step"] + p.seconds.pop("eval_step:learner")
 
 
 def measure_rates(size: str | ReproduceSize = "full", presets: str | Sequence[str] = PRESETS, n_workers: int = 2,
@@ -459,7 +474,7 @@ def measure_rates(size: str | ReproduceSize = "full", presets: str | Sequence[st
         raise ValueError(f"scale must be > 0, got {scale}")
     limits = {preset: resolve_config(preset).max_episode_steps for preset in presets}  # an unknown one: now
     start = time.perf_counter()
-    seconds, expert_steps = {}, {}
+    seconds, expert_steps, eval_expert_steps = {}, {}, {}
     pairs = max(8, round(200 * scale))
     with tempfile.TemporaryDirectory(prefix="sb3_egonav_estimate_") as tmp:
         odometer: tuple[float, Path] | None = None
@@ -474,6 +489,7 @@ def measure_rates(size: str | ReproduceSize = "full", presets: str | Sequence[st
             _probe_ppo(p, max(3, round(3 * scale)))
             _probe_evaluation(p, max(2, round(3 * scale)))
             expert_steps[preset] = p.seconds.pop("_expert_steps")
+            eval_expert_steps[preset] = p.seconds.pop("_eval_expert_steps")
             seconds.update({f"{k}@{preset}": v for k, v in p.seconds.items()})
     machine = f"{platform.node() or 'this machine'}, {os.cpu_count()} cores, device {device}"
-    return Rates(seconds, expert_steps, limits, machine, time.perf_counter() - start)
+    return Rates(seconds, expert_steps, limits, machine, time.perf_counter() - start, eval_expert_steps)

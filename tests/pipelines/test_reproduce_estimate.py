@@ -82,6 +82,16 @@ def test_the_work_is_priced_by_the_rates():
     with pytest.raises(KeyError, match="eval_step:classic@b"):
         est.estimate([est.StageWork("eval t: c", {"eval_episodes:classic": 1}, "b")], rates)
     assert est.Rates.from_json(rates.to_json()) == rates
+    # the evaluation rows' shortest episodes are the expert's in the evaluation houses, the
+    # cloning's stay those in the training houses
+    both = replace(rates, eval_expert_steps={"a": 30.0, "b": 35.0})
+    rows = est.estimate(work, both)
+    assert rows[2] == ("eval t: row", pytest.approx(7 * 35 * 0.004), pytest.approx(7 * 500 * 0.004))
+    assert rows[3][1] == pytest.approx(fixed + 4 * 50 * 0.003 + 8 * 50 * 0.0002)
+    assert "in the evaluation's (30 in a, 35 in b)" in est.format_estimate(work, both, "smoke")
+    assert est.Rates.from_json(both.to_json()) == both
+    with pytest.raises(ValueError, match="eval_expert_steps must map"):
+        replace(rates, eval_expert_steps={"a": 30.0})
     with pytest.raises(ValueError, match="measure them again"):  # one length for every preset: the old format
         est.Rates.from_json('{"seconds_per": {}, "expert_steps": 80.0, "max_steps": 500}')
 
@@ -103,6 +113,34 @@ def test_rates_measured_on_this_machine_price_every_stage(tmp_path):
         est.measure_rates(size, scale=0)
     with pytest.raises(ValueError, match="unknown preset 'nosy'"):
         est.measure_rates(size, "nosy")
+
+
+def test_the_expert_and_the_dagger_learner_are_timed_where_the_cloning_runs(tmp_path, monkeypatch):
+    """The cloning runs in the size's train split (larger houses, longer expert episodes): the
+    expert's length and step, and the DAgger learner's step, are probed there; the evaluation
+    kinds in the eval split."""
+    from types import SimpleNamespace
+
+    calls = []
+
+    def fake_evaluate(agent, preset, split, localization="gt", odometer=None, n_episodes=1, **kw):
+        calls.append((agent, split, localization, odometer))
+        length = 90 if split == "train" else 60
+        return SimpleNamespace(records=[SimpleNamespace(actions=[1] * length) for _ in range(n_episodes)])
+
+    monkeypatch.setattr(est, "evaluate", fake_evaluate)
+    size = replace(SIZES["quick"], train_split="train", eval_split="val")
+    probe = est._Probe(size, tmp_path, "noisy", 2, "cpu", odometer=tmp_path / "vo.pt", policy=tmp_path / "p.zip")
+    est._probe_evaluation(probe, 2)
+    splits = {(agent, loc, odo): split for agent, split, loc, odo in calls}
+    assert splits[("expert", "gt", None)] == "train"
+    policy_splits = {split for agent, split, loc, odo in calls if agent == str(tmp_path / "p.zip") and loc == "gt"}
+    assert policy_splits == {"train", "val"}  # the learner's step in train, the policy row's in val
+    assert {split for agent, split, loc, odo in calls if loc == "ego"} == {"val"}
+    assert probe.seconds["_expert_steps"] == 90 and probe.seconds["_eval_expert_steps"] == 60
+    assert set(probe.seconds) == {"_expert_steps", "_eval_expert_steps", "eval_step:policy", "eval_step:odometer", "eval_step:gicp",
+                                  "eval_step:classic", "expert_step", "dagger_step"}
+    assert probe.seconds["dagger_step"] > probe.seconds["expert_step"] > 0
 
 
 def test_the_command_line_prints_the_estimate_without_running_a_stage(tmp_path, monkeypatch, capsys):

@@ -24,12 +24,15 @@ only on the evaluation seed and its index).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import pickle
+import signal
 import sys
 import tempfile
-from collections.abc import Callable, Mapping, Sequence
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import KW_ONLY, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -363,6 +366,27 @@ def _describe(value: Any) -> Any:
     return f"<{name}>"
 
 
+@contextlib.contextmanager
+def _sigint_deferred() -> Iterator[None]:
+    """A SIGINT that arrives while the block runs (in the main thread) is handed to the previous
+    handler once the block is done (``KeyboardInterrupt`` by default), not in the middle of it.
+    Python runs signal handlers in the main thread whichever thread the signal reached, so a
+    handler swapped in here defers it where a thread's signal mask would not."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is None:
+        yield  # not the main thread, or a handler installed outside Python (it cannot be put back)
+        return
+    received: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if received and callable(previous):
+            previous(signal.SIGINT, None)
+        elif received and previous == signal.SIG_DFL:
+            signal.raise_signal(signal.SIGINT)
+
+
 class _RecordsFile:
     """The finished episodes of one evaluation, appended (and flushed) to the records file as
     each one is kept. Opening it (:meth:`open`) resumes from the records already there, after
@@ -423,11 +447,13 @@ class _RecordsFile:
                 )
 
     def keep(self, rec: EpisodeRecord) -> None:
-        """Add a finished episode (written to the file at once)."""
+        """Add a finished episode (written to the file at once). Ctrl-C waits until it is both
+        in the file and counted, so the interrupted run's message counts what the file holds."""
         rec.extra = {**rec.extra, "evaluation": self.settings}
-        self.kept[rec.episode_index] = rec
-        if self.path is not None:
-            write_records(self.path, [rec], append=True)
+        with _sigint_deferred():
+            if self.path is not None:
+                write_records(self.path, [rec], append=True)
+            self.kept[rec.episode_index] = rec
 
     def sorted(self) -> list[EpisodeRecord]:
         """Every kept record, in episode order."""

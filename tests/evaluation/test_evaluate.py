@@ -227,6 +227,33 @@ def test_interrupted_evaluation_keeps_its_episodes_and_resumes(tmp_path, expert_
     assert again.extra["resumed"] == 3 and again.table() == expert_result.table()
 
 
+def test_ctrl_c_while_a_record_is_written_waits_until_it_is_kept(tmp_path, expert_result, monkeypatch) -> None:
+    """A SIGINT that lands while a finished episode is being kept is delivered once the record is
+    both in the file and counted: the interrupted run then names as many episodes as the file
+    holds (a Ctrl-C between the two once counted an episode the file did not have)."""
+    import importlib
+    import os
+    import signal
+
+    module = importlib.import_module("sb3_egonav.evaluation.evaluate")  # the package's evaluate is the function
+
+    real = module.write_records
+
+    def interrupted_write(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C just before the line reaches the file
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(module, "write_records", interrupted_write)
+    path = tmp_path / "r.jsonl"
+    store = module._RecordsFile(path, {"agent_name": "expert"}, 0, {}, resume=False)
+    record = expert_result.records[0]
+    with pytest.raises(KeyboardInterrupt):
+        store.keep(module.EpisodeRecord.from_dict(record.to_dict()))
+    assert list(store.kept) == [record.episode_index]
+    assert [r.episode_index for r in read_records(path)] == [record.episode_index]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the handler is put back
+
+
 def test_resuming_drops_a_cut_line_and_refuses_another_evaluation(tmp_path, expert_result) -> None:
     from sb3_egonav.evaluation import write_records
 

@@ -24,15 +24,12 @@ only on the evaluation seed and its index).
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import os
 import pickle
-import signal
 import sys
 import tempfile
-import threading
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import KW_ONLY, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -61,7 +58,7 @@ from sb3_egonav.rollout.agents import (
 )
 from sb3_egonav.rollout.loop import Step, play_episode, step_limit
 from sb3_egonav.rollout.models import load_pretrained, load_sb3_model, portable_agent
-from sb3_egonav.rollout.pool import InProcessBackend, LocalProcessBackend, Task
+from sb3_egonav.rollout.pool import InProcessBackend, LocalProcessBackend, Task, sigint_deferred
 from sb3_egonav.rollout.seeding import agent_seed, episode_seed
 
 __all__ = [
@@ -366,27 +363,6 @@ def _describe(value: Any) -> Any:
     return f"<{name}>"
 
 
-@contextlib.contextmanager
-def _sigint_deferred() -> Iterator[None]:
-    """A SIGINT that arrives while the block runs (in the main thread) is handed to the previous
-    handler once the block is done (``KeyboardInterrupt`` by default), not in the middle of it.
-    Python runs signal handlers in the main thread whichever thread the signal reached, so a
-    handler swapped in here defers it where a thread's signal mask would not."""
-    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is None:
-        yield  # not the main thread, or a handler installed outside Python (it cannot be put back)
-        return
-    received: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-        if received and callable(previous):
-            previous(signal.SIGINT, None)
-        elif received and previous == signal.SIG_DFL:
-            signal.raise_signal(signal.SIGINT)
-
-
 class _RecordsFile:
     """The finished episodes of one evaluation, appended (and flushed) to the records file as
     each one is kept. Opening it (:meth:`open`) resumes from the records already there, after
@@ -450,7 +426,7 @@ class _RecordsFile:
         """Add a finished episode (written to the file at once). Ctrl-C waits until it is both
         in the file and counted, so the interrupted run's message counts what the file holds."""
         rec.extra = {**rec.extra, "evaluation": self.settings}
-        with _sigint_deferred():
+        with sigint_deferred():
             if self.path is not None:
                 write_records(self.path, [rec], append=True)
             self.kept[rec.episode_index] = rec

@@ -51,6 +51,7 @@ __all__ = [
     "TaskError",
     "backend_for",
     "run_tasks",
+    "sigint_deferred",
 ]
 
 
@@ -166,21 +167,42 @@ def _one_thread_per_process() -> None:
 
 
 @contextlib.contextmanager
-def _children_ignore_sigint() -> Iterator[None]:
-    """Processes started inside the block inherit an ignored SIGINT (Ctrl-C reaches the whole
-    process group; the parent alone handles it). The parent's own handler is restored after."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
+def _sigint_handler(handler: Any) -> Iterator[Any]:
+    """SIGINT handled by ``handler`` inside the block, the previous handler restored after; yields
+    that previous handler, or ``None`` where nothing was swapped (not the main thread, or a
+    handler installed outside Python, which cannot be put back)."""
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is None:
+        yield None
         return
-    previous = signal.getsignal(signal.SIGINT)
-    if previous is None:  # installed outside Python: leave it alone
-        yield
-        return
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    previous = signal.signal(signal.SIGINT, handler)
     try:
-        yield
+        yield previous
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def _children_ignore_sigint() -> contextlib.AbstractContextManager[Any]:
+    """Processes started inside the block inherit an ignored SIGINT (Ctrl-C reaches the whole
+    process group; the parent alone handles it). The parent's own handler is restored after."""
+    return _sigint_handler(signal.SIG_IGN)
+
+
+@contextlib.contextmanager
+def sigint_deferred() -> Iterator[None]:
+    """A SIGINT that arrives while the block runs is handed to the previous handler once the
+    block is done (``KeyboardInterrupt`` by default), not in the middle of it, so that a step
+    such as writing a result and counting it is not cut in two. Python runs signal handlers in
+    the main thread whichever thread the signal reached, so a swapped handler defers it where a
+    thread's signal mask would not."""
+    received: list[int] = []
+    try:
+        with _sigint_handler(lambda signum, frame: received.append(signum)) as previous:
+            yield
+    finally:
+        if received and callable(previous):
+            previous(signal.SIGINT, None)
+        elif received and previous == signal.SIG_DFL:
+            signal.raise_signal(signal.SIGINT)
 
 
 def _worker_main(make_worker: WorkerFactory, tasks: Any, out: Any, stop: Any, max_tasks: int | None) -> None:

@@ -106,6 +106,11 @@ class Rates:
         if self.eval_expert_steps is not None and set(self.eval_expert_steps) != set(self.expert_steps):
             raise ValueError(f"eval_expert_steps must map the presets of expert_steps, got {self.eval_expert_steps!r}")
 
+    @property
+    def eval_lengths(self) -> dict[str, float]:
+        """The expert's mean episode length per preset in the evaluation houses."""
+        return self.eval_expert_steps or self.expert_steps
+
     def rate(self, name: str, preset: str) -> float:
         """Seconds per unit of ``name`` in ``preset``.
 
@@ -216,7 +221,7 @@ def _episode_lengths(unit: str, stage: StageWork, rates: Rates) -> tuple[float, 
     expert, limit = rates.expert_steps[stage.preset], rates.max_steps[stage.preset]
     cap = limit if stage.dagger_max_steps is None else min(stage.dagger_max_steps, limit)
     if unit.startswith("eval_episodes:"):
-        return (rates.eval_expert_steps or rates.expert_steps)[stage.preset], limit
+        return rates.eval_lengths[stage.preset], limit
     if unit in ("dagger_episodes", "clone_dagger_episode_epochs"):
         return min(expert, cap), cap  # a DAgger episode is cut at the cap
     return (expert, expert) if unit in _EPISODE_RATES else (1.0, 1.0)
@@ -284,9 +289,8 @@ def format_estimate(work: Sequence[StageWork], rates: Rates, size: str) -> str:
     lines += [f"| **total** | **{_hours(total_low, total_high)}** |", "",
               "| work | preset | amount | measured rate | hours |", "|---|---|---|---|---|"]
     lines += _kind_rows(work, rates)
-    evaluation = rates.eval_expert_steps or rates.expert_steps
     lengths = ", ".join(f"{rates.expert_steps[p]:.0f} in {p}" for p in sorted(rates.expert_steps))
-    eval_lengths = ", ".join(f"{evaluation[p]:.0f} in {p}" for p in sorted(evaluation))
+    eval_lengths = ", ".join(f"{rates.eval_lengths[p]:.0f} in {p}" for p in sorted(rates.eval_lengths))
     lines.append(f"\nEpisodes by the step: the expert's mean length in the cloning's houses ({lengths}) and "
                  f"in the evaluation's ({eval_lengths}); DAgger episodes up to their step cap and evaluation "
                  "episodes up to the env's step limit.")

@@ -11,12 +11,14 @@ on a GPU machine, ``--device cuda`` measures that machine's rates.
 
 The figures are linear extrapolations of the rates, and the rates leave out start-up costs
 (each is the difference of two runs of different sizes, after a warm-up run that pays what the
-process pays once). Episodes are priced by the step: an
-expert episode at the expert's mean length, while a DAgger episode (and its share of the
-cloning epochs) and an evaluation episode are bounds, from the expert's length to the DAgger
-step cap or the env's step limit. A DAgger step is priced as the expert labelling a step of the
-cloned policy (an evaluation step of each), since a probe's barely cloned learner stops within a
-few steps. The expert and the learner are timed in the houses the cloning runs in (the size's
+process pays once). Episodes are priced by the step, plus a played episode's own cost (its
+reset, its goal): an expert episode at the expert's mean length, while a DAgger episode (and its
+share of the cloning epochs) and an evaluation episode are bounds, from the expert's length to
+the DAgger step cap or the env's step limit. The steps and the episodes of the agents are told
+apart by playing the same episodes cut at two step caps, a probe's policy kept from stopping:
+a barely trained one stops within a few steps, and its resets would otherwise be priced as
+steps. A DAgger step (and episode) is priced as the expert labelling one of the cloned policy
+(an evaluation step of each). The expert and the learner are timed in the houses the cloning runs in (the size's
 ``train_split``), the rows in those they are evaluated in: the train houses are larger, so there
 the expert's episodes are longer and its steps dearer. PPO is timed from a cloned policy, as the
 stages train it: a policy that stops at random resets its env every few steps, and resets cost
@@ -86,7 +88,8 @@ class Rates:
     """Seconds per unit of work on one machine, keyed ``<rate>@<preset>`` (the rates:
     ``collect_pairs``, ``vo_pair_epochs``, ``expert_step``, ``dagger_step``,
     ``clone_step_epoch``, ``ppo_steps``, ``ppo_steps_odometer``, and ``eval_step:<kind>``, the
-    eval workers together), and per preset the expert's mean episode length in the houses the
+    eval workers together; per played episode besides its steps: ``expert_episode``,
+    ``dagger_episode`` and ``eval_episode:<kind>``), and per preset the expert's mean episode length in the houses the
     cloning runs in (``expert_steps``) and in those the rows are evaluated in
     (``eval_expert_steps``; ``None``: the same), and the env's step limit."""
 
@@ -202,15 +205,15 @@ def estimate(work: Sequence[StageWork], rates: Rates) -> list[tuple[str, float, 
 
 
 #: The per-step rate that prices each unit counted in episodes (evaluation: ``eval_step:<kind>``).
-_EPISODE_RATES = {"expert_episodes": "expert_step", "dagger_episodes": "dagger_step",
-                  "clone_expert_episode_epochs": "clone_step_epoch", "clone_dagger_episode_epochs": "clone_step_epoch"}
+_STEP_RATES = {"expert_episodes": "expert_step", "dagger_episodes": "dagger_step",
+               "clone_expert_episode_epochs": "clone_step_epoch", "clone_dagger_episode_epochs": "clone_step_epoch"}
 
 
 def _rate_name(unit: str) -> str:
     """The rate that prices ``unit``: a per-step rate for a unit counted in episodes, else its own."""
     if unit.startswith("eval_episodes:"):
         return f"eval_step:{unit.partition(':')[2]}"
-    return _EPISODE_RATES.get(unit, unit)
+    return _STEP_RATES.get(unit, unit)
 
 
 def _episode_lengths(unit: str, stage: StageWork, rates: Rates) -> tuple[float, float]:
@@ -224,15 +227,29 @@ def _episode_lengths(unit: str, stage: StageWork, rates: Rates) -> tuple[float, 
         return rates.eval_lengths[stage.preset], limit
     if unit in ("dagger_episodes", "clone_dagger_episode_epochs"):
         return min(expert, cap), cap  # a DAgger episode is cut at the cap
-    return (expert, expert) if unit in _EPISODE_RATES else (1.0, 1.0)
+    return (expert, expert) if unit in _STEP_RATES else (1.0, 1.0)
+
+
+#: The per-episode rate of each unit of played episodes (the cloning's epochs replay no env).
+_EPISODE_COSTS = {"expert_episodes": "expert_episode", "dagger_episodes": "dagger_episode"}
+
+
+def _episode_rate_name(unit: str) -> str | None:
+    """The rate of one episode's own cost (reset, goal) for a unit of played episodes, else ``None``."""
+    if unit.startswith("eval_episodes:"):
+        return f"eval_episode:{unit.partition(':')[2]}"
+    return _EPISODE_COSTS.get(unit)
 
 
 def _price(unit: str, amount: float, stage: StageWork, rates: Rates) -> tuple[float, float]:
     """``(low, high)`` seconds of ``amount`` units of ``stage``: episodes by the step, from the
-    shortest to the longest they stand for; any other unit at its one rate."""
+    shortest to the longest they stand for, plus each played episode's own cost; any other
+    unit at its one rate."""
     shortest, longest = _episode_lengths(unit, stage, rates)
     per = rates.rate(_rate_name(unit), stage.preset)
-    return amount * shortest * per, amount * longest * per
+    episode = _episode_rate_name(unit)
+    fixed = 0.0 if episode is None else rates.rate(episode, stage.preset)
+    return amount * (shortest * per + fixed), amount * (longest * per + fixed)
 
 
 _UNIT_NAMES = {  # unit: (name, what one unit is, whether its rate is per step)
@@ -252,6 +269,10 @@ def _hours(low: float, high: float) -> str:
     return f"{low / 3600:.2f}" if same else f"{low / 3600:.2f}-{high / 3600:.2f}"
 
 
+def _per(seconds: float, what: str) -> str:
+    return f"{seconds * 1e3:.2f} ms/{what}" if seconds < 1 else f"{seconds:.2f} s/{what}"
+
+
 def _kind_rows(work: Sequence[StageWork], rates: Rates) -> list[str]:
     """One Markdown row per kind of work and preset: the amount, the measured rate, the hours."""
     kinds: dict[tuple[str, str], list[float]] = {}
@@ -267,9 +288,11 @@ def _kind_rows(work: Sequence[StageWork], rates: Rates) -> list[str]:
             name, what, per_step = f"evaluation ({unit.partition(':')[2]})", "episodes", True
         else:
             name, what, per_step = _UNIT_NAMES[unit]
-        sec = rates.rate(_rate_name(unit), preset)
         one = "step" if per_step else what[:-1]
-        rate = f"{sec * 1e3:.2f} ms/{one}" if sec < 1 else f"{sec:.2f} s/{one}"
+        rate = _per(rates.rate(_rate_name(unit), preset), one)
+        episode = _episode_rate_name(unit)
+        if episode is not None:
+            rate += f" + {_per(rates.rate(episode, preset), 'episode')}"
         lines.append(f"| {name} | {preset} | {amount:,.0f} {what} | {rate} | {_hours(low, high)} |")
     return lines
 
@@ -293,7 +316,7 @@ def format_estimate(work: Sequence[StageWork], rates: Rates, size: str) -> str:
     eval_lengths = ", ".join(f"{rates.eval_lengths[p]:.0f} in {p}" for p in sorted(rates.eval_lengths))
     lines.append(f"\nEpisodes by the step: the expert's mean length in the cloning's houses ({lengths}) and "
                  f"in the evaluation's ({eval_lengths}); DAgger episodes up to their step cap and evaluation "
-                 "episodes up to the env's step limit.")
+                 "episodes up to the env's step limit, each played episode with its own cost besides.")
     return "\n".join(lines) + "\n"
 
 
@@ -423,12 +446,37 @@ def _probe_ppo(p: _Probe, rollouts: int) -> None:
         p.seconds[unit] = clock.seconds / max(clock.steps, 1)
 
 
+#: The step caps of the evaluation probe's runs: the same episodes cut at each, so that the
+#: difference of their times is steps alone.
+_SHORT_CAP, _LONG_CAP = 25, 100
+#: A stopping radius no probe policy reaches: its episodes run to the cap, as a trained policy's
+#: would, instead of ending at a barely trained one's early STOP (the cost of an episode
+#: divided over a few steps would price every step as dear as a reset).
+_NO_STOP = 1e-3
+
+
+def _episode_and_step(run: Callable[[int, int], tuple[float, float, float]], episodes: int) -> tuple[float, float]:
+    """Seconds per episode and per step from ``run(n_episodes, cap) -> (seconds, episodes,
+    steps)``: after a warm-up, 1 and ``1 + episodes`` episodes cut at the short cap, then the
+    latter at the long cap. The last two differ in steps only (the step's price), the first two
+    also in episodes (what is left is the episode's: the reset, the goal's distance field).
+    What every run pays once is left out. Where the machine's noise makes a difference
+    meaningless, the longest run's mean step and no episode cost."""
+    run(1, _SHORT_CAP)
+    (t1, e1, s1), (t2, e2, s2) = run(1, _SHORT_CAP), run(1 + episodes, _SHORT_CAP)
+    t3, _e3, s3 = run(1 + episodes, _LONG_CAP)
+    if not (t3 > t2 and s3 > s2):
+        return 0.0, t3 / max(s3, 1.0)
+    step = (t3 - t2) / (s3 - s2)
+    return max(0.0, (t2 - t1 - step * (s2 - s1)) / max(e2 - e1, 1.0)), step
+
+
 def _probe_evaluation(p: _Probe, episodes: int) -> None:
-    """Seconds per evaluation step of each kind, ``n_workers`` processes together (in-process
-    runs of 1 and ``1 + episodes`` episodes, cut at 100 steps; their difference, after a
-    warm-up), in the size's evaluation split; the expert's mean episode length (``10 x
-    episodes`` of them, uncut) in both splits; the expert's step and a DAgger step (the expert
-    labelling a step the cloned policy takes) in the training split, where the cloning runs."""
+    """Seconds per evaluation step and per episode of each kind, ``n_workers`` processes
+    together (in-process runs, :func:`_episode_and_step`; a policy kept from stopping), in the
+    size's evaluation split; the expert's mean episode length (``10 x episodes`` of them,
+    uncut) in both splits; the expert's step and episode, and a DAgger step and episode (the
+    expert labelling what the cloned policy does), in the training split, where the cloning runs."""
     train, evaluation = p.size.train_split, p.size.eval_split
     for key, split in (("_expert_steps", train), ("_eval_expert_steps", evaluation)):
         expert = evaluate("expert", preset=p.preset, split=split, n_episodes=10 * episodes, n_workers=1,
@@ -439,20 +487,23 @@ def _probe_evaluation(p: _Probe, episodes: int) -> None:
              "gicp": (policy, "ego", f"{odometer_path}+gicp", evaluation),
              "classic": ("classic", "ego", odometer_path, evaluation),
              "expert": ("expert", "gt", None, train), "learner": (policy, "gt", None, train)}
+    workers = max(1, min(p.n_workers, os.cpu_count() or 1))
     for kind, (agent, localization, odometer, split) in cases.items():
 
-        def run(n: int, _name: str, agent: str = agent, localization: str = localization,
-                odometer: str | None = odometer, split: str = split) -> tuple[float, float]:
+        def run(n: int, cap: int, agent: str = agent, localization: str = localization,
+                odometer: str | None = odometer, split: str = split) -> tuple[float, float, float]:
             start = time.perf_counter()
             res = evaluate(agent, preset=p.preset, split=split, localization=localization, odometer=odometer,
                            n_episodes=n, n_workers=1, progress=False, device=p.device,
-                           env_kwargs={**p.env_kwargs, "max_episode_steps": 100})
-            return time.perf_counter() - start, float(sum(len(r.actions) for r in res.records))
+                           stop_within=None if agent in ("expert", "classic") else _NO_STOP,
+                           env_kwargs={**p.env_kwargs, "max_episode_steps": cap})
+            return time.perf_counter() - start, float(len(res.records)), float(sum(len(r.actions) for r in res.records))
 
-        per_step = _marginal(run, 1, 1 + episodes)
-        p.seconds[f"eval_step:{kind}"] = per_step / max(1, min(p.n_workers, os.cpu_count() or 1))
-    p.seconds["expert_step"] = p.seconds.pop("eval_step:expert")
-    p.seconds["dagger_step"] = p.seconds["expert_step"] + p.seconds.pop("eval_step:learner")
+        per_episode, per_step = _episode_and_step(run, episodes)
+        p.seconds[f"eval_step:{kind}"], p.seconds[f"eval_episode:{kind}"] = per_step / workers, per_episode / workers
+    for kind in ("step", "episode"):
+        p.seconds[f"expert_{kind}"] = p.seconds.pop(f"eval_{kind}:expert")
+        p.seconds[f"dagger_{kind}"] = p.seconds[f"expert_{kind}"] + p.seconds.pop(f"eval_{kind}:learner")
 
 
 def measure_rates(size: str | ReproduceSize = "full", presets: str | Sequence[str] = PRESETS, n_workers: int = 2,

@@ -57,7 +57,8 @@ def test_the_work_is_priced_by_the_rates():
     and the DAgger cap (or the env's step limit)."""
     rates = est.Rates({"collect_pairs@a": 0.5, "vo_pair_epochs@a": 0.01, "ppo_steps@b": 0.002,
                        "eval_step:policy@b": 0.004, "expert_step@b": 0.001, "dagger_step@b": 0.003,
-                       "clone_step_epoch@b": 0.0002, "collect_pairs@b": 9.0},
+                       "clone_step_epoch@b": 0.0002, "collect_pairs@b": 9.0, "eval_episode:policy@b": 0.05,
+                       "expert_episode@b": 0.02, "dagger_episode@b": 0.03, "eval_step:classic@b": 0.004},
                       expert_steps={"a": 40.0, "b": 50.0}, max_steps={"a": 400, "b": 500})
     work = [est.StageWork("odometer x", {"collect_pairs": 28, "vo_pair_epochs": 84}, "a"),
             est.StageWork("policy x", {"ppo_steps": 1000, "expert_episodes": 0}, "b"),
@@ -67,27 +68,31 @@ def test_the_work_is_priced_by_the_rates():
     rows = est.estimate(work, rates)
     assert rows[0] == ("odometer x", pytest.approx(14.84), pytest.approx(14.84))  # preset a's rates, not b's
     assert rows[1] == ("policy x", pytest.approx(2.0), pytest.approx(2.0))  # no price needed for no work
-    assert rows[2] == ("eval t: row", pytest.approx(7 * 50 * 0.004), pytest.approx(7 * 500 * 0.004))
-    fixed = 10 * 50 * 0.001 + 30 * 50 * 0.0002
-    assert rows[3] == ("policy y", pytest.approx(fixed + 4 * 50 * 0.003 + 8 * 50 * 0.0002),
-                       pytest.approx(fixed + 4 * 200 * 0.003 + 8 * 200 * 0.0002))
+    # a played episode costs its steps and its own reset besides; the cloning's epochs replay none
+    assert rows[2] == ("eval t: row", pytest.approx(7 * (50 * 0.004 + 0.05)), pytest.approx(7 * (500 * 0.004 + 0.05)))
+    fixed = 10 * (50 * 0.001 + 0.02) + 30 * 50 * 0.0002
+    assert rows[3] == ("policy y", pytest.approx(fixed + 4 * (50 * 0.003 + 0.03) + 8 * 50 * 0.0002),
+                       pytest.approx(fixed + 4 * (200 * 0.003 + 0.03) + 8 * 200 * 0.0002))
     table = est.format_estimate(work, rates, "smoke")
     assert "| eval t |" in table and "**total**" in table
-    assert f"{(14.84 + 2 + 1.4 + rows[3][1]) / 3600:.2f}-{(14.84 + 2 + 14 + rows[3][2]) / 3600:.2f}" in table
+    assert f"{(14.84 + 2 + rows[2][1] + rows[3][1]) / 3600:.2f}-{(14.84 + 2 + rows[2][2] + rows[3][2]) / 3600:.2f}" in table
     assert "| PPO | b | 1,000 steps | 2.00 ms/step |" in table
     assert "| egomotion collection | a | 28 pairs | 500.00 ms/pair |" in table
-    assert "| DAgger episodes | b | 4 episodes | 3.00 ms/step |" in table and "50 in b" in table
+    assert "| DAgger episodes | b | 4 episodes | 3.00 ms/step + 30.00 ms/episode |" in table and "50 in b" in table
+    assert "| evaluation (policy) | b | 7 episodes | 4.00 ms/step + 50.00 ms/episode |" in table
     with pytest.raises(KeyError, match="no rates were measured in preset 'c'"):
         est.estimate([est.StageWork("odometer z", {"collect_pairs": 1}, "c")], rates)
-    with pytest.raises(KeyError, match="eval_step:classic@b"):
+    with pytest.raises(KeyError, match="eval_step:odometer@b"):
+        est.estimate([est.StageWork("eval t: c", {"eval_episodes:odometer": 1}, "b")], rates)
+    with pytest.raises(KeyError, match="eval_episode:classic@b"):  # rates measured before the episodes' own cost
         est.estimate([est.StageWork("eval t: c", {"eval_episodes:classic": 1}, "b")], rates)
     assert est.Rates.from_json(rates.to_json()) == rates
     # the evaluation rows' shortest episodes are the expert's in the evaluation houses, the
     # cloning's stay those in the training houses
     both = replace(rates, eval_expert_steps={"a": 30.0, "b": 35.0})
     rows = est.estimate(work, both)
-    assert rows[2] == ("eval t: row", pytest.approx(7 * 35 * 0.004), pytest.approx(7 * 500 * 0.004))
-    assert rows[3][1] == pytest.approx(fixed + 4 * 50 * 0.003 + 8 * 50 * 0.0002)
+    assert rows[2] == ("eval t: row", pytest.approx(7 * (35 * 0.004 + 0.05)), pytest.approx(7 * (500 * 0.004 + 0.05)))
+    assert rows[3][1] == pytest.approx(fixed + 4 * (50 * 0.003 + 0.03) + 8 * 50 * 0.0002)
     assert "in the evaluation's (30 in a, 35 in b)" in est.format_estimate(work, both, "smoke")
     assert est.Rates.from_json(both.to_json()) == both
     with pytest.raises(ValueError, match="eval_expert_steps must map"):
@@ -125,7 +130,7 @@ def test_the_expert_and_the_dagger_learner_are_timed_where_the_cloning_runs(tmp_
 
     def fake_evaluate(agent, preset, split, localization="gt", odometer=None, n_episodes=1, **kw):
         calls.append((agent, split, localization, odometer))
-        length = 90 if split == "train" else 60
+        length = min(90 if split == "train" else 60, kw["env_kwargs"].get("max_episode_steps", 500))
         return SimpleNamespace(records=[SimpleNamespace(actions=[1] * length) for _ in range(n_episodes)])
 
     monkeypatch.setattr(est, "evaluate", fake_evaluate)
@@ -138,9 +143,51 @@ def test_the_expert_and_the_dagger_learner_are_timed_where_the_cloning_runs(tmp_
     assert policy_splits == {"train", "val"}  # the learner's step in train, the policy row's in val
     assert {split for agent, split, loc, odo in calls if loc == "ego"} == {"val"}
     assert probe.seconds["_expert_steps"] == 90 and probe.seconds["_eval_expert_steps"] == 60
-    assert set(probe.seconds) == {"_expert_steps", "_eval_expert_steps", "eval_step:policy", "eval_step:odometer", "eval_step:gicp",
-                                  "eval_step:classic", "expert_step", "dagger_step"}
-    assert probe.seconds["dagger_step"] > probe.seconds["expert_step"] > 0
+    kinds = ("policy", "odometer", "gicp", "classic")
+    assert set(probe.seconds) == {"_expert_steps", "_eval_expert_steps", "expert_step", "dagger_step", "expert_episode",
+                                  "dagger_episode", *(f"eval_{x}:{k}" for x in ("step", "episode") for k in kinds)}
+
+
+def test_the_evaluation_probe_tells_the_steps_from_the_episodes(tmp_path, monkeypatch):
+    """Against a clock charging each kind of agent known prices per call, episode and step,
+    the probe recovers the step's and the episode's, although its barely trained policy would
+    stop after 3 steps if it were let (the episodes then too short to tell the two apart)."""
+    from types import SimpleNamespace
+
+    clock = SimpleNamespace(now=0.0)
+    step = {"policy": 1e-3, "odometer": 3e-3, "gicp": 9e-3, "classic": 4e-3, "expert": 5e-4, "learner": 1.2e-3}
+    episode = {"policy": 0.04, "odometer": 0.05, "gicp": 0.06, "classic": 0.07, "expert": 0.02, "learner": 0.03}
+    stops = []
+
+    def kind(agent, split, odometer):
+        if agent in ("expert", "classic"):
+            return agent
+        if odometer is not None:
+            return "gicp" if odometer.endswith("+gicp") else "odometer"
+        return "learner" if split == "train" else "policy"
+
+    def fake_evaluate(agent, preset, split, localization="gt", odometer=None, n_episodes=1, stop_within=None, **kw):
+        k, cap = kind(agent, split, odometer), kw["env_kwargs"].get("max_episode_steps", 500)
+        stops.append((k, stop_within))
+        natural = [60 + 7 * i if k in ("expert", "classic") else (500 if stop_within else 3) for i in range(n_episodes)]
+        lengths = [min(cap, n) for n in natural]
+        clock.now += 0.8 + n_episodes * episode[k] + sum(lengths) * step[k]
+        return SimpleNamespace(records=[SimpleNamespace(actions=[1] * n) for n in lengths])
+
+    monkeypatch.setattr(est, "evaluate", fake_evaluate)
+    monkeypatch.setattr(est, "time", SimpleNamespace(perf_counter=lambda: clock.now))
+    probe = est._Probe(SIZES["quick"], tmp_path, "noisy", 1, "cpu", odometer=tmp_path / "vo.pt", policy=tmp_path / "p.zip")
+    est._probe_evaluation(probe, 3)
+    for k in ("policy", "odometer", "gicp", "classic"):
+        assert probe.seconds[f"eval_step:{k}"] == pytest.approx(step[k])
+        assert probe.seconds[f"eval_episode:{k}"] == pytest.approx(episode[k])
+    assert probe.seconds["expert_step"] == pytest.approx(step["expert"])
+    assert probe.seconds["expert_episode"] == pytest.approx(episode["expert"])
+    assert probe.seconds["dagger_step"] == pytest.approx(step["expert"] + step["learner"])
+    assert probe.seconds["dagger_episode"] == pytest.approx(episode["expert"] + episode["learner"])
+    # the policies are kept from stopping; the expert and the classic agent cannot be
+    assert {s is None for k, s in stops if k in ("expert", "classic")} == {True}
+    assert all(0 < s < 0.01 for k, s in stops if k not in ("expert", "classic"))
 
 
 def test_the_command_line_prints_the_estimate_without_running_a_stage(tmp_path, monkeypatch, capsys):
@@ -151,7 +198,8 @@ def test_the_command_line_prints_the_estimate_without_running_a_stage(tmp_path, 
     def fake_rates(size, presets, n_workers, device):
         seen.update(size=size, presets=presets, n_workers=n_workers, device=device)
         names = ("collect_pairs", "vo_pair_epochs", "expert_step", "dagger_step", "clone_step_epoch", "ppo_steps",
-                 "ppo_steps_odometer", *(f"eval_step:{k}" for k in est.EVAL_KINDS))
+                 "ppo_steps_odometer", "expert_episode", "dagger_episode",
+                 *(f"eval_{x}:{k}" for x in ("step", "episode") for k in est.EVAL_KINDS))
         return est.Rates({f"{k}@{p}": 1e-3 for k in names for p in presets}, dict.fromkeys(presets, 60.0),
                          dict.fromkeys(presets, 500), "a test machine", 1.0)
 

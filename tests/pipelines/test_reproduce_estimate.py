@@ -110,7 +110,11 @@ def test_rates_measured_on_this_machine_price_every_stage(tmp_path):
     rates = est.measure_rates(size, presets, n_workers=1, device="cpu", work_dir=tmp_path, scale=0.01)
     needed = {f"{est._rate_name(u)}@{w.preset}" for w in work for u in w.units}
     assert needed <= set(rates.seconds_per), sorted(needed - set(rates.seconds_per))
-    assert all(0 < v < 60 and math.isfinite(v) for v in rates.seconds_per.values()), rates.seconds_per
+    # an episode's own cost may be too small to tell from the machine's noise in so tiny a probe (then 0)
+    episode = {k for k in rates.seconds_per if k.split("@")[0] in ("expert_episode", "dagger_episode")
+               or k.startswith("eval_episode:")}
+    assert all(0 < v < 60 and math.isfinite(v) for k, v in rates.seconds_per.items() if k not in episode), rates.seconds_per
+    assert all(0 <= rates.seconds_per[k] < 60 for k in episode), {k: rates.seconds_per[k] for k in episode}
     assert 5 < rates.expert_steps["noisy"] < rates.max_steps["noisy"] == 500
     rows = est.estimate(work, rates)
     assert all(0 < low <= high for _, low, high in rows)

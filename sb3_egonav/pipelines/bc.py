@@ -335,6 +335,23 @@ def _collect_parallel(
     return episodes, successes
 
 
+def _collect_round(env_fn: Callable[[], gym.Env], n_episodes: int, n_workers: int, env: gym.Env | None = None,
+                   expert_fn: Callable[[gym.Env], Any] | None = None, **kwargs: Any) -> tuple[list[_Episode], list[float]]:
+    """One collection round of :func:`behaviour_cloning`: :func:`_collect_parallel` with more than
+    one worker, else :func:`collect_expert_episodes` in this process, on ``env`` (``None``: one
+    made by ``env_fn`` and closed after). ``kwargs``: those functions' ``policy``, ``beta``,
+    ``gamma``, ``seed``, ``max_steps`` and ``learner_deterministic``."""
+    if n_workers > 1:
+        return _collect_parallel(env_fn, n_episodes, n_workers, expert_fn=expert_fn, **kwargs)
+    own = env is None
+    env = env_fn() if env is None else env
+    try:
+        return collect_expert_episodes(env, (expert_fn or _default_expert)(env), n_episodes, **kwargs)
+    finally:
+        if own:
+            env.close()
+
+
 def _sequence_outputs(
     policy: RecurrentActorCriticPolicy, batch: list[_Episode]
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor, th.Tensor, th.Tensor | None]:
@@ -557,18 +574,10 @@ def behaviour_cloning(model: RecurrentPPO, env_fn: Callable[[], gym.Env], *args:
             )
 
         def collect(count: int, round_seed: int, learner: Any, mix: float) -> tuple[list[_Episode], list[float]]:
-            cap = dagger_max_steps if learner is not None else None
-            if n_workers > 1:
-                return _collect_parallel(
-                    env_fn, count, n_workers, expert_fn=expert_fn, policy=learner, beta=mix,
-                    gamma=model.gamma, seed=round_seed, max_steps=cap,
-                    learner_deterministic=dagger_deterministic,
-                )
-            expert = (expert_fn or _default_expert)(env)
-            return collect_expert_episodes(
-                env, expert, count, policy=learner, beta=mix, gamma=model.gamma, seed=round_seed,
-                max_steps=cap, learner_deterministic=dagger_deterministic,
-            )
+            return _collect_round(env_fn, count, n_workers, env=env, expert_fn=expert_fn, policy=learner, beta=mix,
+                                  gamma=model.gamma, seed=round_seed,
+                                  max_steps=dagger_max_steps if learner is not None else None,
+                                  learner_deterministic=dagger_deterministic)
 
         rng = np.random.default_rng(seed)
         optimizer = th.optim.Adam(policy.parameters(), lr=c.learning_rate)

@@ -154,22 +154,23 @@ _VO_EXPORT = (("flip_average", True), ("refine_iterations", 4))
 
 SIZES = {
     # cloning + DAgger, then PPO for every policy (those of _WARM_STARTS by PPO alone from their
-    # parent), PPO on the fast path, most of it for the GT policy that three others start from;
-    # odometers with geometric inputs; 400 episodes a row (what parts the neighbours' intervals
-    # on val), without the rows beyond the paper: two to four hours on 2 CPU cores
-    "quick": ReproduceSize(pairs_per_scene=750, val_pairs_per_scene=40, vo_epochs=25, bc_episodes=400,
-                           dagger_iters=2, dagger_episodes=200, ppo_timesteps=150_000, eval_episodes=400,
+    # parent), PPO on the fast path, most of it for the GT policy that three others start from and
+    # the least for the rows without a goal reading (no-localization and the aux-loss baselines,
+    # which never reach the goal: their SPL is 0 whatever the budget); odometers with geometric
+    # inputs; 400 episodes a row (what parts the neighbours' intervals on val), without the rows
+    # beyond the paper: about two hours on 2 CPU cores
+    "quick": ReproduceSize(pairs_per_scene=750, val_pairs_per_scene=40, vo_epochs=25, bc_episodes=200,
+                           dagger_iters=2, dagger_episodes=100, ppo_timesteps=50_000, eval_episodes=400,
                            bc_epochs=5, dagger_max_steps=300, critic_warmup_steps=20_000,
                            ppo_overrides=_PPO_FINE_TUNE, ppo_envs=16, vec_env="batched", ppo_workers=2,
                            vec_localization=True, vo_kwargs=(("geometric_inputs", True), ("refine_iterations", 6)),
                            vo_export=_VO_EXPORT, warm_starts=_WARM_STARTS, beyond_paper=False,
                            policy_overrides=(
                                ("gt", (("bc_episodes", 1000), ("dagger_iters", 3), ("dagger_episodes", 300),
-                                       ("ppo_timesteps", 500_000))),
-                               ("ego", (("ppo_timesteps", 300_000),)),
-                               ("gt_noisy", (("ppo_timesteps", 200_000),)),
-                               ("ego_noisy", (("ppo_timesteps", 200_000),)),
-                               ("none_noisy", (("ppo_timesteps", 100_000),)))),
+                                       ("ppo_timesteps", 400_000))),
+                               ("ego", (("ppo_timesteps", 200_000),)),
+                               ("gt_noisy", (("ppo_timesteps", 100_000),)),
+                               ("ego_noisy", (("ppo_timesteps", 100_000),)))),
     # a few minutes: checks that every stage runs (numbers meaningless)
     "smoke": ReproduceSize(pairs_per_scene=24, val_pairs_per_scene=8, vo_epochs=1, bc_episodes=3,
                            dagger_iters=1, dagger_episodes=2, ppo_timesteps=256, eval_episodes=2,

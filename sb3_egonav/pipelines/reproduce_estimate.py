@@ -17,16 +17,19 @@ share of the cloning epochs) and an evaluation episode are bounds, from the expe
 the DAgger step cap or the env's step limit. The steps and the episodes of the agents are told
 apart by playing the same episodes cut at two step caps, a probe's policy kept from stopping:
 a barely trained one stops within a few steps, and its resets would otherwise be priced as
-steps. A DAgger step (and episode) is priced as the expert labelling one of the cloned policy
-(an evaluation step of each). The expert and the learner are timed in the houses the cloning runs in (the size's
-``train_split``), the rows in those they are evaluated in: the train houses are larger, so there
-the expert's episodes are longer and its steps dearer. PPO is timed from a cloned policy, as the
+steps. The expert's and DAgger's episodes are timed in the cloning's own collection (its worker
+processes copying every observation and sending it back, dearer a step than an evaluation's),
+with the probe's cloned policy as the DAgger learner, in the houses the cloning runs in (the
+size's ``train_split``); the rows in those they are evaluated in, in one process, divided among
+the evaluation's workers (which share nothing but the cores). The train houses are larger, so
+there the expert's episodes are longer and its steps dearer. PPO is timed from a cloned policy, as the
 stages train it: a policy that stops at random resets its env every few steps, and resets cost
 more than steps.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import platform
@@ -41,7 +44,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_egonav.envs.config import resolve_config
 from sb3_egonav.evaluation.evaluate import evaluate
+from sb3_egonav.make import make_env
 from sb3_egonav.odometry.dataset import SPLITS as DATA_SPLITS
+from sb3_egonav.pipelines.bc import _collect_round
 from sb3_egonav.pipelines.collect import ENV_SPLIT_OF, collect_egomotion
 from sb3_egonav.pipelines.reproduce import (
     _ODOMETER_PRESET,
@@ -58,6 +63,7 @@ from sb3_egonav.pipelines.reproduce import (
 )
 from sb3_egonav.pipelines.train_odometer import train_odometer
 from sb3_egonav.pipelines.train_policy import train_policy
+from sb3_egonav.rollout.models import load_sb3_model
 from sb3_egonav.scenes import scene_ids
 
 __all__ = ["EVAL_KINDS", "PRESETS", "Rates", "StageWork", "estimate", "format_estimate", "measure_rates", "stage_work"]
@@ -417,8 +423,8 @@ def _policy_kwargs(p: _Probe) -> dict[str, Any]:
 def _probe_cloning(p: _Probe, episodes: int, epochs: int) -> None:
     """Seconds per cloning step-epoch: cloning ``episodes`` and 3x as many expert episodes for
     ``epochs`` epochs, the difference of their training times over that of their step-epochs
-    (``bc.json``). The expert's and the DAgger learner's steps are priced from the evaluation
-    probe (a short probe's DAgger learner stops within a few steps, unlike a cloned one)."""
+    (``bc.json``). The expert's and DAgger's episodes are priced by :func:`_probe_cloning_rollouts`
+    (a short probe's DAgger learner, let stop, stops within a few steps, unlike a cloned one)."""
     bc = {"epochs": epochs, "dagger_iters": 0, "batch_episodes": 16, "n_workers": p.size.n_envs}
 
     def run(n: int, name: str) -> tuple[float, float]:
@@ -455,55 +461,99 @@ _SHORT_CAP, _LONG_CAP = 25, 100
 _NO_STOP = 1e-3
 
 
-def _episode_and_step(run: Callable[[int, int], tuple[float, float, float]], episodes: int) -> tuple[float, float]:
+def _episode_and_step(run: Callable[[int, int], tuple[float, float, float]], few: int, many: int,
+                      warm: bool = True) -> tuple[float, float]:
     """Seconds per episode and per step from ``run(n_episodes, cap) -> (seconds, episodes,
-    steps)``: after a warm-up, 1 and ``1 + episodes`` episodes cut at the short cap, then the
-    latter at the long cap. The last two differ in steps only (the step's price), the first two
-    also in episodes (what is left is the episode's: the reset, the goal's distance field).
-    What every run pays once is left out. Where the machine's noise makes a difference
-    meaningless, the longest run's mean step and no episode cost."""
-    run(1, _SHORT_CAP)
-    (t1, e1, s1), (t2, e2, s2) = run(1, _SHORT_CAP), run(1 + episodes, _SHORT_CAP)
-    t3, _e3, s3 = run(1 + episodes, _LONG_CAP)
+    steps)``: after a warm-up (unless ``warm`` is false), ``few`` and ``many`` episodes cut at
+    the short cap, then the latter at the long cap. The last two differ in steps only (the
+    step's price), the first two also in episodes (what is left is the episode's: the reset,
+    the goal's distance field). What every run pays once is left out. Where the machine's noise
+    makes a difference meaningless, the longest run's mean step and no episode cost."""
+    if warm:
+        run(few, _SHORT_CAP)
+    (t1, e1, s1), (t2, e2, s2) = run(few, _SHORT_CAP), run(many, _SHORT_CAP)
+    t3, _e3, s3 = run(many, _LONG_CAP)
     if not (t3 > t2 and s3 > s2):
         return 0.0, t3 / max(s3, 1.0)
     step = (t3 - t2) / (s3 - s2)
     return max(0.0, (t2 - t1 - step * (s2 - s1)) / max(e2 - e1, 1.0)), step
 
 
+def _probe_cloning_rollouts(p: _Probe, episodes: int) -> None:
+    """Seconds per expert step, and per DAgger step and episode, in the cloning's own collection:
+    its ``n_envs`` fresh worker processes (what they pay once left out by differences of runs),
+    every observation copied and sent back (with one, this process), in the size's train split. The expert plays whole
+    episodes (``4x`` and ``12x episodes`` of them): its episode's own cost is in the step's
+    price, at the expert's own mean length. The DAgger learner is the cloning probe's policy
+    kept from stopping, its actions taken at the size's ``dagger_beta``, its episodes cut at two
+    step caps (:func:`_episode_and_step`). The expert's mean episode length is that of its
+    longest run: the episodes the cloning starts with (the cloning's houses are sampled per
+    episode, while an episode file lists its houses one after another)."""
+    sz = p.size
+    env_fn = functools.partial(make_env, p.preset, sz.train_split, seed=10_000, localization="gt", **p.env_kwargs)
+    learner = load_sb3_model(p.policy, device="cpu").policy
+    learner.stop_within = _NO_STOP
+
+    def run(n: int, cap: int | None, policy: Any = None) -> tuple[float, float, float]:
+        start = time.perf_counter()
+        played, _ = _collect_round(env_fn, n, sz.n_envs, policy=policy, beta=sz.dagger_beta if policy else 0.0,
+                                   seed=0, max_steps=cap)
+        return time.perf_counter() - start, float(len(played)), float(sum(len(e.labels) for e in played))
+
+    def expert(n: int, _name: str) -> tuple[float, float]:
+        seconds, played, steps = run(n, None)
+        p.seconds["_expert_steps"] = steps / played  # the cloning's first episodes, as its run plays them
+        return seconds, steps
+
+    p.seconds["expert_step"] = _marginal(expert, 4 * episodes, 12 * episodes)
+    p.seconds["expert_episode"] = 0.0
+    p.seconds["dagger_episode"], p.seconds["dagger_step"] = _episode_and_step(
+        lambda n, cap: run(n, cap, learner), 2 * episodes, 8 * episodes, warm=False)
+
+
+def _eval_expert_length(p: _Probe, episodes: int) -> float:
+    """The expert's mean episode length over the rows' episodes (the size's first
+    ``eval_episodes`` of its evaluation split): its steps per geodesic metre in the first
+    ``episodes`` of them, times the rows' mean geodesic distance. An episode file lists its houses
+    one after another, so the first few episodes are one house's, not the rows' mean."""
+    split = p.size.eval_split
+    expert = evaluate("expert", preset=p.preset, split=split, n_episodes=episodes, n_workers=1, progress=False,
+                      env_kwargs=p.env_kwargs)
+    env = make_env(p.preset, split, **p.env_kwargs)
+    try:
+        listed = env.unwrapped.episodes
+    finally:
+        env.close()
+    played = listed[:len(expert.records)]
+    rows = listed[:p.size.eval_episodes] if p.size.eval_episodes else listed
+    per_metre = sum(len(r.actions) for r in expert.records) / sum(e.geodesic_distance for e in played)
+    return per_metre * sum(e.geodesic_distance for e in rows) / len(rows)
+
+
 def _probe_evaluation(p: _Probe, episodes: int) -> None:
-    """Seconds per evaluation step and per episode of each kind, ``n_workers`` processes
-    together (in-process runs, :func:`_episode_and_step`; a policy kept from stopping), in the
-    size's evaluation split; the expert's mean episode length (``10 x episodes`` of them,
-    uncut) in both splits; the expert's step and episode, and a DAgger step and episode (the
-    expert labelling what the cloned policy does), in the training split, where the cloning runs."""
-    train, evaluation = p.size.train_split, p.size.eval_split
-    for key, split in (("_expert_steps", train), ("_eval_expert_steps", evaluation)):
-        expert = evaluate("expert", preset=p.preset, split=split, n_episodes=10 * episodes, n_workers=1,
-                          progress=False, env_kwargs=p.env_kwargs)
-        p.seconds[key] = sum(len(r.actions) for r in expert.records) / len(expert.records)
+    """Seconds per evaluation step and per episode of each kind (in-process runs,
+    :func:`_episode_and_step`, a policy kept from stopping), divided among ``n_workers``
+    processes, in the size's evaluation split, and the expert's mean episode length in the
+    rows' episodes (:func:`_eval_expert_length`)."""
+    evaluation = p.size.eval_split
+    p.seconds["_eval_expert_steps"] = _eval_expert_length(p, 10 * episodes)
     policy, odometer_path = str(p.policy), str(p.odometer)
-    cases = {"policy": (policy, "gt", None, evaluation), "odometer": (policy, "ego", odometer_path, evaluation),
-             "gicp": (policy, "ego", f"{odometer_path}+gicp", evaluation),
-             "classic": ("classic", "ego", odometer_path, evaluation),
-             "expert": ("expert", "gt", None, train), "learner": (policy, "gt", None, train)}
+    cases = {"policy": (policy, "gt", None), "odometer": (policy, "ego", odometer_path),
+             "gicp": (policy, "ego", f"{odometer_path}+gicp"), "classic": ("classic", "ego", odometer_path)}
     workers = max(1, min(p.n_workers, os.cpu_count() or 1))
-    for kind, (agent, localization, odometer, split) in cases.items():
+    for kind, (agent, localization, odometer) in cases.items():
 
         def run(n: int, cap: int, agent: str = agent, localization: str = localization,
-                odometer: str | None = odometer, split: str = split) -> tuple[float, float, float]:
+                odometer: str | None = odometer) -> tuple[float, float, float]:
             start = time.perf_counter()
-            res = evaluate(agent, preset=p.preset, split=split, localization=localization, odometer=odometer,
+            res = evaluate(agent, preset=p.preset, split=evaluation, localization=localization, odometer=odometer,
                            n_episodes=n, n_workers=1, progress=False, device=p.device,
-                           stop_within=None if agent in ("expert", "classic") else _NO_STOP,
+                           stop_within=None if agent == "classic" else _NO_STOP,
                            env_kwargs={**p.env_kwargs, "max_episode_steps": cap})
             return time.perf_counter() - start, float(len(res.records)), float(sum(len(r.actions) for r in res.records))
 
-        per_episode, per_step = _episode_and_step(run, episodes)
+        per_episode, per_step = _episode_and_step(run, 1, 1 + episodes)
         p.seconds[f"eval_step:{kind}"], p.seconds[f"eval_episode:{kind}"] = per_step / workers, per_episode / workers
-    for kind in ("step", "episode"):
-        p.seconds[f"expert_{kind}"] = p.seconds.pop(f"eval_{kind}:expert")
-        p.seconds[f"dagger_{kind}"] = p.seconds[f"expert_{kind}"] + p.seconds.pop(f"eval_{kind}:learner")
 
 
 def measure_rates(size: str | ReproduceSize = "full", presets: str | Sequence[str] = PRESETS, n_workers: int = 2,
@@ -541,6 +591,7 @@ def measure_rates(size: str | ReproduceSize = "full", presets: str | Sequence[st
                 odometer = p.seconds["vo_pair_epochs"], p.odometer
             p.seconds["vo_pair_epochs"], p.odometer = odometer
             _probe_cloning(p, max(2, round(8 * scale)), max(1, round(3 * scale)))
+            _probe_cloning_rollouts(p, max(2, round(3 * scale)))
             _probe_ppo(p, max(3, round(3 * scale)))
             _probe_evaluation(p, max(2, round(3 * scale)))
             expert_steps[preset] = p.seconds.pop("_expert_steps")

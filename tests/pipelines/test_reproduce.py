@@ -40,7 +40,7 @@ def test_sizes_and_rows_are_consistent():
             assert name in policies and {k for k, _ in overrides} <= names - {"policy_overrides", "warm_starts"}
             assert size.for_policy(name).critic_warmup_steps < size.for_policy(name).ppo_timesteps
     quick = SIZES["quick"]
-    assert quick.for_policy("gt").ppo_timesteps == 500_000 and quick.for_policy("gt").eval_episodes == 400
+    assert quick.for_policy("gt").ppo_timesteps == 400_000 and quick.for_policy("gt").eval_episodes == 400
     # the rows beyond the paper (+gicp) only at sizes with beyond_paper, the rest in their order
     for table, rows in _ROWS.items():
         beyond = [row for row in rows if "+gicp" in (row[3] or "")]
@@ -96,7 +96,7 @@ def test_a_warm_started_policy_is_trained_by_ppo_from_its_parent(tmp_path, monke
     assert ego["init_from"] == tmp_path / "policies" / "gt" / "final_model.zip"
     assert ego["warm_start_bc_episodes"] == 0 and ego["odometer"] == str(odometers["noiseless"])
     assert ego["vec_localization"] and not gt["vec_localization"]
-    assert (gt["total_timesteps"], ego["total_timesteps"]) == (500_000, 300_000)
+    assert (gt["total_timesteps"], ego["total_timesteps"]) == (400_000, 200_000)
 
 
 def test_bad_arguments(tmp_path):

@@ -124,32 +124,37 @@ def test_rates_measured_on_this_machine_price_every_stage(tmp_path):
         est.measure_rates(size, "nosy")
 
 
-def test_the_expert_and_the_dagger_learner_are_timed_where_the_cloning_runs(tmp_path, monkeypatch):
-    """The cloning runs in the size's train split (larger houses, longer expert episodes): the
-    expert's length and step, and the DAgger learner's step, are probed there; the evaluation
-    kinds in the eval split."""
+def _fake_env(geodesic):
+    """An env whose episode list has these geodesic distances (what the length probe reads)."""
+    from types import SimpleNamespace
+
+    episodes = [SimpleNamespace(geodesic_distance=g) for g in geodesic]
+    return SimpleNamespace(unwrapped=SimpleNamespace(episodes=episodes), close=lambda: None)
+
+
+def test_the_rows_expert_length_is_scaled_to_their_episodes(tmp_path, monkeypatch):
+    """The rows' shortest episodes are the expert's over the rows' own episodes: an episode file
+    lists one house after another, so the probe's first few (one small house here, 2 m each)
+    are scaled by the rows' mean geodesic distance (the first 400: 100 of 2 m, 300 of 6 m).
+    The evaluation kinds are timed in the eval split."""
     from types import SimpleNamespace
 
     calls = []
 
     def fake_evaluate(agent, preset, split, localization="gt", odometer=None, n_episodes=1, **kw):
         calls.append((agent, split, localization, odometer))
-        length = min(90 if split == "train" else 60, kw["env_kwargs"].get("max_episode_steps", 500))
+        length = min(20, kw["env_kwargs"].get("max_episode_steps", 500))  # 10 steps a metre over 2 m
         return SimpleNamespace(records=[SimpleNamespace(actions=[1] * length) for _ in range(n_episodes)])
 
     monkeypatch.setattr(est, "evaluate", fake_evaluate)
-    size = replace(SIZES["quick"], train_split="train", eval_split="val")
+    monkeypatch.setattr(est, "make_env", lambda preset, split, **kw: _fake_env([2.0] * 100 + [6.0] * 900))
+    size = replace(SIZES["quick"], train_split="train", eval_split="val", eval_episodes=400)
     probe = est._Probe(size, tmp_path, "noisy", 2, "cpu", odometer=tmp_path / "vo.pt", policy=tmp_path / "p.zip")
     est._probe_evaluation(probe, 2)
-    splits = {(agent, loc, odo): split for agent, split, loc, odo in calls}
-    assert splits[("expert", "gt", None)] == "train"
-    policy_splits = {split for agent, split, loc, odo in calls if agent == str(tmp_path / "p.zip") and loc == "gt"}
-    assert policy_splits == {"train", "val"}  # the learner's step in train, the policy row's in val
-    assert {split for agent, split, loc, odo in calls if loc == "ego"} == {"val"}
-    assert probe.seconds["_expert_steps"] == 90 and probe.seconds["_eval_expert_steps"] == 60
+    assert {split for _, split, _, _ in calls} == {"val"}
+    assert probe.seconds["_eval_expert_steps"] == pytest.approx(10 * (100 * 2.0 + 300 * 6.0) / 400)
     kinds = ("policy", "odometer", "gicp", "classic")
-    assert set(probe.seconds) == {"_expert_steps", "_eval_expert_steps", "expert_step", "dagger_step", "expert_episode",
-                                  "dagger_episode", *(f"eval_{x}:{k}" for x in ("step", "episode") for k in kinds)}
+    assert set(probe.seconds) == {"_eval_expert_steps", *(f"eval_{x}:{k}" for x in ("step", "episode") for k in kinds)}
 
 
 def test_the_evaluation_probe_tells_the_steps_from_the_episodes(tmp_path, monkeypatch):
@@ -159,39 +164,82 @@ def test_the_evaluation_probe_tells_the_steps_from_the_episodes(tmp_path, monkey
     from types import SimpleNamespace
 
     clock = SimpleNamespace(now=0.0)
-    step = {"policy": 1e-3, "odometer": 3e-3, "gicp": 9e-3, "classic": 4e-3, "expert": 5e-4, "learner": 1.2e-3}
-    episode = {"policy": 0.04, "odometer": 0.05, "gicp": 0.06, "classic": 0.07, "expert": 0.02, "learner": 0.03}
+    step = {"policy": 1e-3, "odometer": 3e-3, "gicp": 9e-3, "classic": 4e-3}
+    episode = {"policy": 0.04, "odometer": 0.05, "gicp": 0.06, "classic": 0.07}
     stops = []
 
-    def kind(agent, split, odometer):
-        if agent in ("expert", "classic"):
+    def kind(agent, odometer):
+        if agent == "classic":
             return agent
         if odometer is not None:
             return "gicp" if odometer.endswith("+gicp") else "odometer"
-        return "learner" if split == "train" else "policy"
+        return "policy"
 
     def fake_evaluate(agent, preset, split, localization="gt", odometer=None, n_episodes=1, stop_within=None, **kw):
-        k, cap = kind(agent, split, odometer), kw["env_kwargs"].get("max_episode_steps", 500)
+        if agent == "expert":  # the mean-length probe, not timed
+            return SimpleNamespace(records=[SimpleNamespace(actions=[1] * 70)] * n_episodes)
+        k, cap = kind(agent, odometer), kw["env_kwargs"].get("max_episode_steps", 500)
         stops.append((k, stop_within))
-        natural = [60 + 7 * i if k in ("expert", "classic") else (500 if stop_within else 3) for i in range(n_episodes)]
+        natural = [60 + 7 * i if k == "classic" else (500 if stop_within else 3) for i in range(n_episodes)]
         lengths = [min(cap, n) for n in natural]
         clock.now += 0.8 + n_episodes * episode[k] + sum(lengths) * step[k]
         return SimpleNamespace(records=[SimpleNamespace(actions=[1] * n) for n in lengths])
 
     monkeypatch.setattr(est, "evaluate", fake_evaluate)
+    monkeypatch.setattr(est, "make_env", lambda preset, split, **kw: _fake_env([5.0] * 994))
     monkeypatch.setattr(est, "time", SimpleNamespace(perf_counter=lambda: clock.now))
     probe = est._Probe(SIZES["quick"], tmp_path, "noisy", 1, "cpu", odometer=tmp_path / "vo.pt", policy=tmp_path / "p.zip")
     est._probe_evaluation(probe, 3)
-    for k in ("policy", "odometer", "gicp", "classic"):
+    for k in step:
         assert probe.seconds[f"eval_step:{k}"] == pytest.approx(step[k])
         assert probe.seconds[f"eval_episode:{k}"] == pytest.approx(episode[k])
-    assert probe.seconds["expert_step"] == pytest.approx(step["expert"])
-    assert probe.seconds["expert_episode"] == pytest.approx(episode["expert"])
-    assert probe.seconds["dagger_step"] == pytest.approx(step["expert"] + step["learner"])
-    assert probe.seconds["dagger_episode"] == pytest.approx(episode["expert"] + episode["learner"])
-    # the policies are kept from stopping; the expert and the classic agent cannot be
-    assert {s is None for k, s in stops if k in ("expert", "classic")} == {True}
-    assert all(0 < s < 0.01 for k, s in stops if k not in ("expert", "classic"))
+    # the policies are kept from stopping; the classic agent cannot be
+    assert {s for k, s in stops if k == "classic"} == {None}
+    assert all(0 < s < 0.01 for k, s in stops if k != "classic")
+
+
+def test_the_cloning_rollouts_are_timed_in_the_cloning_collection(tmp_path, monkeypatch):
+    """The expert's and DAgger's steps are timed in the collection the cloning runs (its worker
+    count, the size's DAgger mixing, the train split): against a clock charging known prices per
+    collection (the workers' start), per episode and per step, the probe recovers the DAgger
+    step and episode, its learner kept from stopping (let stop, it would after 3 steps), and the
+    expert's step with its episode's own cost spread over the expert's length."""
+    from types import SimpleNamespace
+
+    clock = SimpleNamespace(now=0.0)
+    start, step, episode = 3.0, {"expert": 6e-4, "dagger": 2.4e-3}, {"expert": 0.05, "dagger": 0.08}
+    calls, expert_lengths = [], []
+
+    def fake_round(env_fn, n, n_workers, policy=None, beta=0.0, seed=0, max_steps=None, **kw):
+        kind = "expert" if policy is None else "dagger"
+        calls.append((env_fn.args, env_fn.keywords["localization"], n_workers, kind, beta,
+                      None if policy is None else policy.stop_within))
+        if kind == "expert":
+            lengths = [60 + 7 * (i % 5) for i in range(n)]
+            expert_lengths.append(lengths)
+        else:
+            lengths = [3 if policy.stop_within is None else 500] * n
+        lengths = [min(x, max_steps or 500) for x in lengths]
+        clock.now += start + n * episode[kind] + sum(lengths) * step[kind]
+        return [SimpleNamespace(labels=[1] * x) for x in lengths], []
+
+    learner = SimpleNamespace(stop_within=None)
+    monkeypatch.setattr(est, "_collect_round", fake_round)
+    monkeypatch.setattr(est, "load_sb3_model", lambda path, device: SimpleNamespace(policy=learner))
+    monkeypatch.setattr(est, "time", SimpleNamespace(perf_counter=lambda: clock.now))
+    size = replace(SIZES["quick"], n_envs=3, dagger_beta=0.7, train_split="train")
+    probe = est._Probe(size, tmp_path, "noisy", 2, "cpu", policy=tmp_path / "p.zip")
+    est._probe_cloning_rollouts(probe, 3)
+    assert {c[:3] for c in calls} == {(("noisy", "train"), "gt", 3)}
+    assert {(kind, beta) for _, _, _, kind, beta, _ in calls} == {("expert", 0.0), ("dagger", 0.7)}
+    assert all(0 < stop < 0.01 for *_, kind, _, stop in calls if kind == "dagger")
+    assert probe.seconds["dagger_step"] == pytest.approx(step["dagger"])
+    assert probe.seconds["dagger_episode"] == pytest.approx(episode["dagger"])
+    few, many = expert_lengths[-2:]  # after the warm-up
+    spread = episode["expert"] * (len(many) - len(few)) / (sum(many) - sum(few))
+    assert probe.seconds["expert_step"] == pytest.approx(step["expert"] + spread)
+    assert probe.seconds["expert_episode"] == 0
+    assert probe.seconds["_expert_steps"] == pytest.approx(sum(many) / len(many))  # the cloning's own episodes
 
 
 def test_the_command_line_prints_the_estimate_without_running_a_stage(tmp_path, monkeypatch, capsys):

@@ -53,8 +53,8 @@ written here at the end. On a cluster ``out_dir`` must be an absolute path on a 
 every node sees. Resuming works the same with either backend (a run started locally goes on
 with Ray, and back).
 
-``quick`` takes two to four hours on 2 CPU cores, as fast as the machine runs that day;
-``full`` is the recipe at a size where the numbers settle, its PPO on the fast path (16 batched
+``quick`` is the smallest size whose tables show the paper's findings (every learned row with
+PPO); ``full`` is the recipe at a size where the numbers settle, its PPO on the fast path (16 batched
 envs). How long a size takes on a machine is measured there by ``reproduce --size SIZE
 --estimate`` (:mod:`~sb3_egonav.pipelines.reproduce_estimate`).
 """

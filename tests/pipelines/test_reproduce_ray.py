@@ -127,6 +127,7 @@ def _running_stages() -> list[int]:
 
 
 def _wait(condition, timeout_s: float, what: str) -> None:
+    """Poll ``condition``; the deadline only guards against a hang (a busy machine runs slower)."""
     deadline = time.time() + timeout_s
     while not condition():
         assert time.time() < deadline, f"waited {timeout_s} s for {what}"
@@ -142,13 +143,13 @@ def test_a_killed_run_resumes_after_its_odometers(ray_run, local_ray, tmp_path) 
     driver = subprocess.Popen([sys.executable, "-m", "tests.pipelines.reproduce_tiny", str(out), address, threads], cwd=ROOT,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        _wait(lambda: all((out / "odometers" / f"{s}.pt").exists() for s in ("noiseless", "noisy")), 120,
+        _wait(lambda: all((out / "odometers" / f"{s}.pt").exists() for s in ("noiseless", "noisy")), 900,
               "the odometers")
-        _wait(_running_stages, 30, "the policies' tasks")
+        _wait(_running_stages, 120, "the policies' tasks")
     finally:
         driver.send_signal(signal.SIGKILL)
         driver.wait()
-    _wait(lambda: not _running_stages(), 30, "Ray to end the killed driver's tasks")
+    _wait(lambda: not _running_stages(), 120, "Ray to end the killed driver's tasks")
     odometers = _mtimes(out, "odometers/*.pt")
     # killed before the end: some of the reference run's artifacts are still to be made (which ones
     # depends on how far the tasks got before the kill, so none in particular is named)

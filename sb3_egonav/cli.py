@@ -846,8 +846,8 @@ def _add_reproduce(p: argparse.ArgumentParser) -> None:
     p.add_argument("out_dir", nargs="?", default="egonav_reproduce", help="working folder")
     p.add_argument("--size", choices=sorted(SIZES), default="quick",
                    help="quick: the smallest size whose tables show the paper's findings (hours on 2 CPU "
-                   "cores); full: the recipe where the numbers settle (about a day); --estimate measures a size's time on this machine; smoke: "
-                   "minutes, checks the pipeline only")
+                   "cores); full: the recipe where the numbers settle (about a day); --estimate "
+                   "measures a size's time on this machine; smoke: minutes, checks the pipeline only")
     p.add_argument("--eval-episodes", type=_positive, default=None, help="val episodes per row (default: the size's)")
     p.add_argument("--workers", type=_positive, default=DEFAULT_WORKERS,
                    help="evaluation worker processes; with --ray the processes (and CPUs reserved) of "
